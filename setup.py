@@ -61,7 +61,14 @@ setup(
     ],
     extras_require={
         "ros": ROS_DEPS,
-        "test": [*ROS_DEPS, "pytest>=8", "ruff>=0.6"],
+        "test": [
+            *ROS_DEPS,
+            "pytest>=8",
+            "ruff>=0.6",
+            # colcon, to prove in a test that the package builds in a ROS 2 workspace.
+            "colcon-common-extensions>=0.3",
+            "ros-jazzy-ament-package>=0.16,<0.17",
+        ],
     },
     zip_safe=False,
     entry_points={

@@ -413,9 +413,11 @@ def _parse_hole(node: _Node, kind: str, height_mm: float, radius_at: Any) -> Ell
                     "diameter_mm",
                 )
             width = height = node.number("diameter_mm", positive=True)
+            width_key = "diameter_mm"
         elif node.has("width_mm") or node.has("height_mm"):
             width = node.number("width_mm", positive=True)
             height = node.number("height_mm", positive=True)
+            width_key = "width_mm"
         else:
             raise node.error("needs diameter_mm, or width_mm and height_mm", "diameter_mm")
         hole = EllipticHole(name, kind, angle, center, width / 2.0, height / 2.0)
@@ -425,7 +427,7 @@ def _parse_hole(node: _Node, kind: str, height_mm: float, radius_at: Any) -> Ell
                 f"outside the graft (0 .. {height_mm:g} mm)",
                 "center_height_mm",
             )
-        circumference_key, circumference_z = "width_mm", center
+        circumference_z = center
     else:
         width = node.number("width_mm", positive=True)
         depth = node.number("depth_mm", positive=True)
@@ -436,14 +438,14 @@ def _parse_hole(node: _Node, kind: str, height_mm: float, radius_at: Any) -> Ell
                 "depth_mm",
             )
         hole = EllipticHole(name, kind, angle, height_mm, width / 2.0, depth)
-        circumference_key, circumference_z = "width_mm", height_mm
+        width_key, circumference_z = "width_mm", height_mm
     node.finish()
     circumference = 2.0 * math.pi * float(radius_at(circumference_z))
     if width >= 0.5 * circumference:
         raise node.error(
             f"{kind} width {width:g} mm is more than half the graft circumference "
             f"({circumference:.3g} mm) at its height",
-            circumference_key,
+            width_key,
         )
     return hole
 
