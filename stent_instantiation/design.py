@@ -30,7 +30,8 @@ from stent_instantiation.errors import DesignError
 from stent_instantiation.holes import EllipticHole
 
 #: Smallest allowed spread of a segment's markers out of their best-fit plane (mm, RMS).
-MIN_MARKER_NONPLANARITY_MM = 0.5
+#: Below ~2 mm RPnP poses fail at ~750 mm from the source with 1 px noise (docs/pose.md).
+MIN_MARKER_NONPLANARITY_MM = 2.0
 #: Smallest allowed distance between two markers' centres on one segment (mm).
 MIN_MARKER_SEPARATION_MM = 1.0
 #: Largest allowed difference between a stent's radius and the graft radius (mm).

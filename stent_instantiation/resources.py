@@ -35,17 +35,36 @@ def shipped_designs() -> list[Path]:
     return sorted((config_dir() / "designs").glob("*.yaml"))
 
 
+def shipped_carms() -> list[Path]:
+    """The C-arm files shipped in ``config/carm/``, sorted by name."""
+    return sorted((config_dir() / "carm").glob("*.yaml"))
+
+
+def _resolve(name_or_path: str | os.PathLike[str], folder: str) -> Path:
+    path = Path(name_or_path)
+    is_yaml = path.suffix.lower() in (".yaml", ".yml")
+    if path.exists() or (is_yaml and len(path.parts) > 1):
+        return path
+    stem = path.stem if is_yaml else path.name
+    try:
+        shipped = config_dir() / folder / f"{stem}.yaml"
+    except FileNotFoundError:
+        return path
+    return shipped if shipped.exists() else path
+
+
 def resolve_design(name_or_path: str | os.PathLike[str]) -> Path:
     """A design file path: an existing path as given, else a shipped design's name.
 
     ``"fenestrated"`` and ``"fenestrated.yaml"`` both resolve to the shipped file.
     """
-    path = Path(name_or_path)
-    if path.exists() or (path.suffix.lower() in (".yaml", ".yml") and len(path.parts) > 1):
-        return path
-    stem = path.stem if path.suffix.lower() in (".yaml", ".yml") else path.name
-    try:
-        shipped = config_dir() / "designs" / f"{stem}.yaml"
-    except FileNotFoundError:
-        return path
-    return shipped if shipped.exists() else path
+    return _resolve(name_or_path, "designs")
+
+
+def resolve_carm(name_or_path: str | os.PathLike[str]) -> Path:
+    """A C-arm file path: an existing path as given, else a shipped C-arm's name."""
+    return _resolve(name_or_path, "carm")
+
+
+#: The default C-arm (a flat-panel angiography system, 512 x 512).
+DEFAULT_CARM = "flat_panel_512"

@@ -36,8 +36,8 @@ def base_design() -> dict:
         "scallops": [{"name": "s1", "angle_deg": 0.0, "width_mm": 6.0, "depth_mm": 4.0}],
         "markers": [
             {"type": 0, "angle_deg": 30.0, "height_mm": -3.0},
-            {"type": 1, "angle_deg": 120.0, "height_mm": 2.0},
-            {"type": 2, "angle_deg": 200.0, "height_mm": -1.0},
+            {"type": 1, "angle_deg": 120.0, "height_mm": 4.5},
+            {"type": 2, "angle_deg": 200.0, "height_mm": -4.5},
             {"type": 3, "angle_deg": 250.0, "height_mm": 4.0},
             {"type": 4, "angle_deg": 320.0, "height_mm": 0.0},
         ],
@@ -88,7 +88,7 @@ def test_segment_layout_and_marker_positions() -> None:
         theta = math.radians(spec["angle_deg"])
         expected = [10 * math.cos(theta), 10 * math.sin(theta), 17.0 + spec["height_mm"]]
         np.testing.assert_allclose(pts[j], expected, atol=1e-12)
-    np.testing.assert_allclose(d.segment_markers_local(1)[:, 2], [-3, 2, -1, 4, 0])
+    np.testing.assert_allclose(d.segment_markers_local(1)[:, 2], [-3, 4.5, -4.5, 4, 0])
     assert d.all_markers().shape == (3, 5, 3)
 
 

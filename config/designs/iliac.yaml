@@ -18,11 +18,13 @@ segments:
   - {radius_distal_mm: 4.3867, radius_proximal_mm: 4.6533}
   - {radius_distal_mm: 4.7333, radius_proximal_mm: 5.0000}
 gaps_mm: 3.6                  # chosen: 6 x 12 + 5 x 3.6 = 90 mm
-markers:                      # chosen pattern, the same on every segment
-  - {type: 0, angle_deg: 0.0, height_mm: -4.5}
-  - {type: 1, angle_deg: 75.0, height_mm: 3.0}
-  - {type: 2, angle_deg: 160.0, height_mm: -1.0}
-  - {type: 3, angle_deg: 215.0, height_mm: 4.5}
-  - {type: 4, angle_deg: 290.0, height_mm: 0.5}
+markers:                      # chosen pattern, the same on every segment: heights
+  # alternate up and down around the circumference so that, even on this small radius,
+  # the markers stay >= 2 mm (RMS) from their best-fit plane, as RPnP needs.
+  - {type: 0, angle_deg: 0.0, height_mm: -5.5}
+  - {type: 1, angle_deg: 75.0, height_mm: 5.0}
+  - {type: 2, angle_deg: 160.0, height_mm: -5.0}
+  - {type: 3, angle_deg: 215.0, height_mm: 5.5}
+  - {type: 4, angle_deg: 290.0, height_mm: -1.0}
 marker_size_mm: [2.0, 1.0, 0.4]   # chosen: smaller markers on a small graft
 stent_wire_diameter_mm: 0.3       # chosen
