@@ -173,6 +173,31 @@ class Design:
         """``(n_segments, 3)`` segment centres (mm) in the graft frame (on the axis)."""
         return np.array([[0.0, 0.0, s.center_height_mm] for s in self.segments])
 
+    def locate_heights(self, z_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which part of the graft each height belongs to.
+
+        Args:
+            z_mm: ``(N,)`` heights in the graft frame (mm).
+
+        Returns:
+            ``owner (N,) int``: the segment index (>= 0) whose span holds the height (the
+            distal margin belongs to segment 0, the proximal margin to the last), or
+            ``-(g + 1)`` inside gap ``g`` (between segments g and g + 1); and
+            ``fraction (N,)``: the position across the gap (0 at segment g's proximal
+            edge, 1 at segment g + 1's distal edge), 0 for segment heights.
+        """
+        z = np.asarray(z_mm, dtype=float)
+        segs = self.segments
+        owner = np.zeros(z.shape, dtype=np.int64)
+        frac = np.zeros(z.shape)
+        for g in range(len(segs) - 1):
+            lo, hi = segs[g].top_mm, segs[g + 1].bottom_mm
+            owner[z >= hi] = g + 1
+            inside = (z > lo) & (z < hi)
+            owner[inside] = -(g + 1)
+            frac[inside] = (z[inside] - lo) / (hi - lo)
+        return owner, frac
+
     def to_summary(self) -> dict[str, Any]:
         """The ``design show --json`` document (DESIGN.md contract), graft frame, mm."""
         markers = self.all_markers()

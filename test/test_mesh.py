@@ -255,7 +255,8 @@ def test_coarser_resolution_changes_counts() -> None:
             "segments": [{}, {}],
             "gaps_mm": 2,
             "markers": [
-                {"type": i, "angle_deg": 70 * i, "height_mm": [-4, 4, -4, 4, 0][i]} for i in range(5)
+                {"type": i, "angle_deg": 70 * i, "height_mm": [-4, 4, -4, 4, 0][i]}
+                for i in range(5)
             ],
         }
     )

@@ -44,6 +44,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from stent_instantiation.design import Design
+from stent_instantiation.graft_gap import rotation_between
 from stent_instantiation.mesh import MarkerSolid, StentGraftMesh, StentWire, marker_boxes
 
 #: Largest total bending accepted (deg): "up to about 60 degrees in total" plus margin.
@@ -251,7 +252,7 @@ class Deployment:
         segs = design.segments
         z = pts[:, 2]
         out = np.empty_like(pts)
-        owner, gap_f = self._locate(z)
+        owner, gap_f = design.locate_heights(z)
         in_seg = owner >= 0
         for i, seg in enumerate(segs):
             sel = owner == i
@@ -315,22 +316,6 @@ class Deployment:
         return R, t
 
     # ----------------------------------------------------------------- internals
-    def _locate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Owner of each height: segment index >= 0, or -(g + 1) for gap g; gap fraction."""
-        segs = self.design.segments
-        owner = np.full(len(z), -1, dtype=np.int64)
-        frac = np.zeros(len(z))
-        for i, seg in enumerate(segs):
-            lo = -np.inf if i == 0 else seg.bottom_mm
-            hi = np.inf if i == len(segs) - 1 else seg.top_mm
-            owner[(z >= lo) & (z <= hi)] = i
-        for g in range(len(segs) - 1):
-            lo, hi = segs[g].top_mm, segs[g + 1].bottom_mm
-            sel = (z > lo) & (z < hi)
-            owner[sel] = -(g + 1)
-            frac[sel] = (z[sel] - lo) / (hi - lo)
-        return owner, frac
-
     def _deform_local(self, i: int, local: np.ndarray) -> np.ndarray:
         out = local.copy()
         out[:, :2] = local[:, :2] @ self.deformations[i].in_plane.T
@@ -371,17 +356,6 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(K, 3, 3)`` smallest rotations taking unit vectors ``a[k]`` to ``b[k]``."""
-    v = np.cross(a, b)
-    c = np.sum(a * b, axis=1)
-    vx = np.zeros((len(a), 3, 3))
-    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    vx[:, 1, 0], vx[:, 2, 0], vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    scale = 1.0 / (1.0 + c)
-    return np.eye(3) + vx + np.einsum("kij,kjl->kil", vx, vx) * scale[:, None, None]
-
-
 def _centreline(params: DeploymentParams, length_mm: float) -> tuple[np.ndarray, ...]:
     """Arc lengths ``(K,)``, points ``(K, 3)`` and twist-free frames ``(K, 3, 3)`` (columns
     x, y, z = tangent) of the deployment-frame centreline."""
@@ -398,7 +372,7 @@ def _centreline(params: DeploymentParams, length_mm: float) -> tuple[np.ndarray,
     steps = 0.5 * (tangent[1:] + tangent[:-1]) * ds
     points = np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
     # Parallel transport of the frame along the tangents (no twist).
-    step_rot = _rotation_between(tangent[:-1], tangent[1:])
+    step_rot = rotation_between(tangent[:-1], tangent[1:])
     frames = np.empty((n, 3, 3))
     frames[0] = np.eye(3)
     for k in range(n - 1):
