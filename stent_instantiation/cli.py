@@ -12,7 +12,12 @@ from pathlib import Path
 from stent_instantiation import __version__
 from stent_instantiation.design import Design, load_design
 from stent_instantiation.errors import StentInstantiationError
-from stent_instantiation.resources import resolve_design, shipped_designs
+from stent_instantiation.resources import (
+    DEFAULT_CARM,
+    resolve_carm,
+    resolve_design,
+    shipped_designs,
+)
 
 EXIT_BAD_INPUT = 2
 
@@ -84,6 +89,59 @@ def _cmd_design_mesh(args: argparse.Namespace) -> int:
     return 0
 
 
+def _views_arg(value: str) -> str | int:
+    if value == "paper":
+        return value
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--views must be 'paper' or a count, got {value!r}"
+        ) from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--views must be >= 1, got {n}")
+    return n
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from stent_instantiation.carm import load_carm, paper_views
+    from stent_instantiation.sim.scene import SceneOptions
+    from stent_instantiation.sim.simulator import RenderOptions, Simulator, write_dataset
+
+    if args.scenes < 1:
+        raise ValueError(f"--scenes must be >= 1, got {args.scenes}")
+    design = load_design(args.design)
+    carm = load_carm(args.carm)
+    rng = np.random.default_rng(args.seed)
+    if args.views == "paper":
+        views = paper_views(carm)
+    else:
+        views = [
+            carm.with_angles(float(rng.uniform(-90, 90)), float(rng.uniform(-25, 25)))
+            for _ in range(args.views)
+        ]
+    sim = Simulator(
+        design,
+        carm,
+        SceneOptions(
+            deployment_preset=args.preset, distractors=args.distractors, catheter=args.catheter
+        ),
+        RenderOptions(
+            background=args.background,
+            motion_px=args.motion_px,
+            noise=not args.no_noise,
+            quanta_behind_patient=args.quanta,
+        ),
+    )
+    index = write_dataset(
+        args.out, sim, rng, args.scenes, views, preview=args.preview, seed=args.seed
+    )
+    print(f"wrote {len(index['frames'])} frames to {args.out}/index.json", file=sys.stderr)
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from stent_instantiation.demo import run_demo
 
@@ -114,6 +172,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height-step-mm", type=float, default=1.0, help="graft ring spacing")
     p.add_argument("--angle-step-deg", type=float, default=1.0, help="graft angular step")
     p.set_defaults(func=_cmd_design_mesh)
+
+    p = sub.add_parser("simulate", help="simulate fluoroscopy frames with ground truth")
+    p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
+    p.add_argument(
+        "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
+    )
+    p.add_argument(
+        "--views",
+        type=_views_arg,
+        default="paper",
+        help="'paper' (13 views, -90..90 deg primary in 15 deg steps) or N random views",
+    )
+    p.add_argument("--scenes", type=int, default=1, help="deployments to simulate")
+    p.add_argument("--seed", type=int, default=0, help="random seed (recorded in index.json)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument(
+        "--preset", choices=["rigid", "mild", "paper"], default="paper", help="deployment"
+    )
+    p.add_argument("--distractors", action="store_true", help="commercial markers at holes")
+    p.add_argument("--catheter", action="store_true", help="add a delivery catheter")
+    p.add_argument(
+        "--background",
+        choices=["bank", "procedural", "none"],
+        default="bank",
+        help="patient background: real-anatomy bank, procedural, or none",
+    )
+    p.add_argument("--motion-px", type=float, default=0.0, help="motion blur length (px)")
+    p.add_argument(
+        "--quanta",
+        type=float,
+        default=400.0,
+        help="mean quanta per pixel behind the patient, the dose (default 400)",
+    )
+    p.add_argument("--no-noise", action="store_true", help="noise-free images")
+    p.add_argument("--preview", action="store_true", help="also write overlay PNGs")
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="run the main job (make demo) and write its outputs")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")

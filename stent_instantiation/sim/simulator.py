@@ -1,0 +1,452 @@
+"""Simulated fluoroscopy frames with exact ground truth, as arrays or as files.
+
+:class:`Simulator` turns a :class:`~stent_instantiation.sim.scene.Scene` (a deployed graft
+in the patient) and a C-arm view into a :class:`Frame`: the 16-bit image, a per-pixel
+label mask, and the ground truth in the X-ray source frame (markers with their segment,
+type, pixel centre and 3D position; distractors; segment poses). Training code calls
+:meth:`Simulator.frames` to generate data on the fly; ``stent-instantiation simulate``
+writes them with :func:`write_dataset` in the layout of DESIGN.md.
+
+Label mask values: 0 background; ``1 + segment * n_types + type`` for a stent marker;
+``DISTRACTOR_LABEL_BASE + k`` for distractor ``k``. A pixel is a marker pixel when the
+marker's chord length averaged over the pixel is > 0.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+import cv2
+import numpy as np
+
+from stent_instantiation.carm import CArm, project_points
+from stent_instantiation.design import Design
+from stent_instantiation.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.sim import xray
+from stent_instantiation.sim.background import Background, BackgroundBank, procedural_background
+from stent_instantiation.sim.scene import (
+    CATHETER_RADIUS_MM,
+    DISTRACTOR_SIZE_MM,
+    Scene,
+    SceneOptions,
+    make_scene,
+)
+
+#: First label value of distractor markers in the label mask.
+DISTRACTOR_LABEL_BASE = 1000
+#: Format version of the per-frame JSON.
+FRAME_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """Image formation choices (the physics itself is in :mod:`stent_instantiation.sim.xray`).
+
+    Attributes:
+        quanta_behind_patient: mean detected quanta per pixel behind the patient (the
+            dose, held by automatic exposure control as on a real C-arm; a low-dose
+            fluoroscopy frame has a few hundred); with no background it is the flat-field
+            count.
+        background: ``"bank"`` (real-anatomy projections), ``"procedural"`` or ``"none"``.
+        motion_px: length of the image-plane motion during the exposure (px), in a random
+            direction; 0 for none.
+        noise: add quantum noise (False: the noise-free expected image).
+        marker_material: material of the stent markers.
+        wire_material: material of the stent wires.
+    """
+
+    quanta_behind_patient: float | None = 400.0
+    background: str = "bank"
+    motion_px: float = 0.0
+    noise: bool = True
+    marker_material: str = "gold"
+    wire_material: str = "nitinol"
+
+    def __post_init__(self) -> None:
+        if self.background not in ("bank", "procedural", "none"):
+            raise ValueError(
+                f"RenderOptions.background must be 'bank', 'procedural' or 'none', "
+                f"got {self.background!r}"
+            )
+        if not (math.isfinite(self.motion_px) and self.motion_px >= 0.0):
+            raise ValueError(f"RenderOptions.motion_px must be >= 0, got {self.motion_px!r}")
+        q = self.quanta_behind_patient
+        if q is not None and not (math.isfinite(q) and q > 0):
+            raise ValueError(f"RenderOptions.quanta_behind_patient must be > 0, got {q!r}")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One simulated frame and its ground truth (X-ray source frame, mm, pixels).
+
+    Attributes:
+        image: ``(H, W)`` uint16 image (brighter = more attenuation).
+        label_mask: ``(H, W)`` uint16 labels (module docstring).
+        carm: the view's C-arm geometry.
+        marker_segment: ``(N,)`` segment of each stent marker.
+        marker_type: ``(N,)`` type of each stent marker.
+        marker_uv: ``(N, 2)`` exact pixel centre of each marker's 3D centre.
+        marker_position_mm: ``(N, 3)`` 3D marker centres, X-ray source frame.
+        distractor_uv: ``(K, 2)`` distractor pixel centres.
+        distractor_position_mm: ``(K, 3)`` distractor 3D centres.
+        distractor_names: the hole each distractor marks.
+        segment_R: ``(n, 3, 3)`` segment poses, ``p_camera = R @ p_segment + t``.
+        segment_t: ``(n, 3)`` (mm).
+        camera_from_isocenter: ``(R, t)`` of the view.
+        motion_px: ``(2,)`` image-plane displacement during the exposure (px).
+        scene_index: which scene (deployment) the frame shows.
+        view_index: which view of that scene.
+    """
+
+    image: np.ndarray
+    label_mask: np.ndarray
+    carm: CArm
+    marker_segment: np.ndarray
+    marker_type: np.ndarray
+    marker_uv: np.ndarray
+    marker_position_mm: np.ndarray
+    distractor_uv: np.ndarray
+    distractor_position_mm: np.ndarray
+    distractor_names: tuple[str, ...]
+    segment_R: np.ndarray
+    segment_t: np.ndarray
+    camera_from_isocenter: tuple[np.ndarray, np.ndarray]
+    motion_px: np.ndarray
+    scene_index: int = 0
+    view_index: int = 0
+    extras: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def ground_truth(self, mesh_file: str | None = None, design_name: str = "") -> dict:
+        """The per-frame JSON document (DESIGN.md, ``simulate`` contract)."""
+        R_ci, t_ci = self.camera_from_isocenter
+        return {
+            "format_version": FRAME_FORMAT_VERSION,
+            "design": design_name,
+            "scene": self.scene_index,
+            "view": self.view_index,
+            "carm": self.carm.to_dict(),
+            "view_angles_deg": {
+                "primary": self.carm.primary_angle_deg,
+                "secondary": self.carm.secondary_angle_deg,
+            },
+            "frame_id": "xray_source",
+            "motion_px": self.motion_px.tolist(),
+            "markers": [
+                {
+                    "segment": int(s),
+                    "type": int(t),
+                    "u": float(uv[0]),
+                    "v": float(uv[1]),
+                    "position_mm": p.tolist(),
+                    "label": int(1 + s * self._n_types + t),
+                }
+                for s, t, uv, p in zip(
+                    self.marker_segment,
+                    self.marker_type,
+                    self.marker_uv,
+                    self.marker_position_mm,
+                    strict=True,
+                )
+            ],
+            "distractors": [
+                {
+                    "hole": name,
+                    "u": float(uv[0]),
+                    "v": float(uv[1]),
+                    "position_mm": p.tolist(),
+                    "label": DISTRACTOR_LABEL_BASE + k,
+                }
+                for k, (name, uv, p) in enumerate(
+                    zip(
+                        self.distractor_names,
+                        self.distractor_uv,
+                        self.distractor_position_mm,
+                        strict=True,
+                    )
+                )
+            ],
+            "segments": [
+                {"index": i, "R": self.segment_R[i].tolist(), "t_mm": self.segment_t[i].tolist()}
+                for i in range(len(self.segment_R))
+            ],
+            "camera_from_isocenter": {"R": R_ci.tolist(), "t_mm": t_ci.tolist()},
+            "mesh": {"file": mesh_file, "frame": "carm_isocenter"} if mesh_file else None,
+            "label_mask": {
+                "background": 0,
+                "marker": "1 + segment * n_types + type",
+                "n_types": self._n_types,
+                "distractor_base": DISTRACTOR_LABEL_BASE,
+            },
+        }
+
+    @property
+    def _n_types(self) -> int:
+        return int(self.marker_type.max()) + 1 if len(self.marker_type) else 0
+
+
+class Simulator:
+    """Simulated fluoroscopy of one design on one C-arm.
+
+    Args:
+        design: the stent graft design.
+        carm: the C-arm geometry (its angles are the default view).
+        scene_options: what each scene holds (deployment preset, distractors, catheter).
+        render_options: image formation choices.
+        bank: background bank for ``render_options.background == "bank"`` (default: the
+            shipped bank, loaded on first use).
+    """
+
+    def __init__(
+        self,
+        design: Design,
+        carm: CArm,
+        scene_options: SceneOptions | None = None,
+        render_options: RenderOptions | None = None,
+        bank: BackgroundBank | None = None,
+    ) -> None:
+        self.design = design
+        self.carm = carm
+        self.scene_options = scene_options or SceneOptions()
+        self.render_options = render_options or RenderOptions()
+        self._bank = bank
+        self._reference_mesh: StentGraftMesh | None = None
+
+    @property
+    def reference_mesh(self) -> StentGraftMesh:
+        """The design's reference mesh (built once)."""
+        if self._reference_mesh is None:
+            self._reference_mesh = build_mesh(self.design)
+        return self._reference_mesh
+
+    @property
+    def bank(self) -> BackgroundBank:
+        """The background bank (loaded on first use)."""
+        if self._bank is None:
+            from stent_instantiation.sim.background import load_bank
+
+            self._bank = load_bank()
+        return self._bank
+
+    def scene(self, rng: np.random.Generator, **kwargs: Any) -> Scene:
+        """A new scene (deployment, distractors, devices); kwargs go to ``make_scene``."""
+        return make_scene(
+            self.design, rng, self.scene_options, reference_mesh=self.reference_mesh, **kwargs
+        )
+
+    def background(self, view: CArm, rng: np.random.Generator) -> Background | None:
+        """The patient background of a view, or None for ``"none"``."""
+        kind = self.render_options.background
+        if kind == "bank":
+            return self.bank.sample(view, rng)
+        if kind == "procedural":
+            return procedural_background(view, rng)
+        return None
+
+    def render(
+        self,
+        scene: Scene,
+        view: CArm | None = None,
+        rng: np.random.Generator | None = None,
+        scene_index: int = 0,
+        view_index: int = 0,
+    ) -> Frame:
+        """Render one view of a scene (``rng`` None: noise-free, no random background
+        jitter, no motion)."""
+        view = view or self.carm
+        opts = self.render_options
+        R_ci, t_ci = view.camera_from_isocenter()
+        dep = scene.deployment
+        n_seg, n_types = dep.marker_positions.shape[:2]
+
+        markers_cam = dep.marker_positions.reshape(-1, 3) @ R_ci.T + t_ci
+        marker_axes = np.einsum("ij,mkj->mki", R_ci, dep.marker_axes().reshape(-1, 3, 3))
+        length, width, thickness = self.design.marker_size_mm
+        half = np.tile([thickness / 2, width / 2, length / 2], (len(markers_cam), 1))
+        labels = 1 + np.arange(len(markers_cam))
+        boxes = [
+            xray.Boxes(markers_cam, marker_axes, half, opts.marker_material, labels),
+        ]
+        dist_cam = scene.distractor_positions @ R_ci.T + t_ci
+        if len(dist_cam):
+            d_axes = np.einsum("ij,mkj->mki", R_ci, scene.distractor_axes)
+            a, w, th = DISTRACTOR_SIZE_MM
+            d_half = np.tile([th / 2, w / 2, a / 2], (len(dist_cam), 1))
+            d_labels = DISTRACTOR_LABEL_BASE + np.arange(len(dist_cam))
+            boxes.append(xray.Boxes(dist_cam, d_axes, d_half, "gold", d_labels))
+
+        wire_r = self.design.stent_wire_diameter_mm / 2.0
+        tubes = [
+            xray.Tubes.from_polyline(s.path @ R_ci.T + t_ci, wire_r, opts.wire_material)
+            for s in scene.mesh.stents
+        ]
+        if len(scene.catheter_path):
+            tubes.append(
+                xray.Tubes.from_polyline(
+                    scene.catheter_path @ R_ci.T + t_ci,
+                    CATHETER_RADIUS_MM,
+                    "catheter_polymer",
+                    closed=False,
+                )
+            )
+
+        background = self.background(view, rng) if rng is not None else self._still_background(view)
+        motion = np.zeros(2)
+        shifts = None
+        if rng is not None and opts.motion_px > 0.0:
+            angle = rng.uniform(0.0, 2 * math.pi)
+            motion = opts.motion_px * np.array([math.cos(angle), math.sin(angle)])
+            shifts = np.linspace(-0.5, 0.5, max(3, math.ceil(opts.motion_px) + 1))[:, None] * motion
+        params = xray.XrayParams()
+        quanta = opts.quanta_behind_patient or params.photons_per_pixel
+        if background is None:
+            params = replace(params, photons_per_pixel=quanta)
+        else:
+            params = replace(params, aec_quanta=quanta)
+        result = xray.render(
+            view,
+            boxes=boxes,
+            tubes=tubes,
+            background=background,
+            params=params,
+            rng=rng if opts.noise else None,
+            motion_shifts_px=shifts,
+        )
+        mask = result.label_mask
+        if mask.max() >= np.iinfo(np.uint16).max:
+            raise ValueError("label mask values exceed uint16")
+
+        R_seg, t_seg = dep.in_camera(R_ci, t_ci)
+        return Frame(
+            image=result.image,
+            label_mask=mask.astype(np.uint16),
+            carm=view,
+            marker_segment=np.repeat(np.arange(n_seg), n_types),
+            marker_type=np.tile([m.type for m in self.design.markers], n_seg),
+            marker_uv=project_points(markers_cam, view),
+            marker_position_mm=markers_cam,
+            distractor_uv=project_points(dist_cam, view) if len(dist_cam) else np.zeros((0, 2)),
+            distractor_position_mm=dist_cam,
+            distractor_names=scene.distractor_names,
+            segment_R=R_seg,
+            segment_t=t_seg,
+            camera_from_isocenter=(R_ci, t_ci),
+            motion_px=motion,
+            scene_index=scene_index,
+            view_index=view_index,
+            extras={"attenuation": result.attenuation},
+        )
+
+    def _still_background(self, view: CArm) -> Background | None:
+        kind = self.render_options.background
+        if kind == "none":
+            return None
+        rng = np.random.default_rng(0)
+        if kind == "bank":
+            return self.bank.sample(view, rng, jitter=False)
+        return procedural_background(view, rng)
+
+    def frames(
+        self,
+        rng: np.random.Generator,
+        n_scenes: int,
+        views: Sequence[CArm] | None = None,
+    ) -> Iterator[tuple[Scene, Frame]]:
+        """Generate ``n_scenes`` scenes, each seen from every view (default: this C-arm)."""
+        views = list(views) if views else [self.carm]
+        for k in range(n_scenes):
+            scene = self.scene(rng)
+            for j, view in enumerate(views):
+                yield scene, self.render(scene, view, rng, scene_index=k, view_index=j)
+
+
+def write_frame(frame: Frame, out_dir: Path, stem: str, mesh_file: str | None, design: str) -> dict:
+    """Write ``STEM.png`` (16-bit), ``STEM_mask.png`` (uint16 labels) and ``STEM.json``."""
+    if not cv2.imwrite(str(out_dir / f"{stem}.png"), frame.image):
+        raise OSError(f"cannot write {out_dir / f'{stem}.png'}")
+    cv2.imwrite(str(out_dir / f"{stem}_mask.png"), frame.label_mask)
+    doc = frame.ground_truth(mesh_file=mesh_file, design_name=design)
+    doc["image"] = f"{stem}.png"
+    doc["label_mask_file"] = f"{stem}_mask.png"
+    (out_dir / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    return doc
+
+
+def preview_image(frame: Frame) -> np.ndarray:
+    """An 8-bit BGR overlay for a person: markers coloured by type, distractors in red."""
+    img = frame.image.astype(np.float64)
+    lo, hi = np.percentile(img, [1.0, 99.9])
+    gray = np.clip((img - lo) / max(hi - lo, 1.0) * 255.0, 0, 255).astype(np.uint8)
+    bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    colours = [(255, 128, 0), (0, 200, 0), (0, 200, 255), (255, 0, 255), (255, 255, 0)]
+    for (u, v), t in zip(frame.marker_uv, frame.marker_type, strict=True):
+        cv2.circle(bgr, (round(u), round(v)), 5, colours[int(t) % len(colours)], 1, cv2.LINE_AA)
+    for u, v in frame.distractor_uv:
+        cv2.drawMarker(bgr, (round(u), round(v)), (0, 0, 255), cv2.MARKER_TILTED_CROSS, 7, 1)
+    return bgr
+
+
+def write_dataset(
+    out_dir: str | Path,
+    simulator: Simulator,
+    rng: np.random.Generator,
+    n_scenes: int,
+    views: Sequence[CArm],
+    preview: bool = False,
+    log: TextIO = sys.stderr,
+    seed: int | None = None,
+) -> dict:
+    """Write ``n_scenes`` x ``len(views)`` frames and ``index.json`` under ``out_dir``.
+
+    Per scene the deployed ground-truth mesh goes to ``scene_KKK_gt.ply`` (isocenter
+    frame); per frame ``scene_KKK_view_JJ.{png,json}`` and ``..._mask.png`` (and
+    ``..._preview.png`` with ``preview``). Prints progress to ``log``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    total = n_scenes * len(views)
+    entries = []
+    mesh_file = None
+    last_scene = -1
+    for done, (scene, frame) in enumerate(simulator.frames(rng, n_scenes, views), 1):
+        if frame.scene_index != last_scene:
+            last_scene = frame.scene_index
+            mesh_file = f"scene_{last_scene:03d}_gt.ply"
+            export_mesh(scene.mesh, out / mesh_file)
+        stem = f"scene_{frame.scene_index:03d}_view_{frame.view_index:02d}"
+        write_frame(frame, out, stem, mesh_file, simulator.design.name)
+        if preview:
+            cv2.imwrite(str(out / f"{stem}_preview.png"), preview_image(frame))
+        entries.append(
+            {
+                "stem": stem,
+                "image": f"{stem}.png",
+                "json": f"{stem}.json",
+                "scene": frame.scene_index,
+                "view": frame.view_index,
+                "primary_angle_deg": frame.carm.primary_angle_deg,
+                "secondary_angle_deg": frame.carm.secondary_angle_deg,
+            }
+        )
+        bar = "#" * (30 * done // total)
+        print(f"\rsimulate [{bar:<30}] {done}/{total}", end="", file=log, flush=True)
+    print("", file=log)
+    index = {
+        "format_version": FRAME_FORMAT_VERSION,
+        "design": simulator.design.name,
+        "design_file": simulator.design.source,
+        "carm": simulator.carm.to_dict(),
+        "seed": seed,
+        "scenes": n_scenes,
+        "views": len(views),
+        "scene_options": vars(simulator.scene_options),
+        "render_options": vars(simulator.render_options),
+        "frames": entries,
+    }
+    (out / "index.json").write_text(json.dumps(index, indent=1) + "\n", encoding="utf-8")
+    return index
