@@ -132,6 +132,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             background=args.background,
             motion_px=args.motion_px,
             noise=not args.no_noise,
+            contrast=args.contrast,
             quanta_behind_patient=args.quanta,
         ),
     )
@@ -206,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="mean quanta per pixel behind the patient, the dose (default 400)",
     )
     p.add_argument("--no-noise", action="store_true", help="noise-free images")
+    p.add_argument("--contrast", action="store_true", help="contrast-filled aorta")
     p.add_argument("--preview", action="store_true", help="also write overlay PNGs")
     p.set_defaults(func=_cmd_simulate)
 

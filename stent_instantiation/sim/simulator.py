@@ -57,6 +57,8 @@ class RenderOptions:
         motion_px: length of the image-plane motion during the exposure (px), in a random
             direction; 0 for none.
         noise: add quantum noise (False: the noise-free expected image).
+        contrast: fill the aorta with iodinated contrast (where the background knows the
+            aorta: the real-anatomy bank and the "phantom" procedural background).
         marker_material: material of the stent markers.
         wire_material: material of the stent wires.
     """
@@ -65,6 +67,7 @@ class RenderOptions:
     background: str = "bank"
     motion_px: float = 0.0
     noise: bool = True
+    contrast: bool = False
     marker_material: str = "gold"
     wire_material: str = "nitinol"
 
@@ -308,11 +311,15 @@ class Simulator:
             params = replace(params, photons_per_pixel=quanta)
         else:
             params = replace(params, aec_quanta=quanta)
+        iodine = None
+        if opts.contrast and background is not None:
+            iodine = getattr(background, "aorta_mm", None)
         result = xray.render(
             view,
             boxes=boxes,
             tubes=tubes,
             background=background,
+            iodine_mm=iodine,
             params=params,
             rng=rng if opts.noise else None,
             motion_shifts_px=shifts,
