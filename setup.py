@@ -58,6 +58,7 @@ setup(
         "opencv-python-headless>=4.8",
         "trimesh>=4.0",
         "PyYAML>=6.0",
+        "matplotlib>=3.7",  # evaluation plots
     ],
     extras_require={
         "ros": ROS_DEPS,

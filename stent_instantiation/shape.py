@@ -145,10 +145,12 @@ class ShapeBuilder:
             hole_pts.append(surface_point_and_normal(design, z, theta))
         self._holes = np.array(hole_pts).reshape(-1, 2, 3)
         self._hole_map = _PointMap(design, self._holes[:, 0]) if len(self._holes) else None
+        # Local points stored transposed (3, n): R @ P is a fast small-by-wide product,
+        # much faster than the (n, 3) @ R.T of the same numbers.
         self._stent_local = [
             (
-                s.vertices - [0, 0, self._centers_z[s.segment]],
-                s.path - [0, 0, self._centers_z[s.segment]],
+                np.ascontiguousarray((s.vertices - self._axis_offset(s.segment)).T),
+                np.ascontiguousarray((s.path - self._axis_offset(s.segment)).T),
             )
             for s in self.reference_mesh.stents
         ]
@@ -206,9 +208,9 @@ class ShapeBuilder:
         stents = tuple(
             StentWire(
                 s.segment,
-                local_path @ R[s.segment].T + t[s.segment],
+                _rigid(R[s.segment], t[s.segment], local_path),
                 s.moved,
-                local_v @ R[s.segment].T + t[s.segment],
+                _rigid(R[s.segment], t[s.segment], local_v),
                 s.faces,
             )
             for s, (local_v, local_path) in zip(
@@ -318,6 +320,11 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
+def _rigid(R: np.ndarray, t: np.ndarray, local_t: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` points ``R p + t`` from transposed local points ``local_t (3, n)``."""
+    return (R @ local_t + t[:, None]).T
+
+
 class _Frames:
     """Per-segment poses plus the data to evaluate gap circles."""
 
@@ -341,29 +348,31 @@ class _PointMap:
         for i in range(len(design.segments)):
             idx = np.flatnonzero(owner == i)
             if len(idx):
-                self.segment_groups.append((i, idx, pts[idx] - [0.0, 0.0, centers[i]]))
+                local_t = np.ascontiguousarray((pts[idx] - [0.0, 0.0, centers[i]]).T)
+                self.segment_groups.append((i, idx, local_t))
         self.gap_groups = []
         for g in range(len(design.segments) - 1):
             idx = np.flatnonzero(owner == -(g + 1))
             if len(idx):
                 fr, inverse = np.unique(frac[idx], return_inverse=True)
-                ring = np.column_stack([pts[idx, 0], pts[idx, 1], np.zeros(len(idx))])
-                self.gap_groups.append((g, idx, fr, inverse, ring))
+                xy = (pts[idx, 0][:, None], pts[idx, 1][:, None])
+                self.gap_groups.append((g, idx, fr, inverse, xy))
 
     def apply(
         self, frames: _Frames, with_rotation: bool = False
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         out = np.empty((self.n_points, 3))
         rot = np.empty((self.n_points, 3, 3)) if with_rotation else None
-        for i, idx, local in self.segment_groups:
-            out[idx] = local @ frames.R[i].T + frames.t[i]
+        for i, idx, local_t in self.segment_groups:
+            out[idx] = _rigid(frames.R[i], frames.t[i], local_t)
             if rot is not None:
                 rot[idx] = frames.R[i]
-        for g, idx, fr, inverse, ring in self.gap_groups:
+        for g, idx, fr, inverse, (x, y) in self.gap_groups:
             Rf, cf = gap_frames(
                 frames.R[g], frames.top[g], frames.R[g + 1], frames.bottom[g + 1], fr
             )
-            out[idx] = cf[inverse] + np.einsum("kij,kj->ki", Rf[inverse], ring)
+            # Ring points are (x, y, 0): only the first two columns of each rotation act.
+            out[idx] = cf[inverse] + Rf[inverse, :, 0] * x + Rf[inverse, :, 1] * y
             if rot is not None:
                 rot[idx] = Rf[inverse]
         if rot is not None:
