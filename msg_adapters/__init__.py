@@ -2,3 +2,111 @@
 
 Only this package and ``stent_instantiation.nodes`` may import ROS message packages.
 """
+
+from __future__ import annotations
+
+from msg_adapters.diagnostics import (
+    DiagnosticLevel,
+    as_level,
+    diagnostic_array,
+    diagnostic_status,
+    format_value,
+    status_level,
+    status_values,
+)
+from msg_adapters.errors import (
+    DiagnosticsConversionError,
+    HeaderConversionError,
+    ImageConversionError,
+    MeshConversionError,
+    MessageConversionError,
+    PathConversionError,
+    PointCloudConversionError,
+    PoseConversionError,
+)
+from msg_adapters.header import (
+    CARM_ISOCENTER_FRAME,
+    XRAY_SOURCE_FRAME,
+    StampLike,
+    make_header,
+    make_stamp,
+    stamp_to_seconds,
+)
+from msg_adapters.image import ENCODING_DTYPES, image_to_msg, msg_to_image
+from msg_adapters.markers_2d import (
+    MARKER_FIELDS,
+    UNKNOWN,
+    MarkerDetections,
+    cloud_to_markers,
+    markers_to_cloud,
+)
+from msg_adapters.mesh import (
+    DEFAULT_MESH_COLOR,
+    DEFAULT_MESH_NS,
+    marker_to_triangles,
+    mesh_to_marker,
+    mesh_to_shape_msg,
+    shape_msg_to_mesh,
+)
+from msg_adapters.path import path_to_polyline, polyline_to_path, tangent_quaternions
+from msg_adapters.poses import (
+    SegmentPoses,
+    msg_to_pose,
+    msg_to_poses,
+    pose_to_msg,
+    poses_to_msg,
+    quaternion_to_rotation,
+    rotation_to_quaternion,
+)
+from msg_adapters.units import MM_PER_M, m_to_mm, mm_to_m
+
+__all__ = [
+    "CARM_ISOCENTER_FRAME",
+    "DEFAULT_MESH_COLOR",
+    "DEFAULT_MESH_NS",
+    "ENCODING_DTYPES",
+    "MARKER_FIELDS",
+    "MM_PER_M",
+    "UNKNOWN",
+    "XRAY_SOURCE_FRAME",
+    "DiagnosticLevel",
+    "DiagnosticsConversionError",
+    "HeaderConversionError",
+    "ImageConversionError",
+    "MarkerDetections",
+    "MeshConversionError",
+    "MessageConversionError",
+    "PathConversionError",
+    "PointCloudConversionError",
+    "PoseConversionError",
+    "SegmentPoses",
+    "StampLike",
+    "as_level",
+    "cloud_to_markers",
+    "diagnostic_array",
+    "diagnostic_status",
+    "format_value",
+    "image_to_msg",
+    "m_to_mm",
+    "make_header",
+    "make_stamp",
+    "marker_to_triangles",
+    "markers_to_cloud",
+    "mesh_to_marker",
+    "mesh_to_shape_msg",
+    "mm_to_m",
+    "msg_to_image",
+    "msg_to_pose",
+    "msg_to_poses",
+    "path_to_polyline",
+    "polyline_to_path",
+    "pose_to_msg",
+    "poses_to_msg",
+    "quaternion_to_rotation",
+    "rotation_to_quaternion",
+    "shape_msg_to_mesh",
+    "stamp_to_seconds",
+    "status_level",
+    "status_values",
+    "tangent_quaternions",
+]
