@@ -75,9 +75,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from stent_instantiation.errors import CArmError, PoseError
+from stent_instantiation.yaml_file import read_yaml
 
 __all__ = [
     "PAPER_PRIMARY_ANGLES_DEG",
@@ -381,17 +381,7 @@ def load_carm(path: str | Path) -> CArm:
         CArmError: the file cannot be read, is not YAML, or fails validation; the
             message names the file.
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CArmError(f"{path}: cannot read C-arm file ({exc.strerror or exc})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise CArmError(f"{path}: not valid YAML ({exc})") from exc
-    if data is None:
-        raise CArmError(f"{path}: the C-arm file is empty")
+    data = read_yaml(path, CArmError, "C-arm")
     return CArm.from_dict(data, source=str(path))
 
 

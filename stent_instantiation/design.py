@@ -24,10 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from stent_instantiation.errors import DesignError
 from stent_instantiation.holes import EllipticHole
+from stent_instantiation.yaml_file import read_yaml
 
 #: Smallest allowed spread of a segment's markers out of their best-fit plane (mm, RMS).
 #: Below ~2 mm RPnP poses fail at ~750 mm from the source with 1 px noise (docs/pose.md).
@@ -246,15 +246,7 @@ def _hole_summary(h: EllipticHole) -> dict[str, Any]:
 
 def load_design(path: str | Path) -> Design:
     """Load and validate a design YAML file (raises DesignError naming the file)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DesignError(f"{path}: cannot read design file ({exc.strerror})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise DesignError(f"{path}: not valid YAML ({exc})") from exc
+    data = read_yaml(path, DesignError, "design")
     return Design.from_dict(data, source=str(path))
 
 
