@@ -143,6 +143,30 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from stent_instantiation.carm import load_carm
+    from stent_instantiation.instantiate import solve_files
+
+    out = solve_files(
+        load_design(args.design), load_carm(args.carm), args.markers, args.out, args.mesh
+    )
+    statuses = [s["status"] for s in out["segments"]]
+    print(
+        f"wrote {args.out} and {out['mesh_path']}: "
+        + ", ".join(f"{statuses.count(k)} {k}" for k in dict.fromkeys(statuses)),
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from stent_instantiation.evaluation import run_evaluation
+
+    run_evaluation(args.preset, args.out, args.carm, seed=args.seed, setups=args.setups)
+    print(f"wrote {args.out}/evaluation.md, evaluation.json and plots", file=sys.stderr)
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from stent_instantiation.demo import run_demo
 
@@ -210,6 +234,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contrast", action="store_true", help="contrast-filled aorta")
     p.add_argument("--preview", action="store_true", help="also write overlay PNGs")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("solve", help="instantiate the graft from 2D marker centres (JSON)")
+    p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
+    p.add_argument(
+        "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
+    )
+    p.add_argument(
+        "--markers",
+        required=True,
+        type=Path,
+        help='{"markers": [{"u", "v", "segment": int|null, "type": int|null}]} (pixels)',
+    )
+    p.add_argument("--out", required=True, type=Path, help="result JSON (DESIGN.md contract)")
+    p.add_argument("--mesh", type=Path, default=None, help="mesh file (default: OUT with .ply)")
+    p.set_defaults(func=_cmd_solve)
+
+    p = sub.add_parser("evaluate", help="the paper's evaluation protocol on the simulator")
+    p.add_argument("--preset", default="paper", help="paper, rigid or quick (default paper)")
+    p.add_argument("--carm", type=resolve_carm, default=None, help="C-arm file or name")
+    p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    p.add_argument("--setups", type=int, default=None, help="deployments per graft")
+    p.add_argument("--out", type=Path, default=Path("out/evaluation"), help="output folder")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("demo", help="run the main job (make demo) and write its outputs")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")

@@ -1,0 +1,211 @@
+"""Benchmark: automatic marker classification (stent_instantiation.classify).
+
+The paper-conditions protocol of the classification issue: for each of the grafts
+iliac, fenestrated and thoracic, ``--scenes`` deployments (preset "paper": bending up
+to 60 degrees, twist, gap compression, ovalisation, marker drift sigma 0.5-1.5 mm) seen
+in the paper's 13 views (primary angle -90 .. 90 degrees in 15 degree steps), with
+Gaussian centre noise, the fenestrated graft's commercial gold markers as distractors,
+detections closer than 2 px merged into their mean, and (``--drop``) a share of
+segments missing one marker. Two conditions: ``paper`` (0.5 px) and ``motion`` (1 px,
+the motion-blurred frames of the paper's §IV-C).
+
+Per graft and condition it prints: the share of segments classified exactly right, the
+number of wrong segments and the share of them flagged ``ambiguous`` or ``failed``, the
+status counts, the share of right segments that are flagged anyway, and the time per
+frame (median and 90th percentile, ms) cold and warm-started (the warm start gets the
+cold result of the same frame and detections with 0.2 px of new noise, as the next frame
+of a stream).
+
+Run: ``.venv/bin/python bench/classify.py --seed 0 --scenes 3``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from stent_instantiation.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm, project_points
+from stent_instantiation.classify import Classification, classify_markers
+from stent_instantiation.design import Design, load_design
+from stent_instantiation.resources import config_dir
+from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.sim.scene import SceneOptions, make_scene
+
+GRAFTS = ("iliac", "fenestrated", "thoracic")
+CONDITIONS = {"paper": 0.5, "motion": 1.0}
+MERGE_PX = 2.0
+
+
+def make_case(
+    markers_iso: np.ndarray,
+    view: CArm,
+    rng: np.random.Generator,
+    noise_px: float,
+    distractors_iso: np.ndarray | None,
+    drop: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shuffled detections ``(N, 2)``, ground truth ``(n, m)`` detection per marker (-1
+    absent) and ``(N,)`` merged flags for a deployment seen in ``view``."""
+    R, t = view.camera_from_isocenter()
+    n, m, _ = markers_iso.shape
+    uv = project_points(markers_iso.reshape(-1, 3) @ R.T + t, view)
+    uv = uv + rng.normal(0.0, noise_px, uv.shape)
+    owner: list[list[tuple[int, int]]] = [[(i, k)] for i in range(n) for k in range(m)]
+    keep = np.ones(n * m, bool)
+    for i in range(n):
+        if rng.random() < drop:
+            keep[i * m + int(rng.integers(m))] = False
+    uv = uv[keep]
+    owner = [o for o, k in zip(owner, keep, strict=True) if k]
+    if distractors_iso is not None and len(distractors_iso):
+        ud = project_points(distractors_iso @ R.T + t, view)
+        uv = np.vstack([uv, ud + rng.normal(0.0, noise_px, ud.shape)])
+        owner += [[] for _ in range(len(ud))]
+    while len(uv) > 1:
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        a, b = np.unravel_index(np.argmin(d), d.shape)
+        if d[a, b] >= MERGE_PX:
+            break
+        uv[a] = 0.5 * (uv[a] + uv[b])
+        owner[a] = owner[a] + owner[b]
+        uv = np.delete(uv, b, axis=0)
+        del owner[b]
+    perm = rng.permutation(len(uv))
+    uv = uv[perm]
+    owner = [owner[p] for p in perm]
+    gt = np.full((n, m), -1, dtype=np.int64)
+    for d_, os_ in enumerate(owner):
+        for i, k in os_:
+            gt[i, k] = d_
+    return uv, gt, np.array([len(o) > 1 for o in owner])
+
+
+def correct(res: Classification, gt: np.ndarray, merged: np.ndarray) -> np.ndarray:
+    """Per segment: exactly the ground-truth detections (a type of a merged detection
+    may be left missing)."""
+    out = []
+    for s in res.segments:
+        g = gt[s.index]
+        ok = s.status != SegmentStatus.FAILED
+        for k in range(len(g)):
+            p = s.detections[k]
+            if p != g[k] and not (p == -1 and g[k] >= 0 and merged[g[k]]):
+                ok = False
+        out.append(ok)
+    return np.array(out)
+
+
+def run_graft(
+    name: str, design: Design, carm: CArm, noise_px: float, args: argparse.Namespace
+) -> dict:
+    rng = np.random.default_rng([args.seed, GRAFTS.index(name), int(noise_px * 100)])
+    distract = name == "fenestrated"
+    stats: Counter = Counter()
+    cold_ms, warm_ms = [], []
+    for _ in range(args.scenes):
+        scene = make_scene(design, rng, SceneOptions(deployment_preset="paper", distractors=True))
+        extra = scene.distractor_positions if distract else None
+        for a in PAPER_PRIMARY_ANGLES_DEG:
+            view = carm.with_angles(a, 0.0)
+            uv, gt, merged = make_case(
+                scene.deployment.marker_positions, view, rng, noise_px, extra, args.drop
+            )
+            t0 = time.perf_counter()
+            res = classify_markers(design, view, uv)
+            cold_ms.append((time.perf_counter() - t0) * 1e3)
+            ok = correct(res, gt, merged)
+            for s, k in zip(res.segments, ok, strict=True):
+                stats["segments"] += 1
+                stats[f"status_{s.status.value}"] += 1
+                if k:
+                    stats["right"] += 1
+                    stats["right_flagged"] += s.status != SegmentStatus.OK
+                else:
+                    stats["wrong"] += 1
+                    stats["wrong_flagged"] += s.status != SegmentStatus.OK
+            uv2 = uv + np.random.default_rng(len(cold_ms)).normal(0.0, 0.2, uv.shape)
+            t0 = time.perf_counter()
+            res2 = classify_markers(design, view, uv2, previous=res)
+            warm_ms.append((time.perf_counter() - t0) * 1e3)
+            ok2 = correct(res2, gt, merged)
+            stats["warm_used"] += res2.warm_started
+            stats["warm_right"] += int(ok2.sum())
+            stats["warm_wrong_ok"] += sum(
+                (not k) and s.status == SegmentStatus.OK
+                for s, k in zip(res2.segments, ok2, strict=True)
+            )
+    stats["frames"] = len(cold_ms)
+    return {"stats": stats, "cold_ms": np.array(cold_ms), "warm_ms": np.array(warm_ms)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ap.add_argument("--scenes", type=int, default=3, help="deployments per graft (default 3)")
+    ap.add_argument("--drop", type=float, default=0.0, help="share of segments missing one marker")
+    ap.add_argument(
+        "--conditions",
+        default="paper,motion",
+        help="comma list of: " + ", ".join(f"{k} ({v} px)" for k, v in CONDITIONS.items()),
+    )
+    args = ap.parse_args(argv)
+    if args.scenes < 1:
+        ap.error(f"--scenes must be >= 1, got {args.scenes}")
+    conds = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    for c in conds:
+        if c not in CONDITIONS:
+            ap.error(f"unknown condition {c!r} (choose from {', '.join(CONDITIONS)})")
+    carm = load_carm(config_dir() / "carm" / "flat_panel_512.yaml")
+    designs = {g: load_design(config_dir() / "designs" / f"{g}.yaml") for g in GRAFTS}
+    print(
+        f"# classification bench: seed {args.seed}, {args.scenes} deployments x 13 views per "
+        f"graft, drop {args.drop:g}; {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
+    )
+    for c in conds:
+        noise = CONDITIONS[c]
+        print(f"\n## {c}: {noise} px centre noise\n")
+        print(
+            "| graft | frames | segments | right | wrong | wrong flagged | ok / ambiguous / "
+            "failed | right but flagged | cold ms (median / p90) | warm ms (median / p90) "
+            "| warm right | warm wrong ok |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        tot: Counter = Counter()
+        for g in GRAFTS:
+            r = run_graft(g, designs[g], carm, noise, args)
+            s = r["stats"]
+            tot.update(s)
+            wrong_flag = s["wrong_flagged"] / s["wrong"] if s["wrong"] else 1.0
+            print(
+                f"| {g} | {s['frames']} | {s['segments']} | {s['right'] / s['segments']:.1%} | "
+                f"{s['wrong']} | {wrong_flag:.0%} | {s['status_ok']} / "
+                f"{s['status_ambiguous']} / {s['status_failed']} | "
+                f"{s['right_flagged'] / max(s['right'], 1):.0%} | "
+                f"{np.median(r['cold_ms']):.1f} / {np.percentile(r['cold_ms'], 90):.1f} | "
+                f"{np.median(r['warm_ms']):.1f} / {np.percentile(r['warm_ms'], 90):.1f} | "
+                f"{s['warm_right'] / s['segments']:.1%} | {s['warm_wrong_ok']} |"
+            )
+        wrong_flag = tot["wrong_flagged"] / tot["wrong"] if tot["wrong"] else 1.0
+        print(
+            f"| all | {tot['frames']} | {tot['segments']} | "
+            f"{tot['right'] / tot['segments']:.1%} | {tot['wrong']} | {wrong_flag:.0%} | "
+            f"{tot['status_ok']} / {tot['status_ambiguous']} / {tot['status_failed']} | "
+            f"{tot['right_flagged'] / max(tot['right'], 1):.0%} | | | "
+            f"{tot['warm_right'] / tot['segments']:.1%} | {tot['warm_wrong_ok']} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,473 @@
+"""The reference paper's evaluation protocol (§II-E, §III) on the simulator.
+
+Protocol: each graft (iliac, fenestrated, thoracic) is deployed in several set-ups; each
+set-up is seen from the paper's 13 views (primary angle -90..90 deg in 15 deg steps) plus
+a few frames with motion. Every frame is solved twice, as in the paper:
+
+- **manual**: the ground-truth marker centres with their ground-truth (segment, type);
+- **automatic**: centres with detection-like noise (Gaussian, ``centre_noise_px``; more in
+  motion frames), markers closer than ``merge_px`` merged into one detection as an image
+  would, commercial distractor markers on the grafts that have them, and automatic
+  classification. (The marker-detection issue adds detector output as a third source.)
+
+Metrics, as the paper defines them:
+
+- **marker distance**: mean 3D distance (mm) between instantiated and ground-truth
+  markers, raw and after aligning the two sets' centres (the paper's correction of the
+  position displacement, §III);
+- **angular error**: mean unsigned difference (deg) of each marker's angle theta around
+  its segment's axis (in the ground-truth segment frame), instantiated vs ground truth;
+- **mesh distance**: mean unsigned distance (mm) from the instantiated graft's vertices
+  to the ground-truth graft surface (cloud-to-mesh, as CloudCompare), raw and with
+  centres aligned;
+- **classification**: share of segments whose every marker was assigned the right
+  (segment, type), and whether every wrong segment was flagged ambiguous/failed;
+- per-segment status counts and time per stage.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from stent_instantiation.carm import CArm, load_carm, paper_views, project_points
+from stent_instantiation.design import Design, load_design
+from stent_instantiation.instantiate import Instantiation, Instantiator
+from stent_instantiation.mesh import build_mesh
+from stent_instantiation.mesh_distance import MeshDistance
+from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.sim.scene import Scene, SceneOptions, make_scene
+
+MODES = ("manual", "automatic")
+
+
+@dataclass(frozen=True)
+class EvaluationPreset:
+    """Conditions of an evaluation run.
+
+    Attributes:
+        name: preset name.
+        designs: shipped design names (or paths).
+        setups: deployments per design (the paper's set-ups).
+        deployment_preset: ``"rigid"``, ``"mild"`` or ``"paper"`` deformation.
+        motion_frames: extra frames per set-up with motion (more centre noise).
+        centre_noise_px: automatic mode's centre noise (std, px).
+        motion_noise_px: centre noise in motion frames (std, px).
+        merge_px: detections closer than this merge into one (px).
+        distractors: designs whose scenes carry commercial distractor markers.
+        mesh_stride: evaluate the mesh distance on every k-th graft vertex.
+        seed: random seed.
+    """
+
+    name: str
+    designs: tuple[str, ...] = ("iliac", "fenestrated", "thoracic")
+    setups: int = 2
+    deployment_preset: str = "paper"
+    motion_frames: int = 3
+    centre_noise_px: float = 0.5
+    motion_noise_px: float = 1.0
+    merge_px: float = 1.5
+    distractors: tuple[str, ...] = ("fenestrated",)
+    mesh_stride: int = 4
+    seed: int = 0
+
+
+PRESETS: dict[str, EvaluationPreset] = {
+    "paper": EvaluationPreset("paper"),
+    "rigid": EvaluationPreset(
+        "rigid",
+        deployment_preset="rigid",
+        motion_frames=0,
+        centre_noise_px=0.0,
+        motion_noise_px=0.0,
+        merge_px=0.0,
+        distractors=(),
+        mesh_stride=1,
+    ),
+    "quick": EvaluationPreset("quick", setups=1, motion_frames=1),
+}
+
+
+@dataclass
+class FrameResult:
+    """Every number of one solved frame."""
+
+    design: str
+    setup: int
+    frame: int
+    view_deg: float
+    motion: bool
+    mode: str
+    marker_error_mm: float
+    marker_error_aligned_mm: float
+    angular_error_deg: float
+    mesh_distance_mm: float
+    mesh_distance_aligned_mm: float
+    segments_correct: int
+    segments_total: int
+    wrong_unflagged: int
+    status_counts: dict[str, int]
+    time_ms: dict[str, float] = field(default_factory=dict)
+
+
+def _detections(
+    uv: np.ndarray,
+    labels: np.ndarray,
+    distractor_uv: np.ndarray,
+    noise_px: float,
+    merge_px: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Detection-like centres: noisy, merged when close, distractors added, shuffled.
+
+    Returns ``uv (N, 2)`` and the true label per detection ``(N, 2)`` (-1 for
+    distractors; a merged detection keeps the label of its first marker).
+    """
+    pts = np.vstack([uv, distractor_uv]) if len(distractor_uv) else uv.copy()
+    lab = np.vstack([labels, -np.ones((len(distractor_uv), 2), dtype=np.int64)])
+    keep = np.ones(len(pts), dtype=bool)
+    out_pts = pts.copy()
+    if merge_px > 0:
+        for i in range(len(pts)):
+            if not keep[i]:
+                continue
+            d = np.linalg.norm(pts - pts[i], axis=1)
+            close = np.flatnonzero((d < merge_px) & keep)
+            if len(close) > 1:
+                out_pts[i] = pts[close].mean(axis=0)
+                keep[close[close != i]] = False
+    out_pts, lab = out_pts[keep], lab[keep]
+    out_pts = out_pts + rng.normal(0.0, noise_px, out_pts.shape) if noise_px > 0 else out_pts
+    order = rng.permutation(len(out_pts))
+    return out_pts[order], lab[order]
+
+
+def _angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Angle theta (rad) of camera-frame points ``(n, m, 3)`` around each segment axis."""
+    local = np.einsum("nji,nmj->nmi", R, points - t[:, None, :])
+    return np.arctan2(local[..., 1], local[..., 0])
+
+
+def frame_metrics(
+    result: Instantiation,
+    gt_markers: np.ndarray,
+    gt_R: np.ndarray,
+    gt_t: np.ndarray,
+    gt_mesh: MeshDistance,
+    mesh_stride: int,
+) -> dict[str, float]:
+    """Marker, angle and mesh errors of one instantiation against the ground truth."""
+    est = np.array([s.markers_mm for s in result.segments])
+    diff = np.linalg.norm(est - gt_markers, axis=-1)
+    shift = gt_markers.reshape(-1, 3).mean(axis=0) - est.reshape(-1, 3).mean(axis=0)
+    diff_aligned = np.linalg.norm(est + shift - gt_markers, axis=-1)
+    d_theta = _angles_in_frame(est, gt_R, gt_t) - _angles_in_frame(gt_markers, gt_R, gt_t)
+    d_theta = np.abs((d_theta + np.pi) % (2 * np.pi) - np.pi)
+    verts = result.mesh.graft.vertices[::mesh_stride]
+    return {
+        "marker_error_mm": float(diff.mean()),
+        "marker_error_aligned_mm": float(diff_aligned.mean()),
+        "angular_error_deg": float(np.degrees(d_theta.mean())),
+        "mesh_distance_mm": float(gt_mesh(verts).mean()),
+        "mesh_distance_aligned_mm": float(gt_mesh(verts + shift).mean()),
+    }
+
+
+def _classification_counts(
+    result: Instantiation, true_labels: np.ndarray
+) -> tuple[int, int, int, dict[str, int]]:
+    """(correct segments, total, wrong but not flagged, status counts).
+
+    A segment is right when at least 4 detections were given to it and each is truly
+    its marker of the assigned type; wrong and not flagged when it is not right yet its
+    status is ``ok``.
+    """
+    got = result.classification.labels
+    n = len(result.segments)
+    correct, wrong_unflagged = 0, 0
+    counts: dict[str, int] = {s.value: 0 for s in SegmentStatus}
+    for seg in result.segments:
+        counts[seg.status.value] += 1
+        mine = got[:, 0] == seg.index
+        # Right: at least 4 detections (a pose) given to this segment, each of them truly
+        # this segment's marker of the assigned type.
+        ok = int(mine.sum()) >= 4 and bool(
+            np.all((true_labels[mine, 0] == seg.index) & (true_labels[mine, 1] == got[mine, 1]))
+        )
+        if ok:
+            correct += 1
+        elif seg.status == SegmentStatus.OK:
+            wrong_unflagged += 1
+    return correct, n, wrong_unflagged, counts
+
+
+def evaluate(
+    preset: EvaluationPreset,
+    carm: CArm,
+    log: TextIO = sys.stderr,
+) -> list[FrameResult]:
+    """Run the protocol (module docstring) and return every frame's numbers."""
+    rng = np.random.default_rng(preset.seed)
+    views = paper_views(carm)
+    results: list[FrameResult] = []
+    designs = [load_design(resolve_design(name)) for name in preset.designs]
+    total = sum(preset.setups * (len(views) + preset.motion_frames) for _ in designs)
+    done = 0
+    for design in designs:
+        reference = build_mesh(design)
+        solver = Instantiator(design, carm, reference_mesh=reference)
+        opts = SceneOptions(
+            deployment_preset=preset.deployment_preset,
+            distractors=design.name in preset.distractors,
+        )
+        frame_no = 0
+        for setup in range(preset.setups):
+            scene = make_scene(design, rng, opts, reference_mesh=reference)
+            frames = [(v, False) for v in views]
+            for _ in range(preset.motion_frames):
+                frames.append((carm.with_angles(float(rng.uniform(-45, 45)), 0.0), True))
+            for view, motion in frames:
+                results.extend(
+                    _solve_frame(design, solver, scene, view, motion, preset, rng, setup, frame_no)
+                )
+                frame_no += 1
+                done += 1
+                print(
+                    f"\revaluate [{'#' * (30 * done // total):<30}] {done}/{total}",
+                    end="",
+                    file=log,
+                    flush=True,
+                )
+    print("", file=log)
+    return results
+
+
+def _solve_frame(
+    design: Design,
+    solver: Instantiator,
+    scene: Scene,
+    view: CArm,
+    motion: bool,
+    preset: EvaluationPreset,
+    rng: np.random.Generator,
+    setup: int,
+    frame_no: int,
+) -> list[FrameResult]:
+    R_ci, t_ci = view.camera_from_isocenter()
+    dep = scene.deployment
+    n_seg, n_types = dep.marker_positions.shape[:2]
+    markers_cam = dep.marker_positions @ R_ci.T + t_ci
+    uv = project_points(markers_cam.reshape(-1, 3), view)
+    labels = np.column_stack(
+        [np.repeat(np.arange(n_seg), n_types), np.tile(np.arange(n_types), n_seg)]
+    )
+    dist_uv = (
+        project_points(scene.distractor_positions @ R_ci.T + t_ci, view)
+        if len(scene.distractor_positions)
+        else np.zeros((0, 2))
+    )
+    gt_R, gt_t = dep.in_camera(R_ci, t_ci)
+    gt_graft = scene.mesh.graft.vertices @ R_ci.T + t_ci
+    gt_mesh = MeshDistance(gt_graft, scene.mesh.graft.faces)
+    # The same view solver: intrinsics do not change with the angles.
+    out = []
+    for mode in MODES:
+        if mode == "manual":
+            det_uv, det_lab, known = uv, labels, labels
+        else:
+            noise = preset.motion_noise_px if motion else preset.centre_noise_px
+            det_uv, det_lab = _detections(uv, labels, dist_uv, noise, preset.merge_px, rng)
+            known = None
+        result = solver.solve(det_uv, known=known)
+        metrics = frame_metrics(result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride)
+        correct, total, unflagged, counts = _classification_counts(result, det_lab)
+        out.append(
+            FrameResult(
+                design=design.name,
+                setup=setup,
+                frame=frame_no,
+                view_deg=view.primary_angle_deg,
+                motion=motion,
+                mode=mode,
+                segments_correct=correct,
+                segments_total=total,
+                wrong_unflagged=unflagged,
+                status_counts=counts,
+                time_ms=dict(result.timings_ms),
+                **metrics,
+            )
+        )
+    return out
+
+
+# ------------------------------------------------------------------------ reports
+def _mean(rows: Sequence[FrameResult], key: str) -> float:
+    vals = [getattr(r, key) for r in rows]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def summary_table(results: Sequence[FrameResult]) -> str:
+    """A Markdown table laid out like the paper's Table II (plus our extra rows)."""
+    columns = []
+    for design in dict.fromkeys(r.design for r in results):
+        for setup in sorted({r.setup for r in results if r.design == design}):
+            rows = [r for r in results if r.design == design and r.setup == setup]
+            frames = sorted({r.frame for r in rows})
+            columns.append((f"{design} {setup + 1}", f"{frames[0] + 1}-{frames[-1] + 1}", rows))
+    header = "| | " + " | ".join(c[0] for c in columns) + " | all |"
+    lines = [header, "|---" * (len(columns) + 2) + "|"]
+    lines.append("| frames | " + " | ".join(c[1] for c in columns) + " | |")
+
+    def row(label: str, mode: str, key: str, fmt: str = "{:.2f}") -> str:
+        cells = [fmt.format(_mean([r for r in c[2] if r.mode == mode], key)) for c in columns]
+        cells.append(fmt.format(_mean([r for r in results if r.mode == mode], key)))
+        return f"| {label} | " + " | ".join(cells) + " |"
+
+    lines += [
+        row("Angle (A) deg", "automatic", "angular_error_deg"),
+        row("Angle (M) deg", "manual", "angular_error_deg"),
+        row("Mesh distance (A) mm", "automatic", "mesh_distance_aligned_mm"),
+        row("Mesh distance (M) mm", "manual", "mesh_distance_aligned_mm"),
+        row("Mesh distance raw (A) mm", "automatic", "mesh_distance_mm"),
+        row("Marker distance (A) mm", "automatic", "marker_error_aligned_mm"),
+        row("Marker distance (M) mm", "manual", "marker_error_aligned_mm"),
+        row("Marker distance raw (A) mm", "automatic", "marker_error_mm"),
+    ]
+    cls = []
+    for c in columns:
+        auto = [r for r in c[2] if r.mode == "automatic"]
+        ok = sum(r.segments_correct for r in auto)
+        tot = sum(r.segments_total for r in auto)
+        cls.append(f"{100.0 * ok / max(tot, 1):.1f}")
+    auto = [r for r in results if r.mode == "automatic"]
+    ok, tot = sum(r.segments_correct for r in auto), sum(r.segments_total for r in auto)
+    cls.append(f"{100.0 * ok / max(tot, 1):.1f}")
+    lines.append("| Classification (A) % | " + " | ".join(cls) + " |")
+    unflagged = [
+        str(sum(r.wrong_unflagged for r in c[2] if r.mode == "automatic")) for c in columns
+    ]
+    unflagged.append(str(sum(r.wrong_unflagged for r in auto)))
+    lines.append("| Wrong and not flagged (A) | " + " | ".join(unflagged) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def per_design(results: Sequence[FrameResult]) -> dict[str, dict[str, Any]]:
+    """Means per design and mode, status counts and timing percentiles."""
+    out: dict[str, dict[str, Any]] = {}
+    for design in dict.fromkeys(r.design for r in results):
+        d: dict[str, Any] = {}
+        for mode in MODES:
+            rows = [r for r in results if r.design == design and r.mode == mode]
+            counts: dict[str, int] = {}
+            for r in rows:
+                for k, v in r.status_counts.items():
+                    counts[k] = counts.get(k, 0) + v
+            totals = [r.time_ms.get("total", math.nan) for r in rows]
+            d[mode] = {
+                key: _mean(rows, key)
+                for key in (
+                    "marker_error_mm",
+                    "marker_error_aligned_mm",
+                    "angular_error_deg",
+                    "mesh_distance_mm",
+                    "mesh_distance_aligned_mm",
+                )
+            }
+            d[mode]["classification_pct"] = (
+                100.0
+                * sum(r.segments_correct for r in rows)
+                / max(sum(r.segments_total for r in rows), 1)
+            )
+            d[mode]["wrong_unflagged"] = sum(r.wrong_unflagged for r in rows)
+            d[mode]["status_counts"] = counts
+            d[mode]["time_ms_p50"] = float(np.median(totals)) if totals else math.nan
+            d[mode]["time_ms_p90"] = float(np.percentile(totals, 90)) if totals else math.nan
+        out[design] = d
+    return out
+
+
+def write_plots(results: Sequence[FrameResult], out_dir: Path) -> list[Path]:
+    """Per-view plots like the paper's Fig. 5-6 (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    designs = list(dict.fromkeys(r.design for r in results))
+    for key, ylabel, name in (
+        ("angular_error_deg", "angular error (deg)", "angular_error"),
+        ("mesh_distance_aligned_mm", "mesh distance (mm)", "mesh_distance"),
+        ("marker_error_aligned_mm", "3D marker distance (mm)", "marker_error"),
+    ):
+        fig, axes = plt.subplots(len(designs), 1, figsize=(9, 2.6 * len(designs)), squeeze=False)
+        for ax, design in zip(axes[:, 0], designs, strict=True):
+            for mode, marker in (("manual", "o"), ("automatic", "x")):
+                rows = [r for r in results if r.design == design and r.mode == mode]
+                ax.plot(
+                    [r.frame + 1 for r in rows],
+                    [getattr(r, key) for r in rows],
+                    marker,
+                    label=mode,
+                    markersize=4,
+                )
+            ax.set_title(design, fontsize=9)
+            ax.set_ylabel(ylabel, fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=8)
+        axes[-1, 0].set_xlabel("frame (13 views per set-up, then motion frames)")
+        fig.tight_layout()
+        path = out_dir / f"{name}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def run_evaluation(
+    preset_name: str,
+    out_dir: str | Path,
+    carm_path: str | Path | None = None,
+    seed: int | None = None,
+    setups: int | None = None,
+    log: TextIO = sys.stderr,
+) -> dict[str, Any]:
+    """``stent-instantiation evaluate``: run a preset, write JSON, Markdown and plots."""
+    if preset_name not in PRESETS:
+        raise ValueError(f"unknown preset {preset_name!r}; known: {', '.join(PRESETS)}")
+    preset = PRESETS[preset_name]
+    changes = {}
+    if seed is not None:
+        changes["seed"] = seed
+    if setups is not None:
+        if setups < 1:
+            raise ValueError(f"--setups must be >= 1, got {setups}")
+        changes["setups"] = setups
+    if changes:
+        preset = EvaluationPreset(**{**asdict(preset), **changes})
+    carm = load_carm(carm_path or resolve_carm(DEFAULT_CARM))
+    results = evaluate(preset, carm, log=log)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = summary_table(results)
+    doc = {
+        "preset": asdict(preset),
+        "carm": carm.to_dict(),
+        "per_design": per_design(results),
+        "frames": [asdict(r) for r in results],
+    }
+    (out / "evaluation.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    plots = write_plots(results, out)
+    md = [f"# Evaluation, preset `{preset.name}` (seed {preset.seed})", "", table, ""]
+    md += [f"![{p.stem}]({p.name})" for p in plots]
+    (out / "evaluation.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+    print(table, file=log)
+    return doc

@@ -1,0 +1,281 @@
+"""From 2D marker centres to the whole deployed graft: the per-frame API.
+
+:class:`Instantiator` is what the ROS node calls once per frame (and what
+``stent-instantiation solve`` runs): classify the detected marker centres into
+(segment, type) (:mod:`stent_instantiation.classify`), take each segment's RPnP pose,
+then build the shape, mesh, centreline and target paths (:mod:`stent_instantiation.shape`).
+Everything it returns is in the X-ray source frame (``xray_source``), mm.
+
+The JSON of :meth:`Instantiation.to_json` is the ``solve`` contract of DESIGN.md.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stent_instantiation.carm import CArm
+from stent_instantiation.classify import Classification, ClassifierConfig, classify_markers
+from stent_instantiation.design import Design
+from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.shape import Shape, ShapeBuilder, ShapeConfig
+
+#: Format version of the solve JSON.
+SOLVE_FORMAT_VERSION = 1
+
+
+class MarkerInputError(StentInstantiationError):
+    """The marker input of ``solve`` is malformed."""
+
+
+@dataclass(frozen=True)
+class InstantiatorConfig:
+    """Options of the classification and shape stages."""
+
+    classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
+    shape: ShapeConfig = field(default_factory=ShapeConfig)
+
+
+@dataclass(frozen=True)
+class SegmentResult:
+    """One segment of an instantiation (camera frame, mm).
+
+    Attributes:
+        index: segment index.
+        R: ``(3, 3)`` pose rotation, segment frame -> camera frame.
+        t: ``(3,)`` pose translation (mm), after the continuity constraints.
+        status: ok / ambiguous / failed / interpolated.
+        confidence: classification confidence in [0, 1] (0 for interpolated).
+        reprojection_rms_px: RPnP reprojection RMS of its markers (NaN if none).
+        n_markers: markers used for its pose.
+        markers_mm: ``(m, 3)`` its design markers placed with the pose, type order.
+    """
+
+    index: int
+    R: np.ndarray
+    t: np.ndarray
+    status: SegmentStatus
+    confidence: float
+    reprojection_rms_px: float
+    n_markers: int
+    markers_mm: np.ndarray
+
+
+@dataclass(frozen=True)
+class Instantiation:
+    """The result for one frame."""
+
+    segments: tuple[SegmentResult, ...]
+    shape: Shape
+    classification: Classification
+    timings_ms: dict[str, float]
+
+    @property
+    def mesh(self) -> StentGraftMesh:
+        """The deployed mesh (camera frame)."""
+        return self.shape.mesh
+
+    def to_json(self, mesh_path: str | None = None) -> dict[str, Any]:
+        """The ``solve`` output document (DESIGN.md contract), camera frame, mm."""
+        return {
+            "format_version": SOLVE_FORMAT_VERSION,
+            "frame_id": "xray_source",
+            "segments": [
+                {
+                    "index": s.index,
+                    "R": s.R.tolist(),
+                    "t_mm": s.t.tolist(),
+                    "markers_mm": s.markers_mm.tolist(),
+                    "reprojection_rms_px": _finite_or_none(s.reprojection_rms_px),
+                    "status": s.status.value,
+                    "confidence": s.confidence,
+                    "n_markers": s.n_markers,
+                }
+                for s in self.segments
+            ],
+            "markers": [
+                {"segment": int(seg), "type": int(typ)} for seg, typ in self.classification.labels
+            ],
+            "mesh_path": mesh_path,
+            "centerline_mm": self.shape.centerline_mm.tolist(),
+            "targets": [
+                {
+                    "name": tg.name,
+                    "kind": tg.kind,
+                    "center_mm": tg.center_mm.tolist(),
+                    "normal": tg.normal.tolist(),
+                    "path_mm": tg.path_mm.tolist(),
+                }
+                for tg in self.shape.targets
+            ],
+            "timings_ms": self.timings_ms,
+        }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+class Instantiator:
+    """Per-frame instantiation of one design seen by one C-arm.
+
+    Args:
+        design: the stent graft design.
+        carm: the C-arm geometry (its intrinsics convert pixels to rays).
+        config: stage options.
+        reference_mesh: the design's reference mesh (default: built here, once).
+    """
+
+    def __init__(
+        self,
+        design: Design,
+        carm: CArm,
+        config: InstantiatorConfig | None = None,
+        reference_mesh: StentGraftMesh | None = None,
+    ) -> None:
+        self.design = design
+        self.carm = carm
+        self.config = config or InstantiatorConfig()
+        self.shape_builder = ShapeBuilder(
+            design, reference_mesh or build_mesh(design), self.config.shape
+        )
+        self._markers_local = np.stack(
+            [design.segment_markers_local(i) for i in range(len(design.segments))]
+        )
+
+    def solve(
+        self,
+        uv_px: np.ndarray,
+        known: np.ndarray | None = None,
+        scores: np.ndarray | None = None,
+        previous: Instantiation | None = None,
+    ) -> Instantiation:
+        """Instantiate the graft from one frame's marker centres.
+
+        Args:
+            uv_px: ``(N, 2)`` marker centres (pixels, DESIGN.md convention).
+            known: ``(N, 2)`` int (segment, type) per centre, -1 where unknown (classified
+                automatically); None: all unknown.
+            scores: ``(N,)`` detection scores, or None.
+            previous: the previous frame's result, to warm-start the classification.
+
+        Raises:
+            StentInstantiationError: malformed input, or no segment could be posed.
+        """
+        t0 = time.perf_counter()
+        classification = classify_markers(
+            self.design,
+            self.carm,
+            uv_px,
+            scores,
+            previous=previous.classification if previous is not None else None,
+            config=self.config.classifier,
+            known=known,
+        )
+        t1 = time.perf_counter()
+        segs = classification.segments
+        R = np.array([s.R for s in segs])
+        t = np.array([s.t for s in segs])
+        shape = self.shape_builder.build(R, t, [s.status for s in segs])
+        t2 = time.perf_counter()
+        results = []
+        for s, sp in zip(segs, shape.segments, strict=True):
+            interpolated = sp.status == SegmentStatus.INTERPOLATED
+            results.append(
+                SegmentResult(
+                    index=s.index,
+                    R=sp.R,
+                    t=sp.t,
+                    status=sp.status,
+                    confidence=0.0 if interpolated else float(s.confidence),
+                    reprojection_rms_px=float(s.reprojection_rms_px),
+                    n_markers=0 if interpolated else int(s.n_markers),
+                    markers_mm=shape.markers_mm[s.index],
+                )
+            )
+        timings = {
+            "classify_and_pose": (t1 - t0) * 1e3,
+            "shape": (t2 - t1) * 1e3,
+            **{f"shape.{k}": v for k, v in shape.timings_ms.items()},
+            "total": (time.perf_counter() - t0) * 1e3,
+        }
+        return Instantiation(tuple(results), shape, classification, timings)
+
+
+def parse_markers_json(doc: Any, source: str = "<markers>") -> tuple[np.ndarray, np.ndarray]:
+    """``(uv (N, 2), known (N, 2))`` from a ``{"markers": [{"u", "v", "segment", "type"}]}``
+    document; ``segment``/``type`` null or absent = classify automatically (-1)."""
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("markers"), list):
+        raise MarkerInputError(f"{source}: expected an object with a 'markers' list")
+    uv, known = [], []
+    for i, m in enumerate(doc["markers"]):
+        where = f"{source}: markers[{i}]"
+        if not isinstance(m, Mapping):
+            raise MarkerInputError(f"{where}: must be an object, got {m!r}")
+        unknown_keys = set(m) - {"u", "v", "segment", "type", "score", "area"}
+        if unknown_keys:
+            raise MarkerInputError(f"{where}: unknown key {sorted(unknown_keys)[0]!r}")
+        try:
+            u, v = float(m["u"]), float(m["v"])
+        except (KeyError, TypeError, ValueError):
+            raise MarkerInputError(
+                f"{where}: 'u' and 'v' must be numbers (pixels), got {m!r}"
+            ) from None
+        if not (np.isfinite(u) and np.isfinite(v)):
+            raise MarkerInputError(f"{where}: u, v must be finite, got {u!r}, {v!r}")
+        labels = []
+        for key in ("segment", "type"):
+            value = m.get(key)
+            if value is None:
+                labels.append(-1)
+            elif isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise MarkerInputError(f"{where}.{key}: must be null or an int >= 0, got {value!r}")
+            else:
+                labels.append(value)
+        if (labels[0] < 0) != (labels[1] < 0):
+            raise MarkerInputError(f"{where}: give both 'segment' and 'type', or neither")
+        uv.append((u, v))
+        known.append(labels)
+    return np.array(uv, dtype=float).reshape(-1, 2), np.array(known, dtype=np.int64).reshape(-1, 2)
+
+
+def solve_files(
+    design: Design,
+    carm: CArm,
+    markers_path: str | Path,
+    out_path: str | Path,
+    mesh_path: str | Path | None = None,
+) -> dict[str, Any]:
+    """``stent-instantiation solve``: markers JSON in, result JSON (+ mesh) out."""
+    markers_path = Path(markers_path)
+    try:
+        doc = json.loads(markers_path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise MarkerInputError(f"{markers_path}: cannot read ({exc.strerror or exc})") from exc
+    except json.JSONDecodeError as exc:
+        raise MarkerInputError(f"{markers_path}: not valid JSON ({exc})") from exc
+    uv, known = parse_markers_json(doc, str(markers_path))
+    n_seg, n_types = len(design.segments), len(design.markers)
+    bad = (known[:, 0] >= n_seg) | (known[:, 1] >= n_types)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise MarkerInputError(
+            f"{markers_path}: markers[{i}]: (segment, type) = {tuple(known[i])} outside the "
+            f"design ({n_seg} segments, {n_types} types)"
+        )
+    result = Instantiator(design, carm).solve(uv, known=known if np.any(known >= 0) else None)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    mesh_path = Path(mesh_path) if mesh_path else out_path.with_suffix(".ply")
+    export_mesh(result.mesh, mesh_path)
+    out = result.to_json(mesh_path=str(mesh_path))
+    out_path.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+    return out

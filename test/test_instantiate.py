@@ -1,0 +1,152 @@
+"""Instantiator, the solve contract, and the evaluation protocol's exact cases."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from stent_instantiation.carm import load_carm, project_points
+from stent_instantiation.cli import main
+from stent_instantiation.design import load_design
+from stent_instantiation.evaluation import run_evaluation
+from stent_instantiation.instantiate import Instantiator, MarkerInputError, parse_markers_json
+from stent_instantiation.mesh import build_mesh
+from stent_instantiation.resources import config_dir
+from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.sim.deployment import DeploymentParams, deploy
+
+CONFIG = config_dir()
+
+
+@pytest.fixture(scope="module")
+def setup():
+    design = load_design(CONFIG / "designs" / "fenestrated.yaml")
+    carm = load_carm(CONFIG / "carm" / "flat_panel_512.yaml").with_angles(15.0, 0.0)
+    rng = np.random.default_rng(4)
+    dep = deploy(design, DeploymentParams.random(rng, "rigid"), rng)
+    R_ci, t_ci = carm.camera_from_isocenter()
+    cam = dep.marker_positions @ R_ci.T + t_ci
+    uv = project_points(cam.reshape(-1, 3), carm)
+    labels = np.column_stack([np.repeat(np.arange(5), 5), np.tile(np.arange(5), 5)])
+    return design, carm, dep, cam, uv, labels, (R_ci, t_ci)
+
+
+def test_exact_centres_give_the_exact_graft(setup) -> None:
+    design, carm, dep, cam, uv, labels, (R_ci, t_ci) = setup
+    solver = Instantiator(design, carm)
+    for known in (labels, None):  # manual and automatic classification
+        order = np.random.default_rng(1).permutation(len(uv))
+        result = solver.solve(uv[order], known=None if known is None else known[order])
+        markers = np.array([s.markers_mm for s in result.segments])
+        assert np.abs(markers - cam).max() < 1e-6
+        gt = dep.deformed_mesh(build_mesh(design)).graft.vertices @ R_ci.T + t_ci
+        assert np.abs(result.mesh.graft.vertices - gt).max() < 1e-6
+        assert all(s.status != SegmentStatus.FAILED for s in result.segments)
+        got = result.classification.labels
+        np.testing.assert_array_equal(got, labels[order])
+
+
+def test_solve_cli_contract(setup, tmp_path: Path) -> None:
+    design, carm, _, cam, uv, _, _ = setup
+    doc = {
+        "markers": [{"u": float(u), "v": float(v), "segment": None, "type": None} for u, v in uv]
+    }
+    doc["markers"][0].update(segment=0, type=0)
+    markers = tmp_path / "m.json"
+    markers.write_text(json.dumps(doc))
+    carm_file = tmp_path / "carm.yaml"
+    carm_file.write_text(json.dumps(carm.to_dict()))  # JSON is YAML
+    out = tmp_path / "r.json"
+    argv = ["solve", "--design", "fenestrated", "--carm", str(carm_file)]
+    assert main([*argv, "--markers", str(markers), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert len(res["segments"]) == 5
+    for seg in res["segments"]:
+        assert set(seg) >= {"index", "R", "t_mm", "markers_mm", "reprojection_rms_px", "status"}
+        np.testing.assert_allclose(seg["markers_mm"], cam[seg["index"]], atol=1e-6)
+        assert seg["status"] in ("ok", "ambiguous")
+    assert Path(res["mesh_path"]).is_file()
+    assert len(trimesh.load(res["mesh_path"], force="mesh", process=False).faces) > 80000
+    assert [t["name"] for t in res["targets"]] == [h.name for h in design.holes]
+    for t in res["targets"]:
+        assert set(t) >= {"name", "kind", "center_mm", "normal", "path_mm"}
+        steps = np.linalg.norm(np.diff(np.array(t["path_mm"]), axis=0), axis=1)
+        assert np.all(steps <= 1.0 + 1e-9)
+    cl = np.array(res["centerline_mm"])
+    assert cl.shape[1] == 3 and len(cl) > 100
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"marks": []}, "'markers' list"),
+        ({"markers": [{"u": 1.0}]}, r"markers\[0\]: 'u' and 'v' must be numbers"),
+        ({"markers": [{"u": 1.0, "v": "x"}]}, "must be numbers"),
+        ({"markers": [{"u": 1.0, "v": float("nan")}]}, "finite"),
+        ({"markers": [{"u": 1, "v": 2, "segment": 1}]}, "both 'segment' and 'type'"),
+        ({"markers": [{"u": 1, "v": 2, "segment": -1, "type": 0}]}, r"segment: must be null"),
+        ({"markers": [{"u": 1, "v": 2, "colour": 3}]}, "unknown key 'colour'"),
+    ],
+)
+def test_bad_marker_input(doc: dict, message: str) -> None:
+    with pytest.raises(MarkerInputError, match=message):
+        parse_markers_json(doc, "m.json")
+
+
+def test_solve_cli_rejects_out_of_design_labels(tmp_path: Path, capsys) -> None:
+    markers = tmp_path / "m.json"
+    markers.write_text(json.dumps({"markers": [{"u": 1, "v": 2, "segment": 9, "type": 0}]}))
+    argv = ["solve", "--design", "iliac", "--markers", str(markers), "--out", str(tmp_path / "r")]
+    assert main(argv) == 2
+    assert "outside the design (6 segments, 5 types)" in capsys.readouterr().err
+    markers.write_text("{not json")
+    assert main(argv) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def rigid_evaluation(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("rigid_eval")
+    return run_evaluation("rigid", out, setups=1, log=io.StringIO()), out
+
+
+@pytest.mark.slow
+def test_rigid_evaluation_manual_mode_is_exact(rigid_evaluation) -> None:
+    doc, out = rigid_evaluation
+    for design, modes in doc["per_design"].items():
+        m = modes["manual"]
+        assert m["marker_error_mm"] < 1e-6, design
+        assert m["mesh_distance_mm"] < 0.01, design
+        assert m["angular_error_deg"] < 1e-6, design
+        assert m["classification_pct"] == 100.0, design
+    # Automatic classification: every wrong segment is flagged, and nearly all are right.
+    for design, modes in doc["per_design"].items():
+        assert modes["automatic"]["wrong_unflagged"] == 0, design
+        assert modes["automatic"]["classification_pct"] >= 95.0, design
+    md = (out / "evaluation.md").read_text()
+    assert "| Angle (A) deg |" in md and "| Classification (A) % |" in md
+    for name in ("angular_error", "mesh_distance", "marker_error"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+    frames = doc["frames"]
+    assert len(frames) == 3 * 13 * 2  # three grafts, 13 views, two modes
+    assert sorted({f["view_deg"] for f in frames}) == list(range(-90, 91, 15))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 5 target not reached: automatic classification is not yet 100 % right on "
+    "noise-free rigid deployments (one thoracic segment at -30 deg is wrong, flagged "
+    "ambiguous); see docs/classification.md",
+)
+def test_rigid_evaluation_automatic_mode_is_exact(rigid_evaluation) -> None:
+    doc, _ = rigid_evaluation
+    for design, modes in doc["per_design"].items():
+        m = modes["automatic"]
+        assert m["classification_pct"] == 100.0, design
+        assert m["marker_error_mm"] < 1e-6, design
