@@ -16,7 +16,8 @@ Metrics, as the paper defines them:
   markers, raw and after aligning the two sets' centres (the paper's correction of the
   position displacement, §III);
 - **angular error**: mean unsigned difference (deg) of each marker's angle theta around
-  its segment's axis (in the ground-truth segment frame), instantiated vs ground truth;
+  its segment's axis (in the ground-truth segment frame), instantiated (centres aligned)
+  vs ground truth;
 - **mesh distance**: mean unsigned distance (mm) from the instantiated graft's vertices
   to the ground-truth graft surface (cloud-to-mesh, as CloudCompare), raw and with
   centres aligned;
@@ -169,7 +170,9 @@ def frame_metrics(
     diff = np.linalg.norm(est - gt_markers, axis=-1)
     shift = gt_markers.reshape(-1, 3).mean(axis=0) - est.reshape(-1, 3).mean(axis=0)
     diff_aligned = np.linalg.norm(est + shift - gt_markers, axis=-1)
-    d_theta = _angles_in_frame(est, gt_R, gt_t) - _angles_in_frame(gt_markers, gt_R, gt_t)
+    # Angles after the same centre alignment as the paper's distances: a raw RPnP depth
+    # error of a few cm would otherwise turn into a meaningless angle.
+    d_theta = _angles_in_frame(est + shift, gt_R, gt_t) - _angles_in_frame(gt_markers, gt_R, gt_t)
     d_theta = np.abs((d_theta + np.pi) % (2 * np.pi) - np.pi)
     verts = result.mesh.graft.vertices[::mesh_stride]
     return {
