@@ -33,11 +33,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stent_instantiation.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm, project_points
+from stent_instantiation.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm
 from stent_instantiation.classify import Classification, classify_markers
 from stent_instantiation.design import Design, load_design
 from stent_instantiation.resources import config_dir
 from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.sim.detections import segments_correct, synthetic_detections
 from stent_instantiation.sim.scene import SceneOptions, make_scene
 
 GRAFTS = ("iliac", "fenestrated", "thoracic")
@@ -45,64 +46,23 @@ CONDITIONS = {"paper": 0.5, "motion": 1.0}
 MERGE_PX = 2.0
 
 
-def make_case(
-    markers_iso: np.ndarray,
-    view: CArm,
-    rng: np.random.Generator,
-    noise_px: float,
-    distractors_iso: np.ndarray | None,
-    drop: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Shuffled detections ``(N, 2)``, ground truth ``(n, m)`` detection per marker (-1
-    absent) and ``(N,)`` merged flags for a deployment seen in ``view``."""
-    R, t = view.camera_from_isocenter()
-    n, m, _ = markers_iso.shape
-    uv = project_points(markers_iso.reshape(-1, 3) @ R.T + t, view)
-    uv = uv + rng.normal(0.0, noise_px, uv.shape)
-    owner: list[list[tuple[int, int]]] = [[(i, k)] for i in range(n) for k in range(m)]
-    keep = np.ones(n * m, bool)
-    for i in range(n):
-        if rng.random() < drop:
-            keep[i * m + int(rng.integers(m))] = False
-    uv = uv[keep]
-    owner = [o for o, k in zip(owner, keep, strict=True) if k]
-    if distractors_iso is not None and len(distractors_iso):
-        ud = project_points(distractors_iso @ R.T + t, view)
-        uv = np.vstack([uv, ud + rng.normal(0.0, noise_px, ud.shape)])
-        owner += [[] for _ in range(len(ud))]
-    while len(uv) > 1:
-        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
-        np.fill_diagonal(d, np.inf)
-        a, b = np.unravel_index(np.argmin(d), d.shape)
-        if d[a, b] >= MERGE_PX:
-            break
-        uv[a] = 0.5 * (uv[a] + uv[b])
-        owner[a] = owner[a] + owner[b]
-        uv = np.delete(uv, b, axis=0)
-        del owner[b]
-    perm = rng.permutation(len(uv))
-    uv = uv[perm]
-    owner = [owner[p] for p in perm]
-    gt = np.full((n, m), -1, dtype=np.int64)
-    for d_, os_ in enumerate(owner):
-        for i, k in os_:
-            gt[i, k] = d_
-    return uv, gt, np.array([len(o) > 1 for o in owner])
+def make_case(markers_iso, view, rng, noise_px, distractors_iso, drop):
+    """Detections of one view: noise, one marker dropped in a share of segments,
+    distractors, merges (``stent_instantiation.sim.detections``)."""
+    det = synthetic_detections(
+        markers_iso, view, rng, noise_px, distractors_iso, merge_px=MERGE_PX, drop_share=drop
+    )
+    return det.uv, det
 
 
-def correct(res: Classification, gt: np.ndarray, merged: np.ndarray) -> np.ndarray:
+def correct(res: Classification, det) -> np.ndarray:
     """Per segment: exactly the ground-truth detections (a type of a merged detection
     may be left missing)."""
-    out = []
-    for s in res.segments:
-        g = gt[s.index]
-        ok = s.status != SegmentStatus.FAILED
-        for k in range(len(g)):
-            p = s.detections[k]
-            if p != g[k] and not (p == -1 and g[k] >= 0 and merged[g[k]]):
-                ok = False
-        out.append(ok)
-    return np.array(out)
+    return segments_correct(
+        [s.detections for s in res.segments],
+        [s.status == SegmentStatus.FAILED for s in res.segments],
+        det,
+    )
 
 
 def run_graft(
@@ -117,13 +77,13 @@ def run_graft(
         extra = scene.distractor_positions if distract else None
         for a in PAPER_PRIMARY_ANGLES_DEG:
             view = carm.with_angles(a, 0.0)
-            uv, gt, merged = make_case(
+            uv, det = make_case(
                 scene.deployment.marker_positions, view, rng, noise_px, extra, args.drop
             )
             t0 = time.perf_counter()
             res = classify_markers(design, view, uv)
             cold_ms.append((time.perf_counter() - t0) * 1e3)
-            ok = correct(res, gt, merged)
+            ok = correct(res, det)
             for s, k in zip(res.segments, ok, strict=True):
                 stats["segments"] += 1
                 stats[f"status_{s.status.value}"] += 1
@@ -137,7 +97,7 @@ def run_graft(
             t0 = time.perf_counter()
             res2 = classify_markers(design, view, uv2, previous=res)
             warm_ms.append((time.perf_counter() - t0) * 1e3)
-            ok2 = correct(res2, gt, merged)
+            ok2 = correct(res2, det)
             stats["warm_used"] += res2.warm_started
             stats["warm_right"] += int(ok2.sum())
             stats["warm_wrong_ok"] += sum(

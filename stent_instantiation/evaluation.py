@@ -38,13 +38,18 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from stent_instantiation.carm import CArm, load_carm, paper_views, project_points
+from stent_instantiation.carm import CArm, load_carm, paper_views
 from stent_instantiation.design import Design, load_design
 from stent_instantiation.instantiate import Instantiation, Instantiator
 from stent_instantiation.mesh import build_mesh
 from stent_instantiation.mesh_distance import MeshDistance
 from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.sim.detections import (
+    SyntheticDetections,
+    segments_correct,
+    synthetic_detections,
+)
 from stent_instantiation.sim.scene import Scene, SceneOptions, make_scene
 
 MODES = ("manual", "automatic")
@@ -119,38 +124,6 @@ class FrameResult:
     time_ms: dict[str, float] = field(default_factory=dict)
 
 
-def _detections(
-    uv: np.ndarray,
-    labels: np.ndarray,
-    distractor_uv: np.ndarray,
-    noise_px: float,
-    merge_px: float,
-    rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Detection-like centres: noisy, merged when close, distractors added, shuffled.
-
-    Returns ``uv (N, 2)`` and the true label per detection ``(N, 2)`` (-1 for
-    distractors; a merged detection keeps the label of its first marker).
-    """
-    pts = np.vstack([uv, distractor_uv]) if len(distractor_uv) else uv.copy()
-    lab = np.vstack([labels, -np.ones((len(distractor_uv), 2), dtype=np.int64)])
-    keep = np.ones(len(pts), dtype=bool)
-    out_pts = pts.copy()
-    if merge_px > 0:
-        for i in range(len(pts)):
-            if not keep[i]:
-                continue
-            d = np.linalg.norm(pts - pts[i], axis=1)
-            close = np.flatnonzero((d < merge_px) & keep)
-            if len(close) > 1:
-                out_pts[i] = pts[close].mean(axis=0)
-                keep[close[close != i]] = False
-    out_pts, lab = out_pts[keep], lab[keep]
-    out_pts = out_pts + rng.normal(0.0, noise_px, out_pts.shape) if noise_px > 0 else out_pts
-    order = rng.permutation(len(out_pts))
-    return out_pts[order], lab[order]
-
-
 def _angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Angle theta (rad) of camera-frame points ``(n, m, 3)`` around each segment axis."""
     local = np.einsum("nji,nmj->nmi", R, points - t[:, None, :])
@@ -185,31 +158,25 @@ def frame_metrics(
 
 
 def _classification_counts(
-    result: Instantiation, true_labels: np.ndarray
+    result: Instantiation, truth: SyntheticDetections
 ) -> tuple[int, int, int, dict[str, int]]:
     """(correct segments, total, wrong but not flagged, status counts).
 
-    A segment is right when at least 4 detections were given to it and each is truly
-    its marker of the assigned type; wrong and not flagged when it is not right yet its
-    status is ``ok``.
+    A segment is right when it got exactly its ground-truth detections
+    (:func:`~stent_instantiation.sim.detections.segments_correct`, the same rule as the
+    classification benchmark); wrong and not flagged when it is not right yet ``ok``.
     """
-    got = result.classification.labels
-    n = len(result.segments)
-    correct, wrong_unflagged = 0, 0
+    cls = result.classification.segments
+    right = segments_correct(
+        [s.detections for s in cls], [s.status == SegmentStatus.FAILED for s in cls], truth
+    )
     counts: dict[str, int] = {s.value: 0 for s in SegmentStatus}
-    for seg in result.segments:
+    unflagged = 0
+    for seg, ok in zip(result.segments, right, strict=True):
         counts[seg.status.value] += 1
-        mine = got[:, 0] == seg.index
-        # Right: at least 4 detections (a pose) given to this segment, each of them truly
-        # this segment's marker of the assigned type.
-        ok = int(mine.sum()) >= 4 and bool(
-            np.all((true_labels[mine, 0] == seg.index) & (true_labels[mine, 1] == got[mine, 1]))
-        )
-        if ok:
-            correct += 1
-        elif seg.status == SegmentStatus.OK:
-            wrong_unflagged += 1
-    return correct, n, wrong_unflagged, counts
+        if not ok and seg.status == SegmentStatus.OK:
+            unflagged += 1
+    return int(right.sum()), len(right), unflagged, counts
 
 
 def evaluate(
@@ -266,32 +233,30 @@ def _solve_frame(
 ) -> list[FrameResult]:
     R_ci, t_ci = view.camera_from_isocenter()
     dep = scene.deployment
-    n_seg, n_types = dep.marker_positions.shape[:2]
     markers_cam = dep.marker_positions @ R_ci.T + t_ci
-    uv = project_points(markers_cam.reshape(-1, 3), view)
-    labels = np.column_stack(
-        [np.repeat(np.arange(n_seg), n_types), np.tile(np.arange(n_types), n_seg)]
-    )
-    dist_uv = (
-        project_points(scene.distractor_positions @ R_ci.T + t_ci, view)
-        if len(scene.distractor_positions)
-        else np.zeros((0, 2))
-    )
     gt_R, gt_t = dep.in_camera(R_ci, t_ci)
     gt_graft = scene.mesh.graft.vertices @ R_ci.T + t_ci
     gt_mesh = MeshDistance(gt_graft, scene.mesh.graft.faces)
-    # The same view solver: intrinsics do not change with the angles.
+    solver.carm = view  # the classifier's head prior uses the view's angles
     out = []
     for mode in MODES:
         if mode == "manual":
-            det_uv, det_lab, known = uv, labels, labels
+            truth = synthetic_detections(dep.marker_positions, view, rng, 0.0, merge_px=0.0)
+            known = truth.labels
         else:
-            noise = preset.motion_noise_px if motion else preset.centre_noise_px
-            det_uv, det_lab = _detections(uv, labels, dist_uv, noise, preset.merge_px, rng)
+            truth = synthetic_detections(
+                dep.marker_positions,
+                view,
+                rng,
+                preset.motion_noise_px if motion else preset.centre_noise_px,
+                scene.distractor_positions if len(scene.distractor_positions) else None,
+                merge_px=preset.merge_px,
+            )
             known = None
+        det_uv = truth.uv
         result = solver.solve(det_uv, known=known)
         metrics = frame_metrics(result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride)
-        correct, total, unflagged, counts = _classification_counts(result, det_lab)
+        correct, total, unflagged, counts = _classification_counts(result, truth)
         out.append(
             FrameResult(
                 design=design.name,

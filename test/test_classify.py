@@ -9,13 +9,12 @@ Fixed seeds throughout.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from stent_instantiation.carm import PAPER_PRIMARY_ANGLES_DEG, load_carm, project_points
+from stent_instantiation.carm import PAPER_PRIMARY_ANGLES_DEG, load_carm
 from stent_instantiation.classify import (
     Classification,
     ClassificationError,
@@ -28,6 +27,11 @@ from stent_instantiation.pose import rotation_error_rad
 from stent_instantiation.resources import config_dir
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.sim.deployment import DeploymentParams, deploy
+from stent_instantiation.sim.detections import (
+    SyntheticDetections,
+    segments_correct,
+    synthetic_detections,
+)
 from stent_instantiation.sim.scene import SceneOptions, make_scene
 
 GRAFTS = ("iliac", "fenestrated", "thoracic")
@@ -51,6 +55,7 @@ class Case:
     merged: np.ndarray  # (N,) bool, the detection explains two or more markers
     R: np.ndarray  # (n, 3, 3) ground-truth segment poses in the camera frame
     t: np.ndarray  # (n, 3)
+    detections: SyntheticDetections
 
 
 def make_case(
@@ -63,57 +68,24 @@ def make_case(
     drop_segments: tuple[int, ...] = (),
 ) -> Case:
     """Detections of a deployment in one view (see the module docstring)."""
+    det = synthetic_detections(
+        markers_iso, view, rng, noise_px, distractors_iso, drop_segments, merge_px=MERGE_PX
+    )
     R_ci, t_ci = view.camera_from_isocenter()
-    n, m, _ = markers_iso.shape
-    uv = project_points(markers_iso.reshape(-1, 3) @ R_ci.T + t_ci, view)
-    uv = uv + rng.normal(0.0, noise_px, uv.shape)
-    owner: list[list[tuple[int, int]]] = [[(i, k)] for i in range(n) for k in range(m)]
-    keep = np.ones(n * m, bool)
-    for i in drop_segments:
-        keep[i * m + int(rng.integers(m))] = False
-    uv = uv[keep]
-    owner = [o for o, k in zip(owner, keep, strict=True) if k]
-    if distractors_iso is not None and len(distractors_iso):
-        ud = project_points(distractors_iso @ R_ci.T + t_ci, view)
-        uv = np.vstack([uv, ud + rng.normal(0.0, noise_px, ud.shape)])
-        owner += [[] for _ in range(len(ud))]
-    while len(uv) > 1:  # merge detections closer than MERGE_PX into their mean
-        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
-        np.fill_diagonal(d, np.inf)
-        a, b = np.unravel_index(np.argmin(d), d.shape)
-        if d[a, b] >= MERGE_PX:
-            break
-        uv[a] = 0.5 * (uv[a] + uv[b])
-        owner[a] = owner[a] + owner[b]
-        uv = np.delete(uv, b, axis=0)
-        del owner[b]
-    perm = rng.permutation(len(uv))
-    uv = uv[perm]
-    owner = [owner[p] for p in perm]
-    gt = np.full((n, m), -1, dtype=np.int64)
-    for d_, os in enumerate(owner):
-        for i, k in os:
-            gt[i, k] = d_
-    merged = np.array([len(o) > 1 for o in owner])
     R, t = pose_iso
     R_c = np.einsum("ij,njk->nik", R_ci, R)
     t_c = t @ R_ci.T + t_ci
-    return Case(uv, gt, merged, R_c, t_c)
+    return Case(det.uv, det.gt, det.merged, R_c, t_c, det)
 
 
 def correct(res: Classification, case: Case) -> np.ndarray:
     """``(n,)`` bool: the segment's detections are exactly the ground truth's (a type of
     a merged detection may be left missing: the segment then uses 4 markers)."""
-    out = []
-    for s in res.segments:
-        g = case.gt[s.index]
-        ok = s.status != SegmentStatus.FAILED
-        for k in range(len(g)):
-            p = s.detections[k]
-            if p != g[k] and not (p == -1 and g[k] >= 0 and case.merged[g[k]]):
-                ok = False
-        out.append(ok)
-    return np.array(out)
+    return segments_correct(
+        [s.detections for s in res.segments],
+        [s.status == SegmentStatus.FAILED for s in res.segments],
+        case.detections,
+    )
 
 
 def paper_cases(design, carm, preset, n_dep, noise_px, seed, distractors, views=None):
@@ -267,21 +239,18 @@ def test_distractors_are_left_unlabelled(designs, carm) -> None:
 # ------------------------------------------------------------------------- warm start
 
 
-def test_warm_start_gives_the_same_answer_faster(designs, carm) -> None:
+def test_warm_start_gives_the_same_answer(designs, carm) -> None:
+    # (Its speed-up is measured by bench/classify.py, not here: tests do not time.)
     design = designs["fenestrated"]
-    cold_t, warm_t, agree, total = [], [], 0, 0
+    agree, total = 0, 0
     for view, case in paper_cases(design, carm, "paper", 1, 0.5, 31, True):
         first = classify_markers(design, view, case.uv)
         # The next frame: the same markers, new centre noise.
         uv2 = case.uv + np.random.default_rng(7).normal(0.0, 0.2, case.uv.shape)
-        t0 = time.perf_counter()
         cold = classify_markers(design, view, uv2)
-        cold_t.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
         warm = classify_markers(design, view, uv2, previous=first)
-        warm_t.append(time.perf_counter() - t0)
         assert warm.warm_started
-        case2 = Case(uv2, case.gt, case.merged, case.R, case.t)
+        case2 = Case(uv2, case.gt, case.merged, case.R, case.t, case.detections)
         ok = correct(warm, case2)
         for s, k in zip(warm.segments, ok, strict=True):
             assert k or s.status != SegmentStatus.OK
@@ -290,7 +259,6 @@ def test_warm_start_gives_the_same_answer_faster(designs, carm) -> None:
                 total += 1
                 agree += bool(np.array_equal(a.detections, b.detections))
     assert agree >= 0.9 * total
-    assert np.median(warm_t) < 0.5 * np.median(cold_t)
 
 
 def test_warm_start_falls_back_to_cold(designs, carm) -> None:

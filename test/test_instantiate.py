@@ -138,15 +138,11 @@ def test_rigid_evaluation_manual_mode_is_exact(rigid_evaluation) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 5 target not reached: automatic classification is not yet 100 % right on "
-    "noise-free rigid deployments (one thoracic segment at -30 deg is wrong, flagged "
-    "ambiguous); see docs/classification.md",
-)
 def test_rigid_evaluation_automatic_mode_is_exact(rigid_evaluation) -> None:
     doc, _ = rigid_evaluation
     for design, modes in doc["per_design"].items():
         m = modes["automatic"]
         assert m["classification_pct"] == 100.0, design
         assert m["marker_error_mm"] < 1e-6, design
+        assert m["mesh_distance_mm"] < 0.01, design
+        assert m["angular_error_deg"] < 1e-6, design

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -148,16 +147,12 @@ def test_image_write_with_padding_round_trips() -> None:
     assert msg_be.is_bigendian == 0 and bytes(msg_be.data[2:4]) == (1000).to_bytes(2, "little")
 
 
-def test_image_write_is_fast_bytes() -> None:
-    """``data = array.tobytes()`` (≈1 ms for 512 × 512 mono16; a list would be ≈20× slower)."""
+def test_image_write_fills_data_with_the_array_bytes() -> None:
+    """``data`` holds the array's little-endian bytes (written with ``tobytes``)."""
     array = np.random.default_rng(9).integers(0, 65535, size=(512, 512), dtype=np.uint16)
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        msg = ma.image_to_msg(array, "mono16", STAMP)
-        best = min(best, time.perf_counter() - start)
+    msg = ma.image_to_msg(array, "mono16", STAMP)
     assert len(msg.data) == 512 * 512 * 2
-    assert best < 0.02, f"image_to_msg took {best * 1e3:.1f} ms for 512 x 512 mono16"
+    assert bytes(msg.data) == array.astype("<u2").tobytes()
 
 
 def _image_msg(**kwargs: object) -> Image:

@@ -1,0 +1,128 @@
+"""Detection-like marker centres from a scene's ground truth (no image), and their scoring.
+
+Used by the evaluation protocol, the classification benchmark and the tests, so that all
+three build the same cases and judge a classification the same way. A case is made by
+projecting the 3D markers into a view, adding Gaussian centre noise, dropping one marker
+of some segments (hidden or lost), adding projected distractor markers, merging
+detections closer than ``merge_px`` into their mean (as two overlapping blobs in an image
+give one centre), and shuffling.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from stent_instantiation.carm import CArm, project_points
+
+#: Detections closer than this (px) merge into one by default.
+DEFAULT_MERGE_PX = 2.0
+
+
+@dataclass(frozen=True)
+class SyntheticDetections:
+    """Detections with their ground truth.
+
+    Attributes:
+        uv: ``(N, 2)`` detected centres (pixels), shuffled.
+        gt: ``(n, m)`` detection index of each (segment, type), -1 when dropped.
+        merged: ``(N,)`` True where a detection explains two or more markers.
+        labels: ``(N, 2)`` (segment, type) of the first marker each detection explains,
+            (-1, -1) for distractors.
+    """
+
+    uv: np.ndarray
+    gt: np.ndarray
+    merged: np.ndarray
+    labels: np.ndarray
+
+
+def synthetic_detections(
+    markers_iso: np.ndarray,
+    view: CArm,
+    rng: np.random.Generator,
+    noise_px: float,
+    distractors_iso: np.ndarray | None = None,
+    drop_segments: Sequence[int] = (),
+    merge_px: float = DEFAULT_MERGE_PX,
+    drop_share: float | None = None,
+) -> SyntheticDetections:
+    """Detections of markers ``(n, m, 3)`` (isocenter frame, mm) in ``view``.
+
+    Args:
+        markers_iso: ground-truth marker centres.
+        view: the C-arm view.
+        rng: random generator (noise, dropped markers, order).
+        noise_px: centre noise standard deviation (px).
+        distractors_iso: ``(k, 3)`` distractor centres, or None.
+        drop_segments: segments that lose one (random) marker.
+        merge_px: merge detections closer than this (px); 0 for none.
+        drop_share: instead of ``drop_segments``, each segment loses one marker with this
+            probability.
+    """
+    R_ci, t_ci = view.camera_from_isocenter()
+    n, m, _ = markers_iso.shape
+    uv = project_points(markers_iso.reshape(-1, 3) @ R_ci.T + t_ci, view)
+    uv = uv + rng.normal(0.0, noise_px, uv.shape) if noise_px > 0 else uv
+    owner: list[list[tuple[int, int]]] = [[(i, k)] for i in range(n) for k in range(m)]
+    keep = np.ones(n * m, bool)
+    if drop_share is not None:
+        for i in range(n):
+            if rng.random() < drop_share:
+                keep[i * m + int(rng.integers(m))] = False
+    for i in drop_segments:
+        keep[i * m + int(rng.integers(m))] = False
+    uv = uv[keep]
+    owner = [o for o, k in zip(owner, keep, strict=True) if k]
+    if distractors_iso is not None and len(distractors_iso):
+        ud = project_points(distractors_iso @ R_ci.T + t_ci, view)
+        uv = np.vstack([uv, ud + rng.normal(0.0, noise_px, ud.shape) if noise_px > 0 else ud])
+        owner += [[] for _ in range(len(ud))]
+    while merge_px > 0 and len(uv) > 1:
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        a, b = np.unravel_index(np.argmin(d), d.shape)
+        if d[a, b] >= merge_px:
+            break
+        uv[a] = 0.5 * (uv[a] + uv[b])
+        owner[a] = owner[a] + owner[b]
+        uv = np.delete(uv, b, axis=0)
+        del owner[b]
+    perm = rng.permutation(len(uv))
+    uv = uv[perm]
+    owner = [owner[p] for p in perm]
+    gt = np.full((n, m), -1, dtype=np.int64)
+    for det, markers in enumerate(owner):
+        for i, k in markers:
+            gt[i, k] = det
+    labels = np.array([o[0] if o else (-1, -1) for o in owner], dtype=np.int64).reshape(-1, 2)
+    merged = np.array([len(o) > 1 for o in owner], dtype=bool)
+    return SyntheticDetections(uv, gt, merged, labels)
+
+
+def segments_correct(
+    segment_detections: Sequence[np.ndarray], failed: Sequence[bool], truth: SyntheticDetections
+) -> np.ndarray:
+    """``(n,)`` bool: each segment got exactly its ground-truth detections.
+
+    Args:
+        segment_detections: per segment, the ``(m,)`` detection index chosen for each
+            marker type (-1 missing).
+        failed: per segment, whether it failed (a failed segment is never right).
+        truth: the case.
+
+    A type whose detection was merged with another marker's may be left missing (the
+    segment then uses 4 markers) and still count as right.
+    """
+    out = []
+    for i, (chosen, bad) in enumerate(zip(segment_detections, failed, strict=True)):
+        g = truth.gt[i]
+        ok = not bad
+        for k in range(len(g)):
+            p = chosen[k]
+            if p != g[k] and not (p == -1 and g[k] >= 0 and truth.merged[g[k]]):
+                ok = False
+        out.append(ok)
+    return np.array(out, dtype=bool)
