@@ -174,6 +174,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_design_and_carm(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
+    p.add_argument(
+        "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stent-instantiation`` command."""
     parser = argparse.ArgumentParser(
@@ -199,10 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_design_mesh)
 
     p = sub.add_parser("simulate", help="simulate fluoroscopy frames with ground truth")
-    p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
-    p.add_argument(
-        "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
-    )
+    _add_design_and_carm(p)
     p.add_argument(
         "--views",
         type=_views_arg,
@@ -236,10 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("solve", help="instantiate the graft from 2D marker centres (JSON)")
-    p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
-    p.add_argument(
-        "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
-    )
+    _add_design_and_carm(p)
     p.add_argument(
         "--markers",
         required=True,
