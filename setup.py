@@ -26,6 +26,10 @@ def _tree(folder: str, patterns: tuple[str, ...] = ("*",)) -> list[tuple[str, li
     return sorted(groups.items())
 
 
+# Training the marker U-Net only (never needed at inference). torch 2.13.0 is the CPU build
+# on this project's machines; it needs setuptools >= 77.0.3, which colcon-core (< 80) allows.
+TRAIN_DEPS = ["torch==2.13.0", "onnx>=1.15"]
+
 ROS_DEPS = [
     # The ros-jazzy-* meta wheels pin the matching ros-* wheels (see DESIGN.md).
     "ros-jazzy-rclpy[fastrtps]>=7.1,<7.2",
@@ -59,11 +63,15 @@ setup(
         "trimesh>=4.0",
         "PyYAML>=6.0",
         "matplotlib>=3.7",  # evaluation plots
+        "onnxruntime>=1.16",  # marker segmentation inference (the shipped ONNX model)
     ],
     extras_require={
         "ros": ROS_DEPS,
+        "train": TRAIN_DEPS,
         "test": [
             *ROS_DEPS,
+            # The tiny training test (a few steps, CPU) runs in CI.
+            *TRAIN_DEPS,
             "pytest>=8",
             "ruff>=0.6",
             # colcon, to prove in a test that the package builds in a ROS 2 workspace.

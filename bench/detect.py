@@ -1,0 +1,121 @@
+"""Benchmark: marker detection on one 512 x 512 frame (onnxruntime, CPU).
+
+Usage: .venv/bin/python bench/detect.py [--repeats N] [--threads T] [--seed S]
+
+Times ``MarkerDetector.detect`` with the shipped model (the whole call: validation,
+normalisation, network, threshold, components, centres; and the network alone) on a
+simulated fenestrated-graft frame, median and 90th percentile over ``--repeats`` runs
+after 5 warm-up runs. Then the same for a standard U-Net (4 levels, 16-32-64-128
+channels, two 3 x 3 convolutions per level; random weights: latency does not depend on
+them) exported to ONNX and run in the same process through the same ``MarkerDetector``
+code with the same session options, and prints the ratio. The classical detector is
+timed too. The standard U-Net needs torch and onnx (the ``train`` extra); without them
+its row is skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from stent_instantiation.carm import load_carm
+from stent_instantiation.design import load_design
+from stent_instantiation.detect import (
+    ClassicalDetector,
+    MarkerDetector,
+    make_session,
+    network_input,
+    normalize_image,
+)
+from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.sim.scene import SceneOptions
+from stent_instantiation.sim.simulator import RenderOptions, Simulator
+
+
+def timeit(fn: Callable[[], object], repeats: int) -> np.ndarray:
+    """Wall times (ms) of ``repeats`` calls after 5 warm-up calls."""
+    for _ in range(5):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return np.asarray(out)
+
+
+def standard_unet_onnx(folder: Path, in_channels: int) -> Path | None:
+    """Export the standard U-Net (random weights) to ``folder``; None without torch/onnx."""
+    try:
+        import torch
+
+        from stent_instantiation.train.export import export_onnx
+        from stent_instantiation.train.models import StandardUNet
+    except ImportError:
+        return None
+    torch.manual_seed(0)
+    net = StandardUNet((16, 32, 64, 128), in_channels=in_channels).eval()
+    return export_onnx(net, folder / "standard_unet.onnx", stride=net.stride)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=50, help="timed runs (>= 50)")
+    parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    carm = load_carm(resolve_carm(DEFAULT_CARM))
+    sim = Simulator(
+        load_design(resolve_design("fenestrated")),
+        carm,
+        SceneOptions("paper", distractors=True),
+        RenderOptions(),
+    )
+    rng = np.random.default_rng(args.seed)
+    frame = sim.render(sim.scene(rng), carm.with_angles(30.0, 0.0), rng)
+    image = frame.image
+    x = normalize_image(image)
+    print(
+        f"{os.cpu_count()} cores, onnxruntime intra-op threads {args.threads}, "
+        f"{image.shape[1]} x {image.shape[0]} uint16 frame, {args.repeats} runs\n"
+    )
+    print("| detector | detect() p50 (ms) | p90 (ms) | network alone p50 (ms) |")
+    print("|---|---|---|---|")
+    shipped = MarkerDetector.load(intra_op_threads=args.threads, fallback=False)
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        std_path = standard_unet_onnx(Path(tmp), shipped.channels)
+        candidates = [("Focal U-Net (shipped, fast)", shipped)]
+        if std_path is not None:
+            std = MarkerDetector(make_session(std_path, args.threads), model_path=std_path)
+            candidates.append(("standard U-Net 16-32-64-128", std))
+        for name, det in candidates:
+            total = timeit(lambda det=det: det.detect(image, carm), args.repeats)
+            inputs = network_input(x, det.channels)[0]
+            net = timeit(lambda det=det, inputs=inputs: det.predict(inputs), args.repeats)
+            rows[name] = (total, net)
+            print(
+                f"| {name} | {np.median(total):.1f} | {np.percentile(total, 90):.1f} "
+                f"| {np.median(net):.1f} |"
+            )
+    classical = ClassicalDetector()
+    t = timeit(lambda: classical.detect(image, carm), args.repeats)
+    print(f"| classical (top-hat) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} | - |")
+    if len(rows) == 2:
+        (ft, fn), (st, sn) = rows.values()
+        print(
+            f"\nstandard U-Net / shipped: detect() {np.median(st) / np.median(ft):.1f}x, "
+            f"network alone {np.median(sn) / np.median(fn):.1f}x"
+        )
+    else:
+        print("\n(standard U-Net skipped: torch and onnx are not installed)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,791 @@
+"""Marker detection in a fluoroscopy frame: a Focal U-Net (onnxruntime) or a classical filter.
+
+Both detectors return :class:`Detections`: sub-pixel marker centres with a score and an
+area, the per-pixel marker probability and the binary marker mask. Pixels follow
+DESIGN.md: ``(u, v)`` = (column, row), ``(0, 0)`` the centre of the top-left pixel.
+
+Pipeline of :class:`MarkerDetector` (numpy, OpenCV and onnxruntime only; no torch):
+
+1. :func:`validate_image` (2-D, non-empty, finite, numeric) and
+   :func:`normalize_image`: ``x = (I - p50) / (p99.5 - p0.5)`` with the percentiles taken
+   over every 4th pixel in each direction (``NORMALIZATION_ID``), then
+   :func:`network_input`: channel 0 ``x``, channel 1 the local contrast of ``x`` (minus
+   a grey opening) in units of the estimated noise. The training code calls these very
+   functions, so training and inference see identical inputs.
+2. Padding (edge replication) to a multiple of the network stride, one onnxruntime run
+   (the sigmoid is inside the model), crop back: ``probability (H, W)`` and the marker
+   ``density (H, W)``.
+3. ``mask = probability > threshold`` (the marker mask, what the IoU is measured on);
+   the markers come from the components of ``probability > detection_threshold`` (both
+   thresholds and the counting rule are in the model's metadata, chosen on validation
+   frames).
+4. :func:`extract_markers`: 8-connected components; the markers in each are counted
+   (from the density head, or from the background-subtracted intensity integral and the
+   area relative to the frame's median component: overlapping markers add their
+   attenuation) and a component holding several is split by a weighted k-means; each
+   marker's centre is the centroid weighted by its background-subtracted intensity times
+   its probability (:func:`component_weights`), its score the mean probability, its area
+   the pixel count.
+
+:class:`ClassicalDetector` replaces steps 2-3 by a white top-hat, Gaussian smoothing and
+thresholds on the estimated noise level; steps 1 and 4 are the same.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from stent_instantiation.errors import StentInstantiationError
+
+#: Identifier of the input normalisation, stored in (and checked against) the model.
+NORMALIZATION_ID = "robust-v1: (I - p50) / (p99.5 - p0.5), percentiles of I[::4, ::4]"
+#: The shipped marker network.
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "marker_unet.onnx"
+#: Pixel size at the isocentre of the default C-arm (flat_panel_512), mm/px; used when
+#: no C-arm is given to scale the size-dependent parameters.
+DEFAULT_MM_PER_PX = 0.7734375 * 785.0 / 1195.0
+
+
+class DetectionError(StentInstantiationError):
+    """The image handed to a detector is unusable (shape, dtype, values)."""
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Markers found in one image.
+
+    Attributes:
+        uv: ``(N, 2)`` float64 marker centres, pixels (column, row; (0, 0) = centre of
+            the top-left pixel).
+        score: ``(N,)`` float64 confidence in [0, 1] (network: mean marker probability
+            over the marker's pixels; classical: peak SNR ``s`` mapped to ``s / (s + 6)``).
+        area: ``(N,)`` int64 marker pixels (after splitting).
+        probability: ``(H, W)`` float32 per-pixel marker probability (classical: a
+            pseudo-probability from the SNR).
+        mask: ``(H, W)`` bool marker mask (what the IoU is measured on).
+        timings_ms: wall time of the stages (``normalize``, ``network`` or ``filter``,
+            ``extract``, ``total``), ms.
+        detector: ``"onnx"`` or ``"classical"``.
+    """
+
+    uv: np.ndarray
+    score: np.ndarray
+    area: np.ndarray
+    probability: np.ndarray
+    mask: np.ndarray
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    detector: str = "onnx"
+
+    def __len__(self) -> int:
+        return len(self.uv)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``detect --json`` document: ``{"markers": [{"u", "v", "score", "area"}], ...}``."""
+        return {
+            "detector": self.detector,
+            "markers": [
+                {"u": float(u), "v": float(v), "score": float(s), "area": int(a)}
+                for (u, v), s, a in zip(self.uv, self.score, self.area, strict=True)
+            ],
+            "image_size_px": [int(self.mask.shape[1]), int(self.mask.shape[0])],
+            "timings_ms": {k: round(float(t), 3) for k, t in self.timings_ms.items()},
+        }
+
+
+# ---------------------------------------------------------------------- input
+
+
+def validate_image(image: Any) -> np.ndarray:
+    """The image as a 2-D array, checked: ``(H, W)`` integer or float, finite, non-empty.
+
+    A ``(H, W, 1)`` array is accepted and squeezed.
+
+    Raises:
+        DetectionError: wrong ndim, empty, a non-numeric dtype, NaN or inf values.
+    """
+    arr = np.asarray(image)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim != 2:
+        raise DetectionError(
+            f"image must be a 2-D (H, W) single-channel array, got shape {arr.shape}"
+        )
+    if arr.size == 0 or min(arr.shape) < 8:
+        raise DetectionError(f"image is empty or too small (need >= 8 x 8 px), got {arr.shape}")
+    if arr.dtype == bool or not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise DetectionError(f"image dtype must be an integer or float type, got {arr.dtype}")
+    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+        n_bad = int(np.count_nonzero(~np.isfinite(arr)))
+        raise DetectionError(f"image contains {n_bad} non-finite value(s) (NaN or inf)")
+    return arr
+
+
+def normalize_image(image: np.ndarray) -> np.ndarray:
+    """``(H, W)`` float32 ``(I - p50) / (p99.5 - p0.5)`` (``NORMALIZATION_ID``).
+
+    Brighter = more attenuation, as the simulator writes it. The percentiles are taken
+    over ``I[::4, ::4]`` (fast; the markers, < 1 % of pixels, do not move them). A flat
+    image (range 0) is divided by 1.
+    """
+    x = np.asarray(image, dtype=np.float32)
+    lo, mid, hi = np.percentile(x[::4, ::4], [0.5, 50.0, 99.5])
+    scale = float(hi - lo)
+    if not scale > 0.0:
+        scale = 1.0
+    out = x - np.float32(mid)
+    out *= np.float32(1.0 / scale)
+    return out
+
+
+#: Scale of the contrast channel: the network sees ``CONTRAST_SCALE * SNR``.
+CONTRAST_SCALE = 0.1
+
+
+def network_input(normalized: np.ndarray, channels: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The network's input ``(channels, H, W)`` float32 and the local background ``(H, W)``.
+
+    Channel 0 is the normalised image (:func:`normalize_image`); channel 1 (when
+    ``channels == 2``) its local contrast in units of the noise: ``(x - b - m) / σ *
+    CONTRAST_SCALE`` with ``b`` = :func:`local_background`, ``m`` and ``σ`` the median and
+    1.4826 x MAD of ``x - b`` over every 4th pixel. The contrast channel is dose- and
+    scale-invariant; the network still sees the image itself for shape and context.
+    The same function builds the training crops' input (on the full frame, before
+    cropping) and the detector's input.
+    """
+    background = local_background(normalized)
+    if channels == 1:
+        return normalized[None], background
+    contrast = normalized - background
+    sample = contrast[::4, ::4]
+    med = float(np.median(sample))
+    sigma = 1.4826 * float(np.median(np.abs(sample - med)))
+    if not sigma > 0.0:
+        sigma = 1.0
+    snr = contrast - np.float32(med)
+    snr *= np.float32(CONTRAST_SCALE / sigma)
+    return np.stack([normalized, snr]), background
+
+
+def mm_per_px_at_isocenter(carm: Any | None) -> float:
+    """Pixel size at the isocentre, mm/px: ``pixel_spacing_mm * SOD / SID`` (mean of u, v).
+
+    ``carm`` None: the default C-arm's (:data:`DEFAULT_MM_PER_PX`).
+    """
+    if carm is None:
+        return DEFAULT_MM_PER_PX
+    spacing = float(np.mean(carm.pixel_spacing_mm))
+    return spacing * float(carm.source_to_isocenter_mm) / float(carm.source_to_detector_mm)
+
+
+def _check_carm(image: np.ndarray, carm: Any | None) -> None:
+    if carm is None:
+        return
+    w, h = (int(s) for s in carm.image_size_px)
+    if image.shape != (h, w):
+        raise DetectionError(
+            f"image is {image.shape[1]} x {image.shape[0]} px (width x height) but the C-arm "
+            f"{getattr(carm, 'name', '') or ''} has image_size_px [{w}, {h}]"
+        )
+
+
+# ---------------------------------------------------------------------- centres
+
+
+def local_background(image: np.ndarray, size_px: int = 11) -> np.ndarray:
+    """``(H, W)`` float32 background under small bright objects: a grey opening with a
+    ``size_px`` square (removes anything narrower than ``size_px``), then a 5 x 5 box mean.
+    """
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size_px, size_px))
+    opened = cv2.morphologyEx(image.astype(np.float32, copy=False), cv2.MORPH_OPEN, kernel)
+    return cv2.blur(opened, (5, 5))
+
+
+def component_weights(
+    image: np.ndarray, background: np.ndarray, probability: np.ndarray | None
+) -> np.ndarray:
+    """Centroid weights ``(H, W)`` float32: ``max(image - background, 0) * probability``.
+
+    The background-subtracted intensity carries the partial-volume information (edge
+    pixels half covered by a marker weigh half), the probability suppresses neighbouring
+    structure that is not marker. ``probability`` None: the contrast alone.
+    """
+    w = image - background
+    np.maximum(w, 0.0, out=w)
+    if probability is not None:
+        w *= probability
+    return w
+
+
+@dataclass(frozen=True)
+class ExtractOptions:
+    """Parameters of :func:`extract_markers` (lengths in px at the default pixel size).
+
+    Attributes:
+        min_area_px: components smaller than this are dropped.
+        split: split components that hold several markers.
+        max_markers_per_component: at most this many markers in one component.
+        split_ratio: without a density map, a component is taken to hold ``k >= 2``
+            markers when ``sqrt(integral_ratio * area_ratio) >= k - 1 + (split_ratio - 1)``,
+            the ratios being to the frame's median component (most components are
+            single markers; overlapping markers add their attenuation, so the
+            background-subtracted integral counts them).
+        min_components_for_ratio: the ratio rule needs at least this many components.
+        kmeans_iterations: Lloyd iterations of the weighted k-means split.
+        density_margin_px: with a density map, a component's count is the density summed
+            over the component grown by this many pixels.
+        density_round: the count is ``floor(sum + density_round)``.
+        max_split_area_px: larger components (not marker-like) are never split.
+    """
+
+    min_area_px: int = 3
+    split: bool = True
+    max_markers_per_component: int = 4
+    split_ratio: float = 1.55
+    min_components_for_ratio: int = 5
+    kmeans_iterations: int = 10
+    density_margin_px: int = 2
+    density_round: float = 0.5
+    max_split_area_px: int = 400
+
+    def scaled(self, factor: float) -> ExtractOptions:
+        """Options for a pixel ``factor`` times smaller (areas scale with ``factor**2``)."""
+        if factor == 1.0:
+            return self
+        return replace(
+            self,
+            min_area_px=max(1, round(self.min_area_px * factor**2)),
+            max_split_area_px=max(1, round(self.max_split_area_px * factor**2)),
+        )
+
+
+def _weighted_kmeans(rc: np.ndarray, wt: np.ndarray, k: int, iterations: int) -> np.ndarray:
+    """Owner ``(n,)`` in ``0..k-1`` of points ``rc (n, 2)`` with weights ``wt (n,)``.
+
+    Initialised along the weighted principal axis (centroid ± spread), then Lloyd
+    iterations with weighted means.
+    """
+    w = np.maximum(wt, 1e-12)
+    mean = (rc * w[:, None]).sum(0) / w.sum()
+    d = rc - mean
+    cov = (d * w[:, None]).T @ d / w.sum()
+    evals, evecs = np.linalg.eigh(cov)
+    axis = evecs[:, -1] * math.sqrt(max(evals[-1], 1e-6))
+    offsets = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
+    centres = mean + offsets[:, None] * axis[None, :]
+    owner = np.zeros(len(rc), dtype=np.int64)
+    for _ in range(iterations):
+        d2 = ((rc[:, None, :] - centres[None, :, :]) ** 2).sum(-1)
+        new = np.argmin(d2, axis=1)
+        if np.array_equal(new, owner) and _ > 0:
+            break
+        owner = new
+        for j in range(k):
+            sel = owner == j
+            if sel.any():
+                centres[j] = (rc[sel] * w[sel, None]).sum(0) / w[sel].sum()
+    return owner
+
+
+def _marker_counts(
+    labels: np.ndarray,
+    idx: np.ndarray,
+    lab: np.ndarray,
+    m: int,
+    weights: np.ndarray,
+    density: np.ndarray | None,
+    opts: ExtractOptions,
+) -> np.ndarray:
+    """``(m,)`` markers held by each component (module docstring of :class:`ExtractOptions`)."""
+    counts = np.ones(m, dtype=np.int64)
+    if not opts.split:
+        return counts
+    kmax = opts.max_markers_per_component
+    area = np.bincount(lab, minlength=m + 1)[1:].astype(np.float64)
+    splittable = area <= opts.max_split_area_px
+    if density is not None:
+        # The density's Gaussian tails reach past the mask: count over the component
+        # grown by ``density_margin_px`` (ring pixels go to the highest neighbouring label).
+        size = 2 * opts.density_margin_px + 1
+        grown = cv2.dilate(labels.astype(np.float32), np.ones((size, size), np.uint8))
+        region = np.where(labels > 0, labels, grown.astype(np.int32)).ravel()
+        sel = np.flatnonzero(region)
+        total = np.bincount(
+            region[sel], weights=density.ravel()[sel].astype(np.float64), minlength=m + 1
+        )
+        k = np.clip(np.floor(total[1:] + opts.density_round), 1, kmax).astype(np.int64)
+        return np.where(splittable, k, 1)
+    if m < opts.min_components_for_ratio:
+        return counts
+    integral = np.bincount(lab, weights=weights.ravel()[idx].astype(np.float64), minlength=m + 1)[
+        1:
+    ]
+    ref_a, ref_i = np.median(area), np.median(integral)
+    if not (ref_a > 0 and ref_i > 0):
+        return counts
+    ratio = np.sqrt(np.maximum(integral / ref_i, 0.0) * (area / ref_a))
+    k = np.floor(ratio - (opts.split_ratio - 1.0)) + 1
+    return np.where(splittable, np.clip(k, 1, kmax), 1).astype(np.int64)
+
+
+def extract_markers(
+    mask: np.ndarray,
+    weights: np.ndarray,
+    probability: np.ndarray | None = None,
+    density: np.ndarray | None = None,
+    options: ExtractOptions | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Marker centres from a binary mask and centroid weights, splitting merged markers.
+
+    Args:
+        mask: ``(H, W)`` bool marker mask.
+        weights: ``(H, W)`` float32 non-negative centroid weights (e.g.
+            :func:`component_weights`); a component whose weights sum to 0 falls back
+            to its unweighted centroid.
+        probability: ``(H, W)`` marker probability for the scores (None: score 1).
+        density: ``(H, W)`` marker density (markers per pixel; sums to the number of
+            markers over a component), from the network's second head; None: count by
+            the integral and area ratios (:class:`ExtractOptions`).
+        options: :class:`ExtractOptions`.
+
+    Returns:
+        ``uv (N, 2)`` float64 centres (px), ``score (N,)`` float64 (mean probability over
+        the marker's pixels), ``area (N,)`` int64 (px), ``labels (H, W)`` int32 (0
+        background, ``k + 1`` for marker ``k``; split components are relabelled).
+    """
+    opts = options or ExtractOptions()
+    w = mask.shape[1]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        mask.astype(np.uint8, copy=False), connectivity=8, ltype=cv2.CV_32S
+    )
+    areas = stats[:, cv2.CC_STAT_AREA]
+    keep = np.zeros(n, dtype=bool)
+    keep[1:] = areas[1:] >= opts.min_area_px
+    remap = np.zeros(n, dtype=np.int32)
+    m = int(keep.sum())
+    remap[keep] = np.arange(1, m + 1, dtype=np.int32)
+    labels = remap[labels]
+    if m == 0:
+        empty = np.zeros((0,), dtype=np.float64)
+        return np.zeros((0, 2)), empty, np.zeros((0,), dtype=np.int64), labels
+    flat = labels.ravel()
+    idx = np.flatnonzero(flat)
+    lab = flat[idx]
+    counts = _marker_counts(labels, idx, lab, m, weights, density, opts)
+    if (counts > 1).any():
+        # Split: weighted k-means over each merged component's pixels.
+        order = np.argsort(lab, kind="stable")
+        starts = np.searchsorted(lab[order], np.arange(1, m + 2))
+        wflat = weights.ravel()
+        next_label = m + 1
+        for comp in np.flatnonzero(counts > 1):
+            sel = idx[order[starts[comp] : starts[comp + 1]]]
+            k = int(counts[comp])
+            if len(sel) < k:
+                continue
+            rc = np.column_stack([sel // w, sel % w]).astype(np.float64)
+            owner = _weighted_kmeans(rc, wflat[sel].astype(np.float64), k, opts.kmeans_iterations)
+            new = np.where(owner == 0, comp + 1, next_label + owner - 1).astype(np.int32)
+            flat[sel] = new
+            next_label += k - 1
+        m = next_label - 1
+        lab = flat[idx]
+    wt = weights.ravel()[idx].astype(np.float64)
+    u = (idx % w).astype(np.float64)
+    v = (idx // w).astype(np.float64)
+    count = np.bincount(lab, minlength=m + 1)[1:]
+    wsum = np.bincount(lab, weights=wt, minlength=m + 1)[1:]
+    su = np.bincount(lab, weights=wt * u, minlength=m + 1)[1:]
+    sv = np.bincount(lab, weights=wt * v, minlength=m + 1)[1:]
+    mu = np.bincount(lab, weights=u, minlength=m + 1)[1:] / np.maximum(count, 1)
+    mv = np.bincount(lab, weights=v, minlength=m + 1)[1:] / np.maximum(count, 1)
+    ok = wsum > 0
+    cu = np.where(ok, su / np.where(ok, wsum, 1.0), mu)
+    cv_ = np.where(ok, sv / np.where(ok, wsum, 1.0), mv)
+    if probability is not None:
+        pr = probability.ravel()[idx].astype(np.float64)
+        score = np.bincount(lab, weights=pr, minlength=m + 1)[1:] / np.maximum(count, 1)
+    else:
+        score = np.ones(m)
+    present = count > 0
+    return (
+        np.column_stack([cu, cv_])[present],
+        score[present],
+        count[present].astype(np.int64),
+        labels,
+    )
+
+
+# ---------------------------------------------------------------------- onnxruntime
+
+
+def make_session(path: str | Path, intra_op_threads: int = 2) -> Any:
+    """An onnxruntime CPU session tuned for one small model on a few cores.
+
+    Sequential execution, ``intra_op_threads`` threads inside operators (2 on this
+    project's 2-core machines), one thread between operators, all graph optimisations
+    (conv + batch-norm + ReLU fusion, NCHWc layout).
+    """
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(intra_op_threads)
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.log_severity_level = 3
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def _timed(timings: dict[str, float], key: str, t0: float) -> float:
+    t1 = time.perf_counter()
+    timings[key] = (t1 - t0) * 1e3
+    return t1
+
+
+class MarkerDetector:
+    """The Focal U-Net marker detector (onnxruntime). Build it with :meth:`load`.
+
+    Args:
+        session: an onnxruntime ``InferenceSession`` of a model exported by
+            :func:`stent_instantiation.train.export.export_onnx`.
+        threshold: probability threshold of the marker mask, the one the IoU is measured
+            on (default: the model's metadata ``threshold``, chosen on validation frames
+            for the highest IoU).
+        options: centre extraction options (at the default pixel size).
+        model_path: where the model came from (for messages).
+        detection_threshold: probability threshold of the components that become
+            markers (default: metadata ``detection_threshold``, chosen on validation
+            frames for recall; else ``threshold``).
+
+    The model metadata ``count_by`` (``"density"`` or ``"ratio"``, chosen on validation
+    frames) says how merged markers are counted (:func:`extract_markers`).
+    """
+
+    kind = "onnx"
+
+    def __init__(
+        self,
+        session: Any,
+        threshold: float | None = None,
+        options: ExtractOptions | None = None,
+        model_path: str | Path | None = None,
+        detection_threshold: float | None = None,
+    ) -> None:
+        self.session = session
+        meta = dict(session.get_modelmeta().custom_metadata_map)
+        self.metadata: dict[str, str] = meta
+        norm = meta.get("normalization")
+        if norm is not None and norm != NORMALIZATION_ID:
+            raise DetectionError(
+                f"model {model_path} was trained with normalisation {norm!r}, this detector "
+                f"applies {NORMALIZATION_ID!r}"
+            )
+        self.stride = int(meta.get("stride", "16"))
+        self.threshold = float(meta.get("threshold", "0.5")) if threshold is None else threshold
+        if detection_threshold is None:
+            detection_threshold = float(meta.get("detection_threshold", self.threshold))
+        self.detection_threshold = detection_threshold
+        self.count_by = meta.get("count_by", "density")
+        if self.count_by not in ("density", "ratio"):
+            raise DetectionError(
+                f"model metadata count_by must be density or ratio, got {self.count_by!r}"
+            )
+        self.options = options or ExtractOptions()
+        self.model_path = Path(model_path) if model_path is not None else None
+        self._input = session.get_inputs()[0].name
+        self.channels = int(meta.get("input_channels", "1"))
+        names = [o.name for o in session.get_outputs()]
+        self._outputs = [n for n in ("probability", "density") if n in names] or names[:1]
+
+    @classmethod
+    def load(
+        cls,
+        model_path: str | Path | None = None,
+        intra_op_threads: int = 2,
+        threshold: float | None = None,
+        fallback: bool = True,
+    ) -> MarkerDetector | ClassicalDetector:
+        """The detector of ``model_path`` (default: the shipped ``models/marker_unet.onnx``).
+
+        If the model file is missing (or onnxruntime is not installed) and ``fallback``
+        is true, warns (``RuntimeWarning``) and returns a :class:`ClassicalDetector`;
+        with ``fallback=False`` raises ``FileNotFoundError`` / ``ImportError``.
+        """
+        path = DEFAULT_MODEL_PATH if model_path is None else Path(model_path)
+        problem: Exception | None = None
+        if not path.is_file():
+            problem = FileNotFoundError(f"marker model not found: {path}")
+        else:
+            try:
+                import onnxruntime  # noqa: F401
+            except ImportError as exc:
+                problem = exc
+        if problem is not None:
+            if not fallback:
+                raise problem
+            warnings.warn(
+                f"{problem}; falling back to the classical (top-hat) marker detector, "
+                "which is less accurate (docs/detection.md)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return ClassicalDetector()
+        session = make_session(path, intra_op_threads=intra_op_threads)
+        return cls(session, threshold=threshold, model_path=path)
+
+    def predict(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Network outputs for its input ``(C, H, W)`` (:func:`network_input`):
+        ``probability (H, W)`` float32 and, when the model has the second head,
+        ``density (H, W)`` float32 (markers per pixel), else None. Pads (edge
+        replication) to a multiple of the stride."""
+        _, h, w = inputs.shape
+        s = self.stride
+        ph, pw = (-h) % s, (-w) % s
+        x = inputs
+        if ph or pw:
+            x = np.pad(inputs, ((0, 0), (0, ph), (0, pw)), mode="edge")
+        outs = self.session.run(self._outputs, {self._input: np.ascontiguousarray(x[None])})
+        prob = np.ascontiguousarray(outs[0][0, 0, :h, :w], dtype=np.float32)
+        density = None
+        if len(outs) > 1:
+            density = np.ascontiguousarray(outs[1][0, 0, :h, :w], dtype=np.float32)
+        return prob, density
+
+    def detect(self, image: np.ndarray, carm: Any | None = None) -> Detections:
+        """Markers in ``image`` (``(H, W)`` uint8/uint16/float; brighter = more attenuation).
+
+        Args:
+            image: the frame, any size (padded internally to a multiple of the stride).
+            carm: the C-arm geometry, optional; when given, the image size must match its
+                ``image_size_px`` and its pixel size at the isocentre scales the
+                size-dependent extraction parameters.
+
+        Raises:
+            DetectionError: a bad image (:func:`validate_image`) or a size mismatch.
+        """
+        timings: dict[str, float] = {}
+        t0 = start = time.perf_counter()
+        arr = validate_image(image)
+        _check_carm(arr, carm)
+        x = normalize_image(arr)
+        inputs, background = network_input(x, self.channels)
+        t0 = _timed(timings, "normalize", start)
+        prob, density = self.predict(inputs)
+        t0 = _timed(timings, "network", t0)
+        mask = prob > self.threshold
+        seeds = (
+            mask if self.detection_threshold == self.threshold else prob > self.detection_threshold
+        )
+        weights = component_weights(x, background, prob)
+        opts = self.options.scaled(DEFAULT_MM_PER_PX / mm_per_px_at_isocenter(carm))
+        dens = density if self.count_by == "density" else None
+        uv, score, area, _ = extract_markers(seeds, weights, prob, dens, opts)
+        _timed(timings, "extract", t0)
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        return Detections(uv, score, area, prob, mask, timings, detector=self.kind)
+
+
+# ---------------------------------------------------------------------- classical
+
+
+class ClassicalDetector:
+    """Top-hat blob detector, the baseline and the fallback when no model is available.
+
+    On the normalised image: white top-hat with an ``tophat_px`` square (keeps bright
+    objects narrower than it), Gaussian smoothing (``sigma_px``, a matched filter for a
+    marker-sized blob), noise level ``σ`` = 1.4826 x MAD of the smoothed top-hat; a
+    component of the pixels above ``low_snr σ`` and above ``relative`` times the local
+    maximum (``peak_window_px`` square) is a marker when it holds a pixel above
+    ``high_snr σ``, is not larger than ``max_area_px`` and not elongated like a wire or
+    catheter (``max_elongation``); a rejected component is cut again at
+    ``relative_retry`` (a marker sitting on a wire), keeping pieces of at least
+    ``retry_min_area_px``. Its centre is the contrast-weighted centroid
+    (:func:`extract_markers`, same splitting as the network detector).
+    """
+
+    kind = "classical"
+
+    def __init__(
+        self,
+        tophat_px: int = 11,
+        sigma_px: float = 0.8,
+        low_snr: float = 3.0,
+        high_snr: float = 14.0,
+        max_area_px: int = 80,
+        max_elongation: float = 4.0,
+        relative: float = 0.45,
+        relative_retry: float = 0.6,
+        retry_min_area_px: float = 6.0,
+        peak_window_px: int = 7,
+        options: ExtractOptions | None = None,
+    ) -> None:
+        self.relative = relative
+        self.relative_retry = relative_retry
+        self.retry_min_area_px = retry_min_area_px
+        self.peak_window_px = peak_window_px
+        self.tophat_px = tophat_px
+        self.sigma_px = sigma_px
+        self.low_snr = low_snr
+        self.high_snr = high_snr
+        self.max_area_px = max_area_px
+        self.max_elongation = max_elongation
+        self.options = options or ExtractOptions()
+
+    def _marker_components(
+        self, low: np.ndarray, snr: np.ndarray, factor: float, min_area_px: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels of the marker-like components of ``low`` and of the rejected ones."""
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(low.astype(np.uint8), connectivity=8)
+        sel = np.flatnonzero(low)
+        peak = np.zeros(n)
+        np.maximum.at(peak, labels.ravel()[sel], snr.ravel()[sel])
+        area = stats[:, cv2.CC_STAT_AREA].astype(float)
+        extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]).astype(float)
+        elongation = extent**2 / np.maximum(area, 1.0)
+        bright = peak > self.high_snr
+        shaped = (area <= self.max_area_px * factor**2) & (elongation <= self.max_elongation)
+        shaped &= area >= min_area_px
+        good = bright & shaped
+        bad = bright & ~shaped
+        good[0] = bad[0] = False
+        return good[labels], bad[labels]
+
+    def detect(self, image: np.ndarray, carm: Any | None = None) -> Detections:
+        """Markers in ``image``; arguments, result and errors as :meth:`MarkerDetector.detect`."""
+        timings: dict[str, float] = {}
+        t0 = start = time.perf_counter()
+        arr = validate_image(image)
+        _check_carm(arr, carm)
+        x = normalize_image(arr)
+        t0 = _timed(timings, "normalize", t0)
+        factor = DEFAULT_MM_PER_PX / mm_per_px_at_isocenter(carm)
+        size = max(3, round(self.tophat_px * factor) | 1)
+        background = local_background(x, size)
+        contrast = x - background
+        smooth = cv2.GaussianBlur(contrast, (0, 0), self.sigma_px * factor)
+        sample = smooth[::2, ::2]
+        med = float(np.median(sample))
+        sigma = 1.4826 * float(np.median(np.abs(sample - med)))
+        sigma = sigma if sigma > 0 else 1e-6
+        snr = (smooth - med) / sigma
+        # Relative to the local peak: a marker's own pixels, not the wire it sits on.
+        window = max(3, round(self.peak_window_px * factor) | 1)
+        local_peak = cv2.dilate(smooth, np.ones((window, window), np.uint8))
+        mask = np.zeros(smooth.shape, dtype=bool)
+        candidates = snr > self.low_snr
+        # Pass 1 keeps marker-like components; pass 2 cuts the rejected ones (a marker
+        # joined to a stent wire or the catheter) at a higher relative level.
+        for k, relative in enumerate((self.relative, self.relative_retry)):
+            low = candidates & (smooth > relative * local_peak)
+            min_area = 0.0 if k == 0 else self.retry_min_area_px * factor**2
+            good_pixels, rejected = self._marker_components(low, snr, factor, min_area)
+            mask |= good_pixels
+            candidates = rejected
+            if not candidates.any():
+                break
+        prob = np.clip(snr / (2.0 * self.high_snr), 0.0, 1.0).astype(np.float32)
+        t0 = _timed(timings, "filter", t0)
+        weights = np.where(mask, np.maximum(contrast, 0.0), 0.0).astype(np.float32)
+        uv, _, area_px, labels_m = extract_markers(
+            mask, weights, None, None, self.options.scaled(factor)
+        )
+        sel = np.flatnonzero(labels_m)
+        peaks = np.zeros(len(uv) + 1)
+        np.maximum.at(peaks, labels_m.ravel()[sel], snr.ravel()[sel])
+        score = peaks[1:] / (peaks[1:] + 6.0)
+        _timed(timings, "extract", t0)
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        return Detections(uv, score, area_px, prob, mask, timings, detector=self.kind)
+
+
+def model_metadata(model_path: str | Path | None = None) -> Mapping[str, Any]:
+    """The metadata of an ONNX marker model (default: the shipped one), JSON fields decoded."""
+    import onnxruntime as ort
+
+    path = DEFAULT_MODEL_PATH if model_path is None else Path(model_path)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    out: dict[str, Any] = {}
+    for key, value in sess.get_modelmeta().custom_metadata_map.items():
+        try:
+            out[key] = json.loads(value)
+        except (json.JSONDecodeError, TypeError):
+            out[key] = value
+    return out
+
+
+def load_detector(
+    kind: str = "onnx", model_path: str | Path | None = None, intra_op_threads: int = 2
+) -> MarkerDetector | ClassicalDetector:
+    """``kind`` ``"onnx"`` (:meth:`MarkerDetector.load`, falls back with a warning) or
+    ``"classical"``."""
+    if kind == "onnx":
+        return MarkerDetector.load(model_path, intra_op_threads=intra_op_threads)
+    if kind == "classical":
+        return ClassicalDetector()
+    raise ValueError(f"detector kind must be 'onnx' or 'classical', got {kind!r}")
+
+
+__all__ = [
+    "DEFAULT_MODEL_PATH",
+    "NORMALIZATION_ID",
+    "ClassicalDetector",
+    "DetectionError",
+    "Detections",
+    "ExtractOptions",
+    "MarkerDetector",
+    "component_weights",
+    "detect_file",
+    "extract_markers",
+    "load_detector",
+    "local_background",
+    "mm_per_px_at_isocenter",
+    "network_input",
+    "normalize_image",
+    "read_image",
+    "validate_image",
+]
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """A single-channel 8/16-bit (or float TIFF) image file as an ``(H, W)`` array.
+
+    Raises:
+        DetectionError: the file cannot be read or is not single-channel.
+    """
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DetectionError(f"cannot read image {path}")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim != 2:
+        raise DetectionError(
+            f"image {path} must be single-channel, got shape {img.shape} (convert it to grey)"
+        )
+    return img
+
+
+def detect_file(
+    image_path: str | Path,
+    carm: Any | None = None,
+    detector: str = "onnx",
+    model_path: str | Path | None = None,
+    intra_op_threads: int = 2,
+) -> Detections:
+    """Detect markers in an image file (the ``detect`` command): :func:`read_image`, then
+    :func:`load_detector` (``"onnx"`` falls back to the classical detector with a warning
+    when the model is missing) and ``detect(image, carm)``."""
+    image = read_image(image_path)
+    det = load_detector(detector, model_path, intra_op_threads)
+    return det.detect(image, carm)

@@ -1,0 +1,319 @@
+"""Training data for the marker network: simulated frames, a per-epoch cache, augmentation.
+
+Frames come from :class:`stent_instantiation.sim.simulator.Simulator` with conditions
+drawn per frame (:class:`FrameConditions`): one of the three shipped experimental grafts
+(uniformly), C-arm primary angle U(-90°, 90°) and secondary U(-25°, 25°), a "paper" or
+"mild" deployment, a dose of 150-800 quanta per pixel behind the patient (log-uniform),
+distractor markers on half of the scenes (they exist where the graft has holes: the
+fenestrated graft, so on half of its frames), motion blur on 15 % of the frames,
+real-anatomy ("bank") or procedural backgrounds, contrast-filled aorta and a delivery
+catheter sometimes.
+
+Rendering costs ~30-130 ms a frame, so each epoch renders ``frames_per_epoch`` new frames
+once (:class:`FrameCache`, seeded by ``[TRAIN_SEED_TAG, seed, epoch]``) and every batch
+draws crops from that cache with the paper's augmentation: rotation in 15° steps and
+horizontal / vertical flips. Right-angle rotations and flips are exact; the other 15°
+steps resample the image bilinearly and the labels by nearest neighbour, which blurs the
+noise and bends the label convention slightly, so they are drawn for a fraction
+``p_oblique`` of the crops only.
+
+Targets per crop:
+
+- ``target (C, C)`` uint8: 1 stent-marker pixel (label mask 1..999), 0 anything else;
+  distractor pixels are background (the network must learn to reject them);
+  ``is_distractor`` marks them for analysis;
+- ``density (C, C)`` float32: markers per pixel, a unit-mass Gaussian (σ =
+  ``DENSITY_SIGMA_PX``) at every stent marker's exact projected centre, rendered from the
+  transformed centres (exact under every augmentation). Summed over a marker component
+  it counts the markers in it (:func:`stent_instantiation.detect.extract_markers`).
+
+The network input is computed on the full frame with
+:func:`stent_instantiation.detect.normalize_image` and
+:func:`stent_instantiation.detect.network_input` before cropping, exactly as at
+inference.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TextIO
+
+import cv2
+import numpy as np
+
+from stent_instantiation.carm import CArm, load_carm
+from stent_instantiation.design import Design, load_design
+from stent_instantiation.detect import network_input, normalize_image
+from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.sim.background import BackgroundBank, load_bank
+from stent_instantiation.sim.scene import SceneOptions
+from stent_instantiation.sim.simulator import DISTRACTOR_LABEL_BASE, RenderOptions, Simulator
+
+#: Seed-sequence tags of the training and validation streams (the held-out test set of
+#: :mod:`stent_instantiation.detection_eval` uses another).
+TRAIN_SEED_TAG = 7_001
+VAL_SEED_TAG = 7_002
+#: Standard deviation of the density target's Gaussian, px.
+DENSITY_SIGMA_PX = 1.0
+#: The grafts trained on.
+TRAIN_GRAFTS = ("iliac", "fenestrated", "thoracic")
+
+
+@dataclass(frozen=True)
+class FrameConditions:
+    """How training frames are drawn (probabilities per frame; ranges inclusive).
+
+    Attributes:
+        grafts: design names.
+        graft_weights: their probabilities (None: uniform).
+        primary_deg: primary (LAO/RAO) angle range, degrees.
+        secondary_deg: secondary (CRAN/CAUD) angle range, degrees.
+        presets: deployment presets, drawn uniformly.
+        quanta: dose range (quanta per pixel behind the patient), drawn log-uniformly.
+        p_distractors: scenes with distractor markers (they exist where the graft has
+            holes: the fenestrated graft).
+        p_motion: frames with motion blur of ``motion_px`` (uniform) length.
+        motion_px: motion blur length range, px.
+        p_procedural: procedural instead of real-anatomy background.
+        p_contrast: contrast-filled aorta.
+        p_catheter: a delivery catheter in the scene.
+    """
+
+    grafts: tuple[str, ...] = TRAIN_GRAFTS
+    graft_weights: tuple[float, ...] | None = None
+    primary_deg: tuple[float, float] = (-90.0, 90.0)
+    secondary_deg: tuple[float, float] = (-25.0, 25.0)
+    presets: tuple[str, ...] = ("paper", "mild")
+    quanta: tuple[float, float] = (150.0, 800.0)
+    p_distractors: float = 0.5
+    p_motion: float = 0.15
+    motion_px: tuple[float, float] = (1.0, 6.0)
+    p_procedural: float = 0.35
+    p_contrast: float = 0.2
+    p_catheter: float = 0.3
+
+
+@dataclass
+class SampleFrame:
+    """One training frame, ready to crop.
+
+    Attributes:
+        image: ``(H, W)`` float32 normalised image.
+        inputs: ``(H, W, C)`` float32 network input (channels last, for warping):
+            :func:`stent_instantiation.detect.network_input` of ``image``.
+        labels: ``(H, W)`` uint8: 0 background, 1 stent marker, 2 distractor.
+        marker_uv: ``(N, 2)`` exact stent-marker centres, px.
+        design: graft name.
+    """
+
+    image: np.ndarray
+    inputs: np.ndarray
+    labels: np.ndarray
+    marker_uv: np.ndarray
+    design: str
+
+
+class FrameSource:
+    """Draws simulated frames under :class:`FrameConditions` (simulators built once).
+
+    Args:
+        conditions: what to draw.
+        input_channels: channels of the network input (1 or 2).
+        carm: the C-arm (default: the shipped flat panel, 512 x 512).
+        bank: the background bank (default: the shipped one).
+    """
+
+    def __init__(
+        self,
+        conditions: FrameConditions | None = None,
+        input_channels: int = 2,
+        carm: CArm | None = None,
+        bank: BackgroundBank | None = None,
+    ) -> None:
+        self.conditions = conditions or FrameConditions()
+        self.input_channels = input_channels
+        self.carm = carm or load_carm(resolve_carm(DEFAULT_CARM))
+        self.bank = bank or load_bank()
+        self.designs: dict[str, Design] = {
+            g: load_design(resolve_design(g)) for g in self.conditions.grafts
+        }
+        self._sims: dict[str, Simulator] = {}
+
+    def _simulator(self, graft: str) -> Simulator:
+        if graft not in self._sims:
+            self._sims[graft] = Simulator(self.designs[graft], self.carm, bank=self.bank)
+        return self._sims[graft]
+
+    def draw(self, rng: np.random.Generator) -> SampleFrame:
+        """One frame with freshly drawn conditions."""
+        c = self.conditions
+        if c.graft_weights is None:
+            graft = c.grafts[int(rng.integers(len(c.grafts)))]
+        else:
+            p = np.asarray(c.graft_weights, dtype=float)
+            graft = c.grafts[int(rng.choice(len(c.grafts), p=p / p.sum()))]
+        sim = self._simulator(graft)
+        sim.scene_options = SceneOptions(
+            deployment_preset=c.presets[int(rng.integers(len(c.presets)))],
+            distractors=bool(rng.random() < c.p_distractors),
+            catheter=bool(rng.random() < c.p_catheter),
+        )
+        motion = float(rng.uniform(*c.motion_px)) if rng.random() < c.p_motion else 0.0
+        sim.render_options = RenderOptions(
+            quanta_behind_patient=float(math.exp(rng.uniform(*np.log(c.quanta)))),
+            background="procedural" if rng.random() < c.p_procedural else "bank",
+            motion_px=motion,
+            contrast=bool(rng.random() < c.p_contrast),
+        )
+        view = self.carm.with_angles(
+            float(rng.uniform(*c.primary_deg)), float(rng.uniform(*c.secondary_deg))
+        )
+        scene = sim.scene(rng)
+        frame = sim.render(scene, view, rng)
+        lm = frame.label_mask
+        labels = np.zeros(lm.shape, dtype=np.uint8)
+        labels[(lm > 0) & (lm < DISTRACTOR_LABEL_BASE)] = 1
+        labels[lm >= DISTRACTOR_LABEL_BASE] = 2
+        image = normalize_image(frame.image)
+        inputs = np.ascontiguousarray(
+            network_input(image, self.input_channels)[0].transpose(1, 2, 0)
+        )
+        return SampleFrame(image, inputs, labels, frame.marker_uv.copy(), graft)
+
+
+def render_frames(
+    source: FrameSource,
+    rng: np.random.Generator,
+    n: int,
+    log: TextIO | None = sys.stderr,
+    label: str = "render",
+) -> list[SampleFrame]:
+    """``n`` frames from ``source`` with a progress bar on ``log``."""
+    frames = []
+    t0 = time.perf_counter()
+    for k in range(n):
+        frames.append(source.draw(rng))
+        if log is not None:
+            bar = "#" * (30 * (k + 1) // n)
+            print(f"\r{label} [{bar:<30}] {k + 1}/{n}", end="", file=log, flush=True)
+    if log is not None:
+        print(f"  {time.perf_counter() - t0:.1f} s", file=log, flush=True)
+    return frames
+
+
+def density_map(
+    uv: np.ndarray, shape: tuple[int, int], sigma_px: float = DENSITY_SIGMA_PX
+) -> np.ndarray:
+    """``(H, W)`` float32: a unit-mass Gaussian at each ``uv (N, 2)`` centre (px)."""
+    h, w = shape
+    out = np.zeros((h, w), dtype=np.float32)
+    r = math.ceil(4 * sigma_px)
+    norm = 1.0 / (2.0 * math.pi * sigma_px**2)
+    for u, v in np.asarray(uv, dtype=float).reshape(-1, 2):
+        c0, r0 = math.floor(u) - r, math.floor(v) - r
+        c1, r1 = c0 + 2 * r + 2, r0 + 2 * r + 2
+        if c1 <= 0 or r1 <= 0 or c0 >= w or r0 >= h:
+            continue
+        cc = np.arange(max(c0, 0), min(c1, w))
+        rr = np.arange(max(r0, 0), min(r1, h))
+        gu = np.exp(-((cc - u) ** 2) / (2 * sigma_px**2))
+        gv = np.exp(-((rr - v) ** 2) / (2 * sigma_px**2))
+        out[rr[0] : rr[-1] + 1, cc[0] : cc[-1] + 1] += (norm * gv[:, None] * gu[None, :]).astype(
+            np.float32
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class AugmentOptions:
+    """Crop sampling and augmentation.
+
+    Attributes:
+        crop_px: crop side (multiple of the network stride).
+        p_near_marker: crops centred near a random stent marker (else anywhere).
+        near_jitter_px: the crop centre is within this of that marker (uniform; None:
+            0.4 x ``crop_px``, so the marker stays inside the crop).
+        p_oblique: crops rotated by a 15° step that is not a right angle.
+        flips: random horizontal and vertical flips.
+    """
+
+    crop_px: int = 192
+    p_near_marker: float = 0.85
+    near_jitter_px: float | None = None
+    p_oblique: float = 0.25
+    flips: bool = True
+
+
+def sample_crop(
+    frame: SampleFrame, rng: np.random.Generator, opts: AugmentOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One augmented crop (side ``S``): network input ``(K, S, S)`` float32, ``labels
+    (S, S)`` uint8 (0/1/2), ``density (S, S)`` float32."""
+    h, w = frame.image.shape
+    c = opts.crop_px
+    if len(frame.marker_uv) and rng.random() < opts.p_near_marker:
+        jitter = 0.4 * c if opts.near_jitter_px is None else opts.near_jitter_px
+        centre = frame.marker_uv[int(rng.integers(len(frame.marker_uv)))] + rng.uniform(
+            -jitter, jitter, size=2
+        )
+    else:
+        centre = rng.uniform([0, 0], [w - 1, h - 1])
+    if rng.random() < opts.p_oblique:
+        k = int(rng.choice([j for j in range(24) if j % 6]))
+        angle = math.radians(15.0 * k)
+        cos, sin = math.cos(angle), math.sin(angle)
+    else:
+        k = int(rng.integers(4))
+        cos, sin = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))[k]
+    rot = np.array([[cos, -sin], [sin, cos]])
+    if opts.flips:
+        rot = rot @ np.diag([rng.choice([-1.0, 1.0]), rng.choice([-1.0, 1.0])])
+    # Source pixel = rot @ (dst - c_dst) + centre, with pixel centres at integers.
+    c_dst = np.array([(c - 1) / 2.0, (c - 1) / 2.0])
+    centre = np.round(centre - c_dst) + c_dst  # right-angle maps stay on the pixel grid
+    M = np.hstack([rot, (centre - rot @ c_dst)[:, None]])
+    flags = cv2.WARP_INVERSE_MAP
+    image = cv2.warpAffine(
+        frame.inputs, M, (c, c), flags=flags | cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+    )
+    labels = cv2.warpAffine(
+        frame.labels, M, (c, c), flags=flags | cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT_101
+    )
+    # Marker centres into the crop: dst = rot^T (src - centre) + c_dst.
+    uv = (frame.marker_uv - centre) @ rot + c_dst
+    near = np.all((uv > -5) & (uv < c + 4), axis=1)
+    if image.ndim == 2:
+        image = image[:, :, None]
+    return np.ascontiguousarray(image.transpose(2, 0, 1)), labels, density_map(uv[near], (c, c))
+
+
+class FrameCache:
+    """One epoch's rendered frames and a batch sampler over them.
+
+    Args:
+        frames: the epoch's frames.
+        augment: crop and augmentation options.
+    """
+
+    def __init__(self, frames: Sequence[SampleFrame], augment: AugmentOptions) -> None:
+        if not frames:
+            raise ValueError("FrameCache needs at least one frame")
+        self.frames = list(frames)
+        self.augment = augment
+
+    def batch(
+        self, rng: np.random.Generator, size: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``inputs (B, K, S, S)`` float32, ``labels (B, S, S)`` uint8, ``density (B, S, S)``."""
+        imgs, labs, dens = [], [], []
+        for _ in range(size):
+            f = self.frames[int(rng.integers(len(self.frames)))]
+            i, lab, d = sample_crop(f, rng, self.augment)
+            imgs.append(i)
+            labs.append(lab)
+            dens.append(d)
+        return np.stack(imgs), np.stack(labs), np.stack(dens)

@@ -1,0 +1,783 @@
+"""Train the marker network with the paper's two-step schedule, and the weighted baseline.
+
+Usage (the shipped model; see ``stent_instantiation/models/marker_unet.md``)::
+
+    nice -n 19 .venv/bin/python -m stent_instantiation.train.train_unet \\
+        --out runs/marker_unet --seed 0 --ship
+
+Steps (paper §II-D):
+
+1. **weighted**: the network is trained with the weighted cross-entropy
+   (``w`` = 30 markers, 1 background) from random initialisation;
+2. **focal**: a copy continues from step 1 with the focal loss (``γ`` = 2, same
+   weights) -> the shipped ``marker_unet.onnx``;
+   **weighted (baseline)**: another copy continues from step 1 with the weighted loss on
+   exactly the same batches -> ``marker_unet_weighted.onnx``, the "Weighted U-Net" of the
+   paper's comparison with the same amount of training.
+
+Both networks also learn a marker-density head (mean squared error, weight
+``--density-weight``) used to count markers in merged components. Data: simulated frames
+rendered per epoch (:mod:`stent_instantiation.train.data`), crops with the paper's
+rotation / flip augmentation. After each epoch the networks are validated on
+``--val-frames`` full frames drawn from a separate stream (IoU over a threshold grid,
+recall / precision within 1 mm, centre error); the log is ``OUT/log.csv``, checkpoints
+``OUT/checkpoints/{stage}_epochNN.pt`` (and ``{stage}_last.pt``). At the end the mask
+threshold that maximises the validation IoU is chosen per network and stored in the
+exported ONNX models ``OUT/marker_unet.onnx`` and ``OUT/marker_unet_weighted.onnx``;
+with ``--ship`` they are copied into ``stent_instantiation/models/`` with the model
+card, after an evaluation on the held-out test set
+(:func:`stent_instantiation.detection_eval.evaluate_detector`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import json
+import math
+import shutil
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import torch
+from torch import nn
+
+from stent_instantiation.detect import (
+    DEFAULT_MM_PER_PX,
+    DEFAULT_MODEL_PATH,
+    component_weights,
+    extract_markers,
+    local_background,
+)
+from stent_instantiation.detection_eval import mask_iou, match_markers
+from stent_instantiation.train.data import (
+    TRAIN_SEED_TAG,
+    VAL_SEED_TAG,
+    AugmentOptions,
+    FrameCache,
+    FrameConditions,
+    FrameSource,
+    SampleFrame,
+    render_frames,
+)
+from stent_instantiation.train.export import export_onnx
+from stent_instantiation.train.losses import (
+    DENSITY_SCALE,
+    density_loss,
+    focal_loss,
+    pixel_weights,
+    weighted_ce,
+)
+from stent_instantiation.train.models import (
+    FastMarkerUNet,
+    FastUNetConfig,
+    ModelSpec,
+    count_parameters,
+)
+
+#: Thresholds tried on the validation set.
+THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.97, 0.98, 0.99)
+#: The package folder the shipped models go to.
+SHIP_DIR = DEFAULT_MODEL_PATH.parent
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run (stored in checkpoints and the model card).
+
+    Attributes:
+        out: output folder.
+        seed: seed of every random stream (torch init, frames, crops).
+        epochs_weighted: epochs of step 1 (weighted cross-entropy).
+        epochs_focal: epochs of step 2 (focal loss; the baseline runs alongside).
+        frames_per_epoch: frames rendered per epoch.
+        steps_per_epoch: optimiser steps per epoch.
+        batch: crops per step.
+        lr_weighted: peak learning rate of step 1 (AdamW, warm-up then cosine).
+        lr_focal: peak learning rate of step 2 (cosine).
+        weight_decay: AdamW weight decay.
+        density_weight: weight of the density head's loss.
+        distractor_weight: loss weight of distractor pixels (background for the target;
+            30 = the marker weight makes them hard negatives; 1 = plain background).
+        density_head: train the second (density) head.
+        baseline: train the weighted-loss baseline alongside step 2.
+        val_frames: validation frames.
+        threads: torch intra-op threads (1: on a shared 2-core machine two OpenMP threads
+            slow a step down by more than 10 x whenever another job holds a core).
+        network: :class:`FastUNetConfig` of the network.
+        conditions: how frames are drawn.
+        augment: crops and augmentation.
+    """
+
+    out: str = "runs/marker_unet"
+    seed: int = 0
+    epochs_weighted: int = 10
+    epochs_focal: int = 8
+    frames_per_epoch: int = 150
+    steps_per_epoch: int = 250
+    batch: int = 12
+    lr_weighted: float = 3e-3
+    lr_focal: float = 1e-3
+    weight_decay: float = 1e-4
+    density_weight: float = 1.0
+    distractor_weight: float = 1.0
+    density_head: bool = True
+    baseline: bool = True
+    val_frames: int = 24
+    threads: int = 1
+    network: FastUNetConfig = field(default_factory=lambda: FastUNetConfig(in_channels=2))
+    conditions: FrameConditions = field(default_factory=FrameConditions)
+    augment: AugmentOptions = field(default_factory=AugmentOptions)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form."""
+        d = asdict(self)
+        d["network"] = self.network.to_dict()
+        return d
+
+
+# ---------------------------------------------------------------------- helpers
+
+
+class Progress:
+    """A one-line progress bar with the running loss and an ETA (on ``stream``)."""
+
+    def __init__(self, total: int, label: str, stream: TextIO | None = sys.stderr) -> None:
+        self.total, self.label, self.stream = total, label, stream
+        self.t0 = time.perf_counter()
+
+    def update(self, done: int, **values: float) -> None:
+        """Redraw after ``done`` of ``total`` steps."""
+        if self.stream is None:
+            return
+        el = time.perf_counter() - self.t0
+        eta = el / max(done, 1) * (self.total - done)
+        bar = "#" * (25 * done // self.total)
+        vals = " ".join(f"{k} {v:.4f}" for k, v in values.items())
+        print(
+            f"\r{self.label} [{bar:<25}] {done}/{self.total} {vals} {el:.0f}s eta {eta:.0f}s ",
+            end="",
+            file=self.stream,
+            flush=True,
+        )
+
+    def close(self) -> None:
+        """End the line."""
+        if self.stream is not None:
+            print("", file=self.stream, flush=True)
+
+
+def lr_at(step: int, total: int, peak: float, warmup: int) -> float:
+    """Linear warm-up over ``warmup`` steps, then cosine decay to 2 % of ``peak``."""
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    t = (step - warmup) / max(1, total - warmup)
+    return peak * (0.02 + 0.98 * 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0))))
+
+
+def _tensors(
+    batch: tuple[np.ndarray, np.ndarray, np.ndarray], distractor_weight: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Input, 0/1 target, density and per-pixel loss weights of a batch."""
+    img, lab, dens = batch
+    labels = torch.from_numpy(lab)
+    return (
+        torch.from_numpy(img),
+        (labels == 1).float(),
+        torch.from_numpy(dens),
+        pixel_weights(labels, w_distractor=distractor_weight),
+    )
+
+
+LossFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
+
+
+def train_step(
+    net: nn.Module,
+    opt: torch.optim.Optimizer,
+    x: torch.Tensor,
+    target: torch.Tensor,
+    density: torch.Tensor,
+    seg_loss: LossFn,
+    density_weight: float,
+    weight: torch.Tensor | None = None,
+) -> tuple[float, float]:
+    """One optimiser step; returns (segmentation loss, density loss). ``weight``: per-pixel
+    ``w_y`` (None: the paper's 30 / 1 from the target)."""
+    net.train()
+    y = net(x)
+    ls = seg_loss(y[:, 0], target, weight)
+    ld = density_loss(y[:, 1], density) if y.shape[1] > 1 else torch.zeros(())
+    loss = ls + density_weight * ld
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return float(ls.detach()), float(ld.detach())
+
+
+@torch.no_grad()
+def predict(net: nn.Module, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Probability and density ``(H, W)`` of a network input ``(C, H, W)`` (H, W multiples
+    of the stride)."""
+    net.eval()
+    y = net(torch.from_numpy(np.ascontiguousarray(inputs))[None])[0]
+    prob = torch.sigmoid(y[0]).numpy()
+    dens = (torch.relu(y[1]) / DENSITY_SCALE).numpy() if y.shape[0] > 1 else None
+    return prob, dens
+
+
+def _f2(d: dict[str, float]) -> float:
+    """F2 score (recall weighted 4 x precision) of a detection summary."""
+    p, r = d["precision"], d["recall"]
+    return 5.0 * p * r / max(4.0 * p + r, 1e-12)
+
+
+def validate(
+    net: nn.Module, frames: Sequence[SampleFrame], thresholds: Sequence[float] = THRESHOLDS
+) -> dict[str, Any]:
+    """Validation over full frames for every threshold and way of counting merged markers.
+
+    The mask threshold is the one with the highest mean IoU; the detection threshold and
+    the counting (``"density"``: the network's density head, ``"ratio"``: integral and
+    area ratios, :class:`stent_instantiation.detect.ExtractOptions`) are those with the
+    highest F2 score (recall weighted four times precision) within 1 mm.
+
+    Returns ``{"iou_by_threshold": {t: iou}, "detection": {"t/mode": {"recall",
+    "precision", "fp_per_frame", "center_err_px_median"}}, "mask_threshold",
+    "detection_threshold", "count_by", "best": {"iou", "recall", "precision",
+    "fp_per_frame", "center_err_px_median"}}``.
+    """
+    gate = 1.0 / DEFAULT_MM_PER_PX
+    modes = ("density", "ratio")
+    ious: dict[float, list[float]] = {t: [] for t in thresholds}
+    det: dict[str, dict[str, list[float]]] = {
+        f"{t}/{m}": {"tp": [], "n_true": [], "n_det": [], "err": []}
+        for t in thresholds
+        for m in modes
+    }
+    for f in frames:
+        prob, dens = predict(net, f.inputs.transpose(2, 0, 1))
+        truth = f.labels == 1
+        weights = component_weights(f.image, local_background(f.image), prob)
+        for t in thresholds:
+            mask = prob > t
+            ious[t].append(mask_iou(mask, truth))
+            for mode in modes:
+                if mode == "density" and dens is None:
+                    continue
+                uv, _, _, _ = extract_markers(
+                    mask, weights, prob, dens if mode == "density" else None
+                )
+                pi, _, dist = match_markers(uv, f.marker_uv, gate)
+                r = det[f"{t}/{mode}"]
+                r["tp"].append(len(pi))
+                r["n_true"].append(len(f.marker_uv))
+                r["n_det"].append(len(uv))
+                r["err"].extend(dist.tolist())
+    out: dict[str, Any] = {
+        "iou_by_threshold": {t: float(np.mean(v)) for t, v in ious.items()},
+        "detection": {},
+    }
+    for key, r in det.items():
+        if not r["n_true"]:
+            continue
+        tp, nt, nd = sum(r["tp"]), sum(r["n_true"]), sum(r["n_det"])
+        out["detection"][key] = {
+            "recall": tp / max(nt, 1),
+            "precision": tp / max(nd, 1),
+            "fp_per_frame": (nd - tp) / len(frames),
+            "center_err_px_median": float(np.median(r["err"])) if r["err"] else math.nan,
+        }
+    t_mask = max(thresholds, key=lambda t: out["iou_by_threshold"][t])
+    key = max(out["detection"], key=lambda k: _f2(out["detection"][k]))
+    t_det, mode = key.split("/")
+    out["mask_threshold"] = t_mask
+    out["detection_threshold"] = float(t_det)
+    out["count_by"] = mode
+    out["best"] = {"iou": out["iou_by_threshold"][t_mask], **out["detection"][key]}
+    return out
+
+
+CSV_FIELDS = [
+    "stage",
+    "epoch",
+    "step",
+    "wall_s",
+    "lr",
+    "seg_loss",
+    "density_loss",
+    "val_iou_at_0.5",
+    "val_iou_best",
+    "val_mask_threshold",
+    "val_detection",
+    "val_recall_1mm",
+    "val_precision_1mm",
+    "val_fp_per_frame",
+    "val_center_err_px_median",
+]
+
+
+class CsvLog:
+    """Appends one row per stage and epoch to ``path`` (header written once)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        with path.open("w", newline="", encoding="utf-8") as fh:
+            csv.writer(fh).writerow(CSV_FIELDS)
+
+    def row(self, **values: Any) -> None:
+        """Write a row (missing fields empty; floats with 6 significant digits)."""
+        cells = []
+        for k in CSV_FIELDS:
+            v = values.get(k, "")
+            cells.append(f"{v:.6g}" if isinstance(v, float) else v)
+        with self.path.open("a", newline="", encoding="utf-8") as fh:
+            csv.writer(fh).writerow(cells)
+
+
+def save_checkpoint(path: Path, net: nn.Module, cfg: TrainConfig, extra: dict[str, Any]) -> None:
+    """``{"model_spec", "state_dict", "config", **extra}`` with ``torch.save``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    spec = ModelSpec("fast", net.config.to_dict())  # type: ignore[union-attr]
+    torch.save(
+        {
+            "model_spec": asdict(spec),
+            "state_dict": net.state_dict(),
+            "config": cfg.to_dict(),
+            **extra,
+        },
+        path,
+    )
+
+
+def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
+    """The network of a checkpoint (eval mode) and the checkpoint dict."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    net = ModelSpec(**ck["model_spec"]).build()
+    net.load_state_dict(ck["state_dict"])
+    return net.eval(), ck
+
+
+# ---------------------------------------------------------------------- training
+
+
+@dataclass
+class StageState:
+    """One network being trained in a stage."""
+
+    name: str
+    net: nn.Module
+    opt: torch.optim.Optimizer
+    loss: LossFn
+    seg: list[float] = field(default_factory=list)
+    dens: list[float] = field(default_factory=list)
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _run_stage(
+    states: Sequence[StageState],
+    cfg: TrainConfig,
+    source: FrameSource,
+    val: Sequence[SampleFrame],
+    first_epoch: int,
+    n_epochs: int,
+    peak_lr: float,
+    warmup: int,
+    csv_log: CsvLog,
+    t_start: float,
+    log: TextIO | None,
+) -> None:
+    """Train ``states`` (one or several networks on the same batches) for ``n_epochs``."""
+    total = n_epochs * cfg.steps_per_epoch
+    step = 0
+    for e in range(first_epoch, first_epoch + n_epochs):
+        frames = render_frames(
+            source,
+            np.random.default_rng([TRAIN_SEED_TAG, cfg.seed, e]),
+            cfg.frames_per_epoch,
+            log,
+            label=f"epoch {e + 1:2d} render",
+        )
+        cache = FrameCache(frames, cfg.augment)
+        brng = np.random.default_rng([TRAIN_SEED_TAG, cfg.seed, e, 1])
+        names = "+".join(s.name for s in states)
+        bar = Progress(cfg.steps_per_epoch, f"epoch {e + 1:2d} {names}", log)
+        for s in states:
+            s.seg.clear()
+            s.dens.clear()
+        lr = peak_lr
+        for k in range(cfg.steps_per_epoch):
+            lr = lr_at(step, total, peak_lr, warmup)
+            x, target, density, weight = _tensors(
+                cache.batch(brng, cfg.batch), cfg.distractor_weight
+            )
+            for s in states:
+                for g in s.opt.param_groups:
+                    g["lr"] = lr
+                ls, ld = train_step(
+                    s.net, s.opt, x, target, density, s.loss, cfg.density_weight, weight
+                )
+                s.seg.append(ls)
+                s.dens.append(ld)
+            step += 1
+            bar.update(k + 1, **{f"{s.name}": float(np.mean(s.seg[-50:])) for s in states})
+        bar.close()
+        for s in states:
+            v = validate(s.net, val)
+            s.history.append(v)
+            b = v["best"]
+            csv_log.row(
+                stage=s.name,
+                epoch=e + 1,
+                step=step,
+                wall_s=time.perf_counter() - t_start,
+                lr=lr,
+                seg_loss=float(np.mean(s.seg)),
+                density_loss=float(np.mean(s.dens)),
+                **{"val_iou_at_0.5": v["iou_by_threshold"][0.5]},
+                val_iou_best=b["iou"],
+                val_mask_threshold=float(v["mask_threshold"]),
+                val_detection=f"{v['detection_threshold']}/{v['count_by']}",
+                val_recall_1mm=b["recall"],
+                val_precision_1mm=b["precision"],
+                val_fp_per_frame=b["fp_per_frame"],
+                val_center_err_px_median=b["center_err_px_median"],
+            )
+            extra = {"stage": s.name, "epoch": e + 1, "validation": v}
+            ck = Path(cfg.out) / "checkpoints"
+            save_checkpoint(ck / f"{s.name}_epoch{e + 1:02d}.pt", s.net, cfg, extra)
+            save_checkpoint(ck / f"{s.name}_last.pt", s.net, cfg, extra)
+            if log is not None:
+                print(
+                    f"  {s.name}: val IoU {b['iou']:.3f} @ {v['mask_threshold']:.1f} "
+                    f"(@0.5 {v['iou_by_threshold'][0.5]:.3f}), recall {b['recall']:.4f} "
+                    f"@ {v['detection_threshold']:.1f}/{v['count_by']}, "
+                    f"FP/frame {b['fp_per_frame']:.2f}, "
+                    f"centre err {b['center_err_px_median']:.3f} px",
+                    file=log,
+                    flush=True,
+                )
+
+
+def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
+    """Run the whole schedule; returns ``{"focal": {...}, "weighted": {...}, ...}`` with
+    the exported model paths, their thresholds and the last validation."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    t_start = time.perf_counter()
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1) + "\n", "utf-8")
+    source = FrameSource(cfg.conditions, cfg.network.in_channels)
+    val = render_frames(
+        source, np.random.default_rng([VAL_SEED_TAG, cfg.seed]), cfg.val_frames, log, "validation"
+    )
+    net_cfg = FastUNetConfig.from_dict(
+        {**cfg.network.to_dict(), "out_channels": 2 if cfg.density_head else 1}
+    )
+    net = FastMarkerUNet(net_cfg)
+    if log is not None:
+        print(f"network: {count_parameters(net):,} parameters, {net_cfg}", file=log)
+    csv_log = CsvLog(out / "log.csv")
+
+    def adamw(m: nn.Module) -> torch.optim.Optimizer:
+        return torch.optim.AdamW(m.parameters(), lr=cfg.lr_weighted, weight_decay=cfg.weight_decay)
+
+    step1 = StageState("weighted_step1", net, adamw(net), weighted_ce)
+    warm = min(200, cfg.epochs_weighted * cfg.steps_per_epoch // 10 + 1)
+    _run_stage(
+        [step1],
+        cfg,
+        source,
+        val,
+        0,
+        cfg.epochs_weighted,
+        cfg.lr_weighted,
+        warm,
+        csv_log,
+        t_start,
+        log,
+    )
+    focal_net = copy.deepcopy(net)
+    states = [StageState("focal", focal_net, adamw(focal_net), focal_loss)]
+    if cfg.baseline:
+        base_net = copy.deepcopy(net)
+        states.append(StageState("weighted", base_net, adamw(base_net), weighted_ce))
+    if cfg.epochs_focal > 0:
+        _run_stage(
+            states,
+            cfg,
+            source,
+            val,
+            cfg.epochs_weighted,
+            cfg.epochs_focal,
+            cfg.lr_focal,
+            1,
+            csv_log,
+            t_start,
+            log,
+        )
+    result: dict[str, Any] = {
+        "config": cfg.to_dict(),
+        "network": net_cfg.to_dict(),
+        "parameters": count_parameters(net),
+    }
+    names = {"focal": "marker_unet.onnx", "weighted": "marker_unet_weighted.onnx"}
+    for s in states:
+        v = s.history[-1] if s.history else validate(s.net, val)
+        thr = float(v["mask_threshold"])
+        path = export_onnx(
+            s.net,
+            out / names[s.name],
+            stride=s.net.stride,  # type: ignore[arg-type]
+            threshold=thr,
+            metadata={
+                "detection_threshold": f"{v['detection_threshold']:g}",
+                "count_by": v["count_by"],
+                "description": f"stent marker U-Net ({s.name} loss), stent_instantiation",
+                "loss": s.name,
+                "seed": cfg.seed,
+                "network": net_cfg.to_dict(),
+            },
+        )
+        result[s.name] = {
+            "onnx": str(path),
+            "threshold": thr,
+            "detection_threshold": v["detection_threshold"],
+            "count_by": v["count_by"],
+            "validation": v,
+            "size_bytes": path.stat().st_size,
+        }
+    result["wall_s"] = time.perf_counter() - t_start
+    (out / "result.json").write_text(json.dumps(result, indent=1, default=str) + "\n", "utf-8")
+    return result
+
+
+def ship(result: dict[str, Any], command: str, dest: Path = SHIP_DIR, eval_seed: int = 0) -> dict:
+    """Copy the exported models into the package, evaluate them on the held-out set and
+    write the model card ``marker_unet.md``; returns the evaluation results."""
+    from stent_instantiation.detection_eval import evaluate_detector, heldout_frames
+
+    dest.mkdir(parents=True, exist_ok=True)
+    out = Path(result["config"]["out"])
+    kinds = {
+        "focal": ("onnx", "marker_unet.onnx"),
+        "weighted": ("weighted", "marker_unet_weighted.onnx"),
+    }
+    frames = list(heldout_frames(eval_seed))
+    evals = {}
+    for stage, (kind, name) in kinds.items():
+        if stage not in result:
+            continue
+        shutil.copyfile(result[stage]["onnx"], dest / name)
+        evals[kind] = evaluate_detector(
+            kind, out / "eval", eval_seed, model_path=dest / name, frames=frames
+        )
+    evals["classical"] = evaluate_detector("classical", out / "eval", eval_seed, frames=frames)
+    card = model_card(result, command, evals)
+    (dest / "marker_unet.md").write_text(card, "utf-8")
+    (out / "marker_unet.md").write_text(card, "utf-8")
+    return evals
+
+
+def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> str:
+    """The Markdown model card of a training result and its held-out evaluation."""
+    from stent_instantiation.detection_eval import report_markdown
+
+    cfg = result["config"]
+    f = result["focal"]
+    cond = cfg["conditions"]
+    gw = cond.get("graft_weights")
+    grafts = "uniformly" if not gw else "probabilities " + ", ".join(f"{w:g}" for w in gw)
+    lines = [
+        "# marker_unet.onnx — Focal U-Net stent-marker segmentation",
+        "",
+        "Model card (written by `stent_instantiation.train.train_unet --ship`; details in "
+        "`docs/detection.md`).",
+        "",
+        "## What it is",
+        "",
+        f"- File: `marker_unet.onnx`, {f['size_bytes'] / 1e3:.0f} kB, "
+        f"{result['parameters']:,} parameters, ONNX opset 17, onnxruntime CPU.",
+        f"- Architecture: `FastMarkerUNet` {json.dumps(result['network'])}"
+        " (2×2 space-to-depth stem, depthwise-separable levels at 1/2..1/16 resolution, "
+        "concatenated skips, pixel-shuffle head), output channels: marker logit and "
+        "marker density.",
+        f"- Input `image` (1, {result['network']['in_channels']}, H, W) float32, H and W "
+        "multiples of 16 (`detect.network_input`): channel 0 the normalised frame "
+        "`x = (I - p50) / (p99.5 - p0.5)` (percentiles of `I[::4, ::4]`, brighter = more "
+        "attenuation), channel 1 its local contrast `x - opening11(x)` divided by 10 x its "
+        "noise level (MAD). Outputs `probability` (1, 1, H, W) = sigmoid(logit) and "
+        "`density` (1, 1, H, W), markers per pixel.",
+        f"- Detection threshold {f['detection_threshold']:.2f}, merged markers counted by "
+        f"`{f['count_by']}` (chosen on the validation frames for the highest F2).",
+        f"- Mask threshold (chosen on the validation frames for the highest IoU): "
+        f"{f['threshold']:.2f} (in the model metadata).",
+        "- Target: stent markers vs everything else; distractor markers (commercial gold "
+        "markers at the fenestrations) are background.",
+        "",
+        "## Training",
+        "",
+        f"- Command: `{command}`",
+        f"- Seed {cfg['seed']}; wall time {result['wall_s'] / 60:.1f} min on this project's "
+        "2-core CPU machine (no GPU, other jobs running).",
+        f"- Step 1: weighted cross-entropy (w = 30 markers, 1 background), "
+        f"{cfg['epochs_weighted']} epochs x {cfg['steps_per_epoch']} steps, AdamW, peak lr "
+        f"{cfg['lr_weighted']:g}, warm-up then cosine.",
+        f"- Step 2: focal loss (γ = 2, same weights) from step 1, {cfg['epochs_focal']} epochs "
+        f"x {cfg['steps_per_epoch']} steps, peak lr {cfg['lr_focal']:g}, cosine. The weighted "
+        "baseline (`marker_unet_weighted.onnx`) continues step 1 with the weighted loss on "
+        "the same batches.",
+        f"- Density head: MSE on the density scaled to a unit peak, weight "
+        f"{cfg['density_weight']:g}.",
+        f"- Batches of {cfg['batch']} crops of {cfg['augment']['crop_px']} px; "
+        f"{cfg['frames_per_epoch']} new simulated frames per epoch "
+        f"({(cfg['epochs_weighted'] + cfg['epochs_focal']) * cfg['frames_per_epoch']} in all): "
+        f"iliac / fenestrated / thoracic grafts ({grafts}), primary -90..90°, secondary "
+        f"±25°, 'paper' or 'mild' deployments, 150-800 quanta/px, distractors on "
+        f"{100 * cond['p_distractors']:.0f} % of the scenes (the fenestrated graft's), "
+        f"motion 1-6 px on {100 * cond['p_motion']:.0f} %, procedural background on "
+        f"{100 * cond['p_procedural']:.0f} % (else real anatomy), contrast on "
+        f"{100 * cond['p_contrast']:.0f} %, catheter on {100 * cond['p_catheter']:.0f} %; "
+        "rotations in 15° steps (oblique ones on 25 % of the crops) and flips.",
+        f"- Loss weights: markers 30, background 1, distractor pixels "
+        f"{cfg['distractor_weight']:g} (distractors are background for the target).",
+        "",
+        "## Validation (simulated, separate stream, during training)",
+        "",
+        "| network | threshold | IoU | recall ≤1 mm | FP / frame | centre err. median px |",
+        "|---|---|---|---|---|---|",
+    ]
+    for stage in ("focal", "weighted"):
+        if stage in result:
+            r = result[stage]
+            b = r["validation"]["best"]
+            lines.append(
+                f"| {stage} | {r['threshold']:.2f} | {b['iou']:.3f} | {100 * b['recall']:.2f} % | "
+                f"{b['fp_per_frame']:.2f} | {b['center_err_px_median']:.3f} |"
+            )
+    lines += ["", "## Held-out test set (the paper's 13-view protocol)", ""]
+    ordered = [evals[k] for k in ("onnx", "weighted", "classical") if k in evals]
+    body = report_markdown(
+        ordered, "python -m stent_instantiation.detection_eval --out runs/eval --seed 0"
+    )
+    lines += body.splitlines()[2:]
+    lines += [
+        "",
+        "## Limits",
+        "",
+        "- Trained and tested on simulated frames only (docs/simulator.md); real "
+        "fluoroscopy will differ in noise texture, anatomy, devices and marker shapes.",
+        "- Markers closer than about 1 mm in projection merge; they are counted and split, "
+        "but their split centres are less accurate.",
+        "- Distractor markers: with distractor pixels weighted as plain background this "
+        "model segments most of them as stent markers (the FP on the fenestrated graft); "
+        "the hard-negative variant trades that for recall (docs/detection.md).",
+        "- Motion blur (5 px): recall drops to about 80 % on those frames.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=d.out, help="output folder")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--epochs-weighted", type=int, default=d.epochs_weighted)
+    p.add_argument("--epochs-focal", type=int, default=d.epochs_focal)
+    p.add_argument("--frames-per-epoch", type=int, default=d.frames_per_epoch)
+    p.add_argument("--steps-per-epoch", type=int, default=d.steps_per_epoch)
+    p.add_argument("--batch", type=int, default=d.batch)
+    p.add_argument("--crop", type=int, default=d.augment.crop_px, help="crop side, px")
+    p.add_argument("--lr-weighted", type=float, default=d.lr_weighted)
+    p.add_argument("--lr-focal", type=float, default=d.lr_focal)
+    p.add_argument("--density-weight", type=float, default=d.density_weight)
+    p.add_argument("--distractor-weight", type=float, default=d.distractor_weight)
+    dc = d.conditions
+    p.add_argument(
+        "--graft-weights",
+        default=",".join(map(str, dc.graft_weights)) if dc.graft_weights else "uniform",
+        help="probabilities of iliac,fenestrated,thoracic, or 'uniform'",
+    )
+    p.add_argument("--p-distractors", type=float, default=dc.p_distractors)
+    p.add_argument("--p-motion", type=float, default=dc.p_motion)
+    p.add_argument("--no-density", action="store_true", help="no density head")
+    p.add_argument("--no-baseline", action="store_true", help="skip the weighted baseline")
+    p.add_argument("--widths", default=",".join(map(str, d.network.widths)))
+    p.add_argument("--blocks-per-level", type=int, default=d.network.blocks_per_level)
+    p.add_argument(
+        "--input-channels",
+        type=int,
+        default=d.network.in_channels,
+        choices=(1, 2),
+        help="1: normalised image; 2: plus its local contrast (detect.network_input)",
+    )
+    p.add_argument("--val-frames", type=int, default=d.val_frames)
+    p.add_argument("--threads", type=int, default=d.threads, help="torch threads")
+    p.add_argument(
+        "--ship", action="store_true", help="copy the models into the package, evaluate, card"
+    )
+    a = p.parse_args(argv)
+    cfg = TrainConfig(
+        out=a.out,
+        seed=a.seed,
+        epochs_weighted=a.epochs_weighted,
+        epochs_focal=a.epochs_focal,
+        frames_per_epoch=a.frames_per_epoch,
+        steps_per_epoch=a.steps_per_epoch,
+        batch=a.batch,
+        lr_weighted=a.lr_weighted,
+        lr_focal=a.lr_focal,
+        density_weight=a.density_weight,
+        distractor_weight=a.distractor_weight,
+        density_head=not a.no_density,
+        baseline=not a.no_baseline,
+        val_frames=a.val_frames,
+        threads=a.threads,
+        network=FastUNetConfig(
+            widths=tuple(int(w) for w in a.widths.split(",")),
+            blocks_per_level=a.blocks_per_level,
+            in_channels=a.input_channels,
+        ),
+        augment=AugmentOptions(crop_px=a.crop),
+        conditions=replace(
+            dc,
+            graft_weights=None
+            if a.graft_weights == "uniform"
+            else tuple(float(w) for w in a.graft_weights.split(",")),
+            p_distractors=a.p_distractors,
+            p_motion=a.p_motion,
+        ),
+    )
+    return cfg, a
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point."""
+    cfg, args = _parse(argv)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = "nice -n 19 .venv/bin/python -m stent_instantiation.train.train_unet " + " ".join(
+        args_list
+    )
+    result = train(cfg)
+    print(f"trained in {result['wall_s'] / 60:.1f} min -> {cfg.out}", file=sys.stderr)
+    if args.ship:
+        evals = ship(result, command)
+        for k, e in evals.items():
+            s = e["overall"]
+            print(
+                f"{k}: IoU {s['iou_mean']:.3f}, recall {s['recall_1mm']:.4f}, "
+                f"centre err {s['center_error_mm_median']:.3f} mm",
+                file=sys.stderr,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

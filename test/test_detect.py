@@ -1,0 +1,389 @@
+"""Marker detection: centres, splitting, the classical and ONNX detectors, evaluation, training.
+
+Fast tests (a few simulated frames each); the one training test trains a tiny network
+for a few steps and is skipped only when torch is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from itertools import islice
+
+import numpy as np
+import pytest
+
+from stent_instantiation.carm import load_carm
+from stent_instantiation.design import load_design
+from stent_instantiation.detect import (
+    DEFAULT_MODEL_PATH,
+    ClassicalDetector,
+    DetectionError,
+    Detections,
+    ExtractOptions,
+    MarkerDetector,
+    extract_markers,
+    mm_per_px_at_isocenter,
+    normalize_image,
+    validate_image,
+)
+from stent_instantiation.detection_eval import (
+    evaluate_detector,
+    heldout_frames,
+    mask_iou,
+    match_markers,
+    stent_marker_mask,
+)
+from stent_instantiation.resources import resolve_carm, resolve_design
+from stent_instantiation.sim.scene import SceneOptions
+from stent_instantiation.sim.simulator import RenderOptions, Simulator
+
+CARM = load_carm(resolve_carm("flat_panel_512"))
+GATE_PX = 1.0 / mm_per_px_at_isocenter(CARM)
+
+
+def box_coverage(
+    shape: tuple[int, int],
+    centre_uv: tuple[float, float],
+    size_px: tuple[float, float],
+    angle: float,
+) -> np.ndarray:
+    """Fraction of each pixel covered by a rotated rectangle (16 x 16 supersampling)."""
+    h, w = shape
+    ss = 16
+    offs = (np.arange(ss) + 0.5) / ss - 0.5
+    vv, uu = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    cov = np.zeros(shape)
+    c, s = math.cos(angle), math.sin(angle)
+    for dv in offs:
+        for du in offs:
+            x = uu + du - centre_uv[0]
+            y = vv + dv - centre_uv[1]
+            a = c * x + s * y
+            b = -s * x + c * y
+            cov += (np.abs(a) <= size_px[0] / 2) & (np.abs(b) <= size_px[1] / 2)
+    return cov / ss**2
+
+
+def sim_frame(seed: int, design: str = "fenestrated", primary: float = 30.0, distractors=False):
+    sim = Simulator(
+        load_design(resolve_design(design)),
+        CARM,
+        SceneOptions("paper", distractors=distractors),
+        RenderOptions(quanta_behind_patient=400.0),
+    )
+    rng = np.random.default_rng(seed)
+    return sim.render(sim.scene(rng), CARM.with_angles(primary, 0.0), rng)
+
+
+def recall(det: Detections, true_uv: np.ndarray) -> float:
+    pi, _, _ = match_markers(det.uv, true_uv, GATE_PX)
+    return len(pi) / len(true_uv)
+
+
+# ---------------------------------------------------------------------- centres
+
+
+def test_centroid_is_subpixel_accurate_on_synthetic_markers():
+    rng = np.random.default_rng(1)
+    shape = (64, 96)
+    errors = []
+    for _ in range(20):
+        centre = (rng.uniform(20, 76), rng.uniform(20, 44))
+        cov = box_coverage(shape, centre, (6.0, 2.0), rng.uniform(0, math.pi))
+        weights = (5000.0 * cov).astype(np.float32)
+        uv, score, area, labels = extract_markers(cov > 0, weights)
+        assert uv.shape == (1, 2) and area[0] == np.count_nonzero(cov > 0)
+        assert score[0] == 1.0 and labels.max() == 1
+        errors.append(np.hypot(*(uv[0] - centre)))
+    # Pixel convention: (0, 0) is the centre of the top-left pixel; exact coverage weights.
+    assert max(errors) < 0.02
+
+
+def test_centroid_with_noise_is_within_a_tenth_of_a_pixel():
+    rng = np.random.default_rng(2)
+    shape = (48, 48)
+    errs = []
+    for _ in range(20):
+        centre = (rng.uniform(18, 30), rng.uniform(18, 30))
+        cov = box_coverage(shape, centre, (6.0, 2.0), rng.uniform(0, math.pi))
+        noisy = 5000.0 * cov + rng.normal(0.0, 150.0, shape)
+        weights = np.maximum(noisy, 0).astype(np.float32) * (cov > 0)
+        uv, *_ = extract_markers(cov > 0, weights)
+        errs.append(np.hypot(*(uv[0] - centre)))
+    assert np.median(errs) < 0.1
+
+
+def test_two_touching_markers_are_split_by_density():
+    shape = (40, 60)
+    a, b = (27.3, 20.2), (32.1, 21.0)
+    cov = box_coverage(shape, a, (6.0, 2.0), 0.15) + box_coverage(shape, b, (6.0, 2.0), 0.3)
+    mask = cov > 0
+    from scipy import ndimage
+
+    assert ndimage.label(mask, structure=np.ones((3, 3)))[1] == 1  # one component
+    density = np.zeros(shape, np.float32)
+    density[round(a[1]), round(a[0])] = 1.0
+    density[round(b[1]), round(b[0])] = 1.0
+    uv, _, area, _ = extract_markers(mask, (1000.0 * cov).astype(np.float32), density=density)
+    assert len(uv) == 2 and area.sum() == mask.sum()
+    pi, _, d = match_markers(uv, np.array([a, b]), 1.0)
+    assert len(pi) == 2 and d.max() < 1.0
+    unsplit, *_ = extract_markers(mask, cov.astype(np.float32), options=ExtractOptions(split=False))
+    assert len(unsplit) == 1
+
+
+def test_two_touching_markers_are_split_by_integral_ratio():
+    # Four isolated markers set the frame's typical integral and area; the pair doubles both.
+    shape = (80, 120)
+    singles = [(15.2, 15.7), (60.4, 14.9), (100.1, 16.3), (20.6, 60.2)]
+    pair = [(70.3, 60.1), (74.8, 61.2)]
+    cov = sum(box_coverage(shape, c, (6.0, 2.0), 0.3) for c in singles + pair)
+    uv, *_ = extract_markers(cov > 0, (1000.0 * cov).astype(np.float32))
+    assert len(uv) == 6
+    pi, _, _ = match_markers(uv, np.array(singles + pair), 1.5)
+    assert len(pi) == 6
+
+
+def test_tiny_components_are_dropped_and_empty_masks_give_nothing():
+    mask = np.zeros((32, 32), bool)
+    mask[5, 5] = True
+    uv, score, area, labels = extract_markers(mask, mask.astype(np.float32))
+    assert uv.shape == (0, 2) and score.shape == (0,) and area.shape == (0,)
+    assert labels.max() == 0
+
+
+# ---------------------------------------------------------------------- input checks
+
+
+@pytest.mark.parametrize(
+    "bad, words",
+    [
+        (np.zeros((16, 16, 3)), "2-D"),
+        (np.zeros(64), "2-D"),
+        (np.zeros((0, 0)), "empty"),
+        (np.zeros((4, 4)), "too small"),
+        (np.full((16, 16), np.nan), "non-finite"),
+        (np.zeros((16, 16), bool), "dtype"),
+        (np.array([["a"] * 16] * 16), "dtype"),
+    ],
+)
+def test_bad_images_raise_detection_errors(bad, words):
+    with pytest.raises(DetectionError, match=words):
+        validate_image(bad)
+    with pytest.raises(ValueError, match=words):
+        ClassicalDetector().detect(bad)
+
+
+def test_image_must_match_the_carm_size():
+    with pytest.raises(DetectionError, match="image_size_px"):
+        ClassicalDetector().detect(np.zeros((100, 120), np.uint16), carm=CARM)
+
+
+def test_normalization_is_scale_and_offset_invariant():
+    img = np.random.default_rng(0).integers(1000, 30000, (64, 64)).astype(np.uint16)
+    a = normalize_image(img)
+    b = normalize_image(img.astype(np.float64) * 0.01 + 7.0)
+    assert a.dtype == np.float32 and np.allclose(a, b, atol=1e-4)
+    assert np.all(normalize_image(np.full((16, 16), 5, np.uint8)) == 0)
+
+
+# ---------------------------------------------------------------------- detectors
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return [sim_frame(11, "fenestrated", 30.0), sim_frame(12, "thoracic", -45.0)]
+
+
+def test_classical_detector_finds_simulated_markers(frames):
+    det = ClassicalDetector()
+    for f in frames:
+        d = det.detect(f.image, carm=f.carm)
+        assert recall(d, f.marker_uv) >= 0.95
+        assert d.uv.dtype == np.float64 and d.mask.shape == f.image.shape
+        assert np.all((d.score > 0) & (d.score <= 1))
+        assert set(d.timings_ms) >= {"normalize", "filter", "extract", "total"}
+
+
+def test_onnx_model_is_shipped_small_and_finds_markers(frames):
+    assert DEFAULT_MODEL_PATH.is_file(), "the shipped model is missing"
+    assert DEFAULT_MODEL_PATH.stat().st_size <= 10 * 1024 * 1024
+    det = MarkerDetector.load()
+    assert isinstance(det, MarkerDetector) and 0.0 < det.threshold < 1.0
+    for f in frames:
+        d = det.detect(f.image, carm=f.carm)
+        assert recall(d, f.marker_uv) >= 0.97
+        assert d.probability.dtype == np.float32 and d.probability.shape == f.image.shape
+        assert mask_iou(d.mask, stent_marker_mask(f.label_mask)) > 0.5
+        doc = json.loads(json.dumps(d.to_json()))
+        assert len(doc["markers"]) == len(d) and {"u", "v", "score", "area"} <= set(
+            doc["markers"][0]
+        )
+
+
+@pytest.mark.xfail(
+    reason="known limitation: the shipped model segments most distractor markers as stent "
+    "markers (docs/detection.md); the --distractor-weight 30 variant rejects them",
+    strict=False,
+)
+def test_onnx_model_rejects_distractors():
+    f = sim_frame(13, "fenestrated", 0.0, distractors=True)
+    d = MarkerDetector.load().detect(f.image)
+    pi, _, _ = match_markers(d.uv, f.distractor_uv, GATE_PX)
+    assert len(f.distractor_uv) > 0
+    assert len(pi) <= 0.2 * len(f.distractor_uv)
+
+
+@pytest.mark.parametrize("kind", ["onnx", "classical"])
+def test_other_image_sizes_and_dtypes_work(frames, kind):
+    f = frames[0]
+    rows, cols = 360, 400
+    r0, c0 = 80, 50
+    crop = f.image[r0 : r0 + rows, c0 : c0 + cols]
+    inside = (
+        (f.marker_uv[:, 0] > c0 + 3)
+        & (f.marker_uv[:, 0] < c0 + cols - 4)
+        & (f.marker_uv[:, 1] > r0 + 3)
+        & (f.marker_uv[:, 1] < r0 + rows - 4)
+    )
+    true_uv = f.marker_uv[inside] - [c0, r0]
+    det = MarkerDetector.load() if kind == "onnx" else ClassicalDetector()
+    for img in (crop, crop.astype(np.float32) / 65535.0, (crop // 256).astype(np.uint8)):
+        d = det.detect(img)
+        assert d.probability.shape == (rows, cols) and d.mask.shape == (rows, cols)
+        assert recall(d, true_uv) >= (0.9 if img.dtype == np.uint8 else 0.95)
+
+
+def test_missing_model_falls_back_to_classical_with_a_warning(tmp_path):
+    with pytest.warns(RuntimeWarning, match="classical"):
+        det = MarkerDetector.load(tmp_path / "absent.onnx")
+    assert isinstance(det, ClassicalDetector)
+    with pytest.raises(FileNotFoundError):
+        MarkerDetector.load(tmp_path / "absent.onnx", fallback=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert isinstance(MarkerDetector.load(), MarkerDetector)  # shipped: no warning
+
+
+# ---------------------------------------------------------------------- evaluation
+
+
+def test_match_markers_is_one_to_one_within_the_gate():
+    pred = np.array([[10.0, 10.0], [10.5, 10.0], [50.0, 50.0]])
+    true = np.array([[10.2, 10.0], [30.0, 30.0]])
+    pi, ti, d = match_markers(pred, true, 2.0)
+    assert list(ti) == [0] and len(pi) == 1 and d[0] < 0.31
+    assert len(match_markers(np.zeros((0, 2)), true, 2.0)[0]) == 0
+
+
+def test_evaluate_detector_writes_json_and_markdown(tmp_path):
+    frames = list(islice(heldout_frames(5, n_scenes=1, n_motion=1), 3))
+    res = evaluate_detector("classical", tmp_path, seed=5, frames=frames, log=None)
+    assert res["overall"]["frames"] == 3
+    assert 0.0 <= res["overall"]["iou_mean"] <= 1.0
+    assert res["mm_per_px"] == pytest.approx(0.7734375 * 785 / 1195)
+    doc = json.loads((tmp_path / "detection_classical.json").read_text())
+    assert doc["overall"]["markers"] == sum(r["n_true"] for r in doc["frames"])
+    assert "IoU mean" in (tmp_path / "detection_classical.md").read_text()
+
+
+def test_heldout_set_follows_the_paper_views():
+    tfs = list(islice(heldout_frames(0, n_scenes=1, n_motion=0), 13))
+    assert [t.frame.carm.primary_angle_deg for t in tfs] == list(range(-90, 91, 15))
+    assert all(t.design == "iliac" for t in tfs)
+
+
+# ---------------------------------------------------------------------- training
+
+
+def test_tiny_training_run_lowers_the_loss_and_exports(tmp_path):
+    torch = pytest.importorskip("torch")
+    from stent_instantiation.train.data import (
+        AugmentOptions,
+        FrameCache,
+        FrameSource,
+        render_frames,
+    )
+    from stent_instantiation.train.losses import focal_loss, weighted_ce
+    from stent_instantiation.train.models import FastMarkerUNet, FastUNetConfig
+    from stent_instantiation.train.train_unet import train_step
+
+    torch.manual_seed(0)
+    torch.set_num_threads(2)
+    rng = np.random.default_rng(0)
+    frames = render_frames(FrameSource(), rng, 3, log=None)
+    cache = FrameCache(frames, AugmentOptions(crop_px=64, p_near_marker=1.0, near_jitter_px=10))
+    x, lab, dens = cache.batch(rng, 8)
+    xt, tt, dt = (
+        torch.from_numpy(x),
+        torch.from_numpy((lab == 1).astype(np.float32)),
+        torch.from_numpy(dens),
+    )
+    net = FastMarkerUNet(FastUNetConfig(widths=(8, 12, 16), out_channels=2, in_channels=2))
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-2)
+    losses = [train_step(net, opt, xt, tt, dt, weighted_ce, 1.0)[0] for _ in range(40)]
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+    focal = [train_step(net, opt, xt, tt, dt, focal_loss, 1.0)[0] for _ in range(10)]
+    assert np.all(np.isfinite(focal)) and focal[-1] < focal[0]
+    pytest.importorskip("onnx")
+    from stent_instantiation.train.export import export_onnx
+
+    path = export_onnx(net, tmp_path / "tiny.onnx", stride=net.stride, threshold=0.6)
+    det = MarkerDetector.load(path)
+    assert det.threshold == pytest.approx(0.6) and det.stride == 8
+    d = det.detect(frames[0].image[:100, :90])
+    assert d.probability.shape == (100, 90)
+
+
+def test_detect_file_reads_16_bit_png_and_rejects_colour(tmp_path, frames):
+    import cv2
+
+    from stent_instantiation.detect import detect_file, read_image
+
+    f = frames[0]
+    path = tmp_path / "frame.png"
+    cv2.imwrite(str(path), f.image)
+    assert read_image(path).dtype == np.uint16
+    d = detect_file(path, carm=f.carm, detector="classical")
+    assert recall(d, f.marker_uv) >= 0.95
+    colour = tmp_path / "colour.png"
+    cv2.imwrite(str(colour), np.zeros((16, 16, 3), np.uint8))
+    with pytest.raises(DetectionError, match="single-channel"):
+        read_image(colour)
+    with pytest.raises(DetectionError, match="cannot read"):
+        read_image(tmp_path / "absent.png")
+
+
+def test_detect_cli_json_contract_feeds_solve(tmp_path, frames, capsys):
+    """`detect IMAGE --json` prints DESIGN.md's document, which `solve` takes as it is."""
+    import cv2
+
+    from stent_instantiation.cli import main
+
+    f = frames[0]
+    path = tmp_path / "frame.png"
+    cv2.imwrite(str(path), f.image)
+    capsys.readouterr()
+    assert main(["detect", str(path), "--carm", "flat_panel_512", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert {"u", "v", "score", "area"} <= set(doc["markers"][0])
+    uv = np.array([[m["u"], m["v"]] for m in doc["markers"]])
+    assert (
+        recall(Detections(uv, np.ones(len(uv)), np.ones(len(uv), int), None, None), f.marker_uv)
+        >= 0.95
+    )
+    markers = tmp_path / "markers.json"
+    markers.write_text(json.dumps(doc))
+    out = tmp_path / "result.json"
+    assert (
+        main(["solve", "--design", "fenestrated", "--markers", str(markers), "--out", str(out)])
+        == 0
+    )
+    assert len(json.loads(out.read_text())["segments"]) == 5
+    # A file that is not an image: exit status 2 and the reason.
+    bad = tmp_path / "bad.png"
+    bad.write_text("not an image")
+    assert main(["detect", str(bad)]) == 2
+    assert "cannot read image" in capsys.readouterr().err
