@@ -159,10 +159,38 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_detect(args: argparse.Namespace) -> int:
+    from stent_instantiation.carm import load_carm
+    from stent_instantiation.detect import detect_file
+
+    det = detect_file(args.image, load_carm(args.carm), args.detector, args.model, args.threads)
+    if args.json:
+        print(json.dumps(det.to_json()))
+    else:
+        print(f"{len(det)} markers ({det.detector}, {det.timings_ms.get('total', 0.0):.1f} ms)")
+        for (u, v), score, area in zip(det.uv, det.score, det.area, strict=True):
+            print(f"  u={u:8.2f}  v={v:8.2f}  score={score:.3f}  area={int(area)} px")
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from stent_instantiation.evaluation import run_evaluation
 
-    run_evaluation(args.preset, args.out, args.carm, seed=args.seed, setups=args.setups)
+    if args.detector is not None:
+        from stent_instantiation.detection_eval import evaluate_detector
+
+        # The detector's own metrics on the held-out set (IoU, recall, centre error)...
+        evaluate_detector(args.detector, args.out, seed=args.seed or 0)
+        print(f"wrote {args.out}/detection_{args.detector}.md and .json", file=sys.stderr)
+    # ... and the instantiation protocol, with the detector's centres when one is given.
+    run_evaluation(
+        args.preset,
+        args.out,
+        args.carm,
+        seed=args.seed,
+        setups=args.setups,
+        detector=args.detector,
+    )
     print(f"wrote {args.out}/evaluation.md, evaluation.json and plots", file=sys.stderr)
     return 0
 
@@ -251,8 +279,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh", type=Path, default=None, help="mesh file (default: OUT with .ply)")
     p.set_defaults(func=_cmd_solve)
 
+    p = sub.add_parser("detect", help="detect the stent markers in one image")
+    p.add_argument("image", type=Path, help="8/16-bit single-channel PNG/TIFF")
+    p.add_argument(
+        "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
+    )
+    p.add_argument(
+        "--detector",
+        choices=["onnx", "classical"],
+        default="onnx",
+        help="the shipped Focal U-Net (default) or the classical top-hat detector",
+    )
+    p.add_argument("--model", type=Path, default=None, help="another ONNX model file")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    p.add_argument("--json", action="store_true", help='print {"markers": [...]} (DESIGN.md)')
+    p.set_defaults(func=_cmd_detect)
+
     p = sub.add_parser("evaluate", help="the paper's evaluation protocol on the simulator")
     p.add_argument("--preset", default="paper", help="paper, rigid or quick (default paper)")
+    p.add_argument(
+        "--detector",
+        choices=["onnx", "weighted", "classical"],
+        default=None,
+        help="evaluate this detector on the held-out set and take the protocol's centres "
+        "from it on rendered frames (default: synthetic centres, no detector)",
+    )
     p.add_argument("--carm", type=resolve_carm, default=None, help="C-arm file or name")
     p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
     p.add_argument("--setups", type=int, default=None, help="deployments per graft")

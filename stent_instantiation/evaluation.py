@@ -8,7 +8,14 @@ a few frames with motion. Every frame is solved twice, as in the paper:
 - **automatic**: centres with detection-like noise (Gaussian, ``centre_noise_px``; more in
   motion frames), markers closer than ``merge_px`` merged into one detection as an image
   would, commercial distractor markers on the grafts that have them, and automatic
-  classification. (The marker-detection issue adds detector output as a third source.)
+  classification.
+
+With ``centres="detector"`` (``stent-instantiation evaluate --detector onnx|classical``)
+the centres come from the marker detector instead: every frame is rendered by the
+simulator (real-anatomy background, the dose of ``quanta``, motion frames blurred by
+``motion_blur_px``) and detected; "manual" then uses the detections that lie within 1 mm
+(at the isocentre) of a ground-truth marker, with that marker's correspondence, and
+"automatic" all detections with automatic classification.
 
 Metrics, as the paper defines them:
 
@@ -47,12 +54,17 @@ from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_de
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.sim.detections import (
     SyntheticDetections,
+    match_detections,
     segments_correct,
     synthetic_detections,
 )
 from stent_instantiation.sim.scene import Scene, SceneOptions, make_scene
 
 MODES = ("manual", "automatic")
+#: Where the evaluated marker centres come from.
+CENTRE_SOURCES = ("synthetic", "detector")
+#: A detection explains a ground-truth marker within this distance (mm at the isocentre).
+MATCH_GATE_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -71,6 +83,11 @@ class EvaluationPreset:
         distractors: designs whose scenes carry commercial distractor markers.
         mesh_stride: evaluate the mesh distance on every k-th graft vertex.
         seed: random seed.
+        centres: ``"synthetic"`` (projected ground truth with the noise above) or
+            ``"detector"`` (rendered images through the marker detector).
+        detector: ``"onnx"``, ``"weighted"`` or ``"classical"`` (``centres="detector"``).
+        quanta: dose of the rendered images (mean quanta per pixel behind the patient).
+        motion_blur_px: motion blur length of the motion frames in rendered images (px).
     """
 
     name: str
@@ -84,6 +101,14 @@ class EvaluationPreset:
     distractors: tuple[str, ...] = ("fenestrated",)
     mesh_stride: int = 4
     seed: int = 0
+    centres: str = "synthetic"
+    detector: str = "onnx"
+    quanta: float = 400.0
+    motion_blur_px: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.centres not in CENTRE_SOURCES:
+            raise ValueError(f"centres must be one of {CENTRE_SOURCES}, got {self.centres!r}")
 
 
 PRESETS: dict[str, EvaluationPreset] = {
@@ -179,6 +204,40 @@ def _classification_counts(
     return int(right.sum()), len(right), unflagged, counts
 
 
+class _DetectedCentres:
+    """``centres="detector"``: render each frame and run the marker detector on it."""
+
+    def __init__(self, preset: EvaluationPreset, carm: CArm) -> None:
+        from stent_instantiation.detect import mm_per_px_at_isocenter
+        from stent_instantiation.detection_eval import make_detector
+        from stent_instantiation.sim.background import load_bank
+
+        self.preset = preset
+        self.detector = make_detector(preset.detector)
+        self.bank = load_bank()
+        self.gate_px = MATCH_GATE_MM / mm_per_px_at_isocenter(carm)
+
+    def detect(
+        self, design: Design, scene: Scene, view: CArm, motion: bool, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """``(uv (N, 2), scores (N,), markers_uv (n, m, 2), detection time ms)`` of one
+        frame; ``markers_uv`` are the projected ground-truth marker centres."""
+        from stent_instantiation.sim.simulator import RenderOptions, Simulator
+
+        opts = RenderOptions(
+            quanta_behind_patient=self.preset.quanta,
+            background="bank",
+            motion_px=self.preset.motion_blur_px if motion else 0.0,
+        )
+        frame = Simulator(design, view, render_options=opts, bank=self.bank).render(
+            scene, view, rng
+        )
+        det = self.detector.detect(frame.image, view)
+        n, m = scene.deployment.marker_positions.shape[:2]
+        ms = float(det.timings_ms.get("total", math.nan))
+        return det.uv, det.score, frame.marker_uv.reshape(n, m, 2), ms
+
+
 def evaluate(
     preset: EvaluationPreset,
     carm: CArm,
@@ -190,6 +249,7 @@ def evaluate(
     results: list[FrameResult] = []
     designs = [load_design(resolve_design(name)) for name in preset.designs]
     total = sum(preset.setups * (len(views) + preset.motion_frames) for _ in designs)
+    detected = _DetectedCentres(preset, carm) if preset.centres == "detector" else None
     done = 0
     for design in designs:
         reference = build_mesh(design)
@@ -205,9 +265,8 @@ def evaluate(
             for _ in range(preset.motion_frames):
                 frames.append((carm.with_angles(float(rng.uniform(-45, 45)), 0.0), True))
             for view, motion in frames:
-                results.extend(
-                    _solve_frame(design, solver, scene, view, motion, preset, rng, setup, frame_no)
-                )
+                case = _FrameCase(design, scene, view, motion, setup, frame_no)
+                results.extend(_solve_frame(case, solver, preset, rng, detected))
                 frame_no += 1
                 done += 1
                 print(
@@ -220,56 +279,95 @@ def evaluate(
     return results
 
 
-def _solve_frame(
-    design: Design,
-    solver: Instantiator,
-    scene: Scene,
-    view: CArm,
-    motion: bool,
+@dataclass(frozen=True)
+class _FrameCase:
+    """What one evaluated frame shows."""
+
+    design: Design
+    scene: Scene
+    view: CArm
+    motion: bool
+    setup: int
+    frame_no: int
+
+
+_Inputs = tuple[np.ndarray, np.ndarray | None, np.ndarray | None, SyntheticDetections]
+
+
+def _frame_inputs(
+    case: _FrameCase,
     preset: EvaluationPreset,
     rng: np.random.Generator,
-    setup: int,
-    frame_no: int,
+    detected: _DetectedCentres | None,
+) -> tuple[dict[str, _Inputs], float | None]:
+    """Per mode ``(uv, known, scores, ground truth)`` to solve and judge, and the
+    detection time (ms; None for synthetic centres)."""
+    dep, scene, view = case.scene.deployment, case.scene, case.view
+    if detected is not None:
+        uv, scores, markers_uv, detect_ms = detected.detect(
+            case.design, scene, view, case.motion, rng
+        )
+        truth = match_detections(uv, markers_uv, detected.gate_px)
+        keep = truth.labels[:, 0] >= 0
+        manual = match_detections(uv[keep], markers_uv, detected.gate_px)
+        inputs = {
+            "manual": (manual.uv, manual.labels, scores[keep], manual),
+            "automatic": (uv, None, scores, truth),
+        }
+        return inputs, detect_ms
+    manual = synthetic_detections(dep.marker_positions, view, rng, 0.0, merge_px=0.0)
+    auto = synthetic_detections(
+        dep.marker_positions,
+        view,
+        rng,
+        preset.motion_noise_px if case.motion else preset.centre_noise_px,
+        scene.distractor_positions if len(scene.distractor_positions) else None,
+        merge_px=preset.merge_px,
+    )
+    inputs = {
+        "manual": (manual.uv, manual.labels, None, manual),
+        "automatic": (auto.uv, None, None, auto),
+    }
+    return inputs, None
+
+
+def _solve_frame(
+    case: _FrameCase,
+    solver: Instantiator,
+    preset: EvaluationPreset,
+    rng: np.random.Generator,
+    detected: _DetectedCentres | None,
 ) -> list[FrameResult]:
-    R_ci, t_ci = view.camera_from_isocenter()
-    dep = scene.deployment
+    R_ci, t_ci = case.view.camera_from_isocenter()
+    dep = case.scene.deployment
     markers_cam = dep.marker_positions @ R_ci.T + t_ci
     gt_R, gt_t = dep.in_camera(R_ci, t_ci)
-    gt_graft = scene.mesh.graft.vertices @ R_ci.T + t_ci
-    gt_mesh = MeshDistance(gt_graft, scene.mesh.graft.faces)
-    solver.carm = view  # the classifier's head prior uses the view's angles
+    gt_graft = case.scene.mesh.graft.vertices @ R_ci.T + t_ci
+    gt_mesh = MeshDistance(gt_graft, case.scene.mesh.graft.faces)
+    solver.carm = case.view  # the classifier's head prior uses the view's angles
+    inputs, detect_ms = _frame_inputs(case, preset, rng, detected)
     out = []
     for mode in MODES:
-        if mode == "manual":
-            truth = synthetic_detections(dep.marker_positions, view, rng, 0.0, merge_px=0.0)
-            known = truth.labels
-        else:
-            truth = synthetic_detections(
-                dep.marker_positions,
-                view,
-                rng,
-                preset.motion_noise_px if motion else preset.centre_noise_px,
-                scene.distractor_positions if len(scene.distractor_positions) else None,
-                merge_px=preset.merge_px,
-            )
-            known = None
-        det_uv = truth.uv
-        result = solver.solve(det_uv, known=known)
+        uv, known, scores, truth = inputs[mode]
+        result = solver.solve(uv, known=known, scores=scores)
         metrics = frame_metrics(result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride)
         correct, total, unflagged, counts = _classification_counts(result, truth)
+        times = dict(result.timings_ms)
+        if detect_ms is not None:
+            times["detect"] = detect_ms
         out.append(
             FrameResult(
-                design=design.name,
-                setup=setup,
-                frame=frame_no,
-                view_deg=view.primary_angle_deg,
-                motion=motion,
+                design=case.design.name,
+                setup=case.setup,
+                frame=case.frame_no,
+                view_deg=case.view.primary_angle_deg,
+                motion=case.motion,
                 mode=mode,
                 segments_correct=correct,
                 segments_total=total,
                 wrong_unflagged=unflagged,
                 status_counts=counts,
-                time_ms=dict(result.timings_ms),
+                time_ms=times,
                 **metrics,
             )
         )
@@ -407,8 +505,13 @@ def run_evaluation(
     seed: int | None = None,
     setups: int | None = None,
     log: TextIO = sys.stderr,
+    detector: str | None = None,
 ) -> dict[str, Any]:
-    """``stent-instantiation evaluate``: run a preset, write JSON, Markdown and plots."""
+    """``stent-instantiation evaluate``: run a preset, write JSON, Markdown and plots.
+
+    ``detector`` (``"onnx"``, ``"weighted"`` or ``"classical"``): take the centres from that
+    detector on rendered frames (module docstring) instead of the synthetic centres.
+    """
     if preset_name not in PRESETS:
         raise ValueError(f"unknown preset {preset_name!r}; known: {', '.join(PRESETS)}")
     preset = PRESETS[preset_name]
@@ -419,6 +522,12 @@ def run_evaluation(
         if setups < 1:
             raise ValueError(f"--setups must be >= 1, got {setups}")
         changes["setups"] = setups
+    if detector is not None:
+        from stent_instantiation.detection_eval import DETECTOR_KINDS
+
+        if detector not in DETECTOR_KINDS:
+            raise ValueError(f"--detector must be one of {DETECTOR_KINDS}, got {detector!r}")
+        changes.update(centres="detector", detector=detector)
     if changes:
         preset = EvaluationPreset(**{**asdict(preset), **changes})
     carm = load_carm(carm_path or resolve_carm(DEFAULT_CARM))
@@ -434,7 +543,12 @@ def run_evaluation(
     }
     (out / "evaluation.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     plots = write_plots(results, out)
-    md = [f"# Evaluation, preset `{preset.name}` (seed {preset.seed})", "", table, ""]
+    source = (
+        f"centres from the `{preset.detector}` detector on rendered frames"
+        if preset.centres == "detector"
+        else "synthetic centres"
+    )
+    md = [f"# Evaluation, preset `{preset.name}` (seed {preset.seed}, {source})", "", table, ""]
     md += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "evaluation.md").write_text("\n".join(md) + "\n", encoding="utf-8")
     print(table, file=log)

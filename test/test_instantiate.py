@@ -13,12 +13,13 @@ import trimesh
 from stent_instantiation.carm import load_carm, project_points
 from stent_instantiation.cli import main
 from stent_instantiation.design import load_design
-from stent_instantiation.evaluation import run_evaluation
+from stent_instantiation.evaluation import EvaluationPreset, evaluate, run_evaluation
 from stent_instantiation.instantiate import Instantiator, MarkerInputError, parse_markers_json
 from stent_instantiation.mesh import build_mesh
 from stent_instantiation.resources import config_dir
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.sim.deployment import DeploymentParams, deploy
+from stent_instantiation.sim.detections import match_detections
 
 CONFIG = config_dir()
 
@@ -146,3 +147,54 @@ def test_rigid_evaluation_automatic_mode_is_exact(rigid_evaluation) -> None:
         assert m["marker_error_mm"] < 1e-6, design
         assert m["mesh_distance_mm"] < 0.01, design
         assert m["angular_error_deg"] < 1e-6, design
+
+
+def test_match_detections_hand_case() -> None:
+    """Nearest detection within the gate; a shared detection is merged; others are FPs."""
+    markers = np.array([[[10.0, 10.0], [20.0, 10.0]], [[30.0, 10.0], [30.8, 10.0]]])
+    uv = np.array([[30.4, 10.1], [10.3, 9.8], [100.0, 100.0], [20.0, 14.0]])
+    truth = match_detections(uv, markers, gate_px=1.0)
+    # (0,0) -> detection 1; (0,1) nothing within 1 px (detection 3 is 4 px away);
+    # (1,0) and (1,1) share detection 0 (merged); detections 2 and 3 explain nothing.
+    np.testing.assert_array_equal(truth.gt, [[1, -1], [0, 0]])
+    np.testing.assert_array_equal(truth.merged, [True, False, False, False])
+    np.testing.assert_array_equal(truth.labels, [[1, 0], [0, 0], [-1, -1], [-1, -1]])
+    empty = match_detections(np.zeros((0, 2)), markers, gate_px=1.0)
+    assert (empty.gt == -1).all() and empty.labels.shape == (0, 2)
+    with pytest.raises(ValueError, match="gate_px"):
+        match_detections(uv, markers, gate_px=0.0)
+    with pytest.raises(ValueError, match="markers_uv"):
+        match_detections(uv, markers[0], gate_px=1.0)
+
+
+@pytest.mark.slow
+def test_evaluation_with_detected_centres(tmp_path: Path) -> None:
+    """The protocol on rendered frames through the shipped detector (one graft, 13 views):
+    manual correspondences on detected centres stay close to the ground-truth geometry."""
+    preset = EvaluationPreset(
+        "detector-test",
+        designs=("thoracic",),
+        setups=1,
+        motion_frames=1,
+        centres="detector",
+        detector="onnx",
+        seed=3,
+    )
+    carm = load_carm(CONFIG / "carm" / "flat_panel_512.yaml")
+    results = evaluate(preset, carm, log=io.StringIO())
+    assert len(results) == 14 * 2
+    manual = [r for r in results if r.mode == "manual"]
+    auto = [r for r in results if r.mode == "automatic"]
+    assert all("detect" in r.time_ms and r.time_ms["detect"] > 0 for r in results)
+    # Detected centres (sub-pixel, ~0.06 mm) with true correspondences: about the
+    # accuracy of exact centres (~1.2 mm on this graft), far from a broken pipeline (cm).
+    assert np.mean([r.mesh_distance_aligned_mm for r in manual]) < 2.0
+    assert np.mean([r.marker_error_aligned_mm for r in manual]) < 3.5
+    # Still frames: every marker found, so every segment posed from its own markers (a
+    # motion-blurred frame may lose markers and interpolate a segment).
+    assert all(r.segments_correct == r.segments_total for r in manual if not r.motion)
+    # Automatic classification of the detector's output never leaves a wrong segment ok.
+    assert sum(r.wrong_unflagged for r in auto) == 0
+    assert sum(r.segments_correct for r in auto) >= 0.8 * sum(r.segments_total for r in auto)
+    with pytest.raises(ValueError, match="centres"):
+        EvaluationPreset("bad", centres="gt")

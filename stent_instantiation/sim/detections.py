@@ -126,3 +126,40 @@ def segments_correct(
                 ok = False
         out.append(ok)
     return np.array(out, dtype=bool)
+
+
+def match_detections(uv: np.ndarray, markers_uv: np.ndarray, gate_px: float) -> SyntheticDetections:
+    """The ground truth of real detector output, as :class:`SyntheticDetections`.
+
+    Each marker ``(segment, type)`` is explained by the nearest detection within
+    ``gate_px`` of its projected centre (none: dropped, -1); a detection that explains two
+    or more markers counts as merged; a detection that explains none is a distractor or a
+    false positive (label ``(-1, -1)``). :func:`segments_correct` then judges a
+    classification of detector output by the same rule as synthetic cases.
+
+    Args:
+        uv: ``(N, 2)`` detected centres (pixels).
+        markers_uv: ``(n, m, 2)`` projected ground-truth marker centres (pixels).
+        gate_px: largest centre distance (pixels) at which a detection explains a marker.
+    """
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    markers_uv = np.asarray(markers_uv, dtype=np.float64)
+    if markers_uv.ndim != 3 or markers_uv.shape[2] != 2:
+        raise ValueError(f"markers_uv must have shape (n, m, 2), got {markers_uv.shape}")
+    if not gate_px > 0:
+        raise ValueError(f"gate_px must be > 0, got {gate_px}")
+    n, m, _ = markers_uv.shape
+    gt = np.full((n, m), -1, dtype=np.int64)
+    owners = np.zeros(len(uv), dtype=np.int64)
+    labels = np.full((len(uv), 2), -1, dtype=np.int64)
+    if len(uv):
+        d = np.linalg.norm(markers_uv.reshape(-1, 1, 2) - uv[None], axis=-1)  # (n*m, N)
+        nearest = np.argmin(d, axis=1)
+        hit = d[np.arange(n * m), nearest] <= gate_px
+        gt.reshape(-1)[hit] = nearest[hit]
+        for flat in np.flatnonzero(hit):
+            det = nearest[flat]
+            if owners[det] == 0:
+                labels[det] = divmod(int(flat), m)
+            owners[det] += 1
+    return SyntheticDetections(uv.copy(), gt, owners > 1, labels)
