@@ -118,7 +118,14 @@ def main(argv: list[str] | None = None) -> int:
         default="paper,motion",
         help="comma list of: " + ", ".join(f"{k} ({v} px)" for k, v in CONDITIONS.items()),
     )
+    ap.add_argument(
+        "--grafts", default=",".join(GRAFTS), help=f"comma list of: {', '.join(GRAFTS)}"
+    )
     args = ap.parse_args(argv)
+    grafts = [g.strip() for g in args.grafts.split(",") if g.strip()]
+    for g in grafts:
+        if g not in GRAFTS:
+            ap.error(f"unknown graft {g!r} (choose from {', '.join(GRAFTS)})")
     if args.scenes < 1:
         ap.error(f"--scenes must be >= 1, got {args.scenes}")
     conds = [c.strip() for c in args.conditions.split(",") if c.strip()]
@@ -126,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         if c not in CONDITIONS:
             ap.error(f"unknown condition {c!r} (choose from {', '.join(CONDITIONS)})")
     carm = load_carm(config_dir() / "carm" / "flat_panel_512.yaml")
-    designs = {g: load_design(config_dir() / "designs" / f"{g}.yaml") for g in GRAFTS}
+    designs = {g: load_design(config_dir() / "designs" / f"{g}.yaml") for g in grafts}
     print(
         f"# classification bench: seed {args.seed}, {args.scenes} deployments x 13 views per "
         f"graft, drop {args.drop:g}; {platform.processor() or platform.machine()}, "
@@ -142,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         tot: Counter = Counter()
-        for g in GRAFTS:
+        for g in grafts:
             r = run_graft(g, designs[g], carm, noise, args)
             s = r["stats"]
             tot.update(s)

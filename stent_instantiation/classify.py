@@ -25,11 +25,14 @@ confidence, and flags an assignment it cannot defend ``ambiguous`` or ``failed``
    indices adds the pairwise continuity cost (axis swing, twist, centre spacing, scale,
    shared detections) and a "not found" state; min-marginals give every segment's
    margin to its best alternative *given the rest of the chain*. One more pass re-matches
-   around the choice and its neighbours' predictions (repairs, gap filling).
+   around the choice and its neighbours' predictions (repairs, gap filling), and one
+   exhaustive local search around the same poses (every combination of each marker's
+   nearest detections, or missing), each followed by the DP.
 4. **Poses and flags.** The chosen assignments' poses are solved by RPnP
    (:func:`~stent_instantiation.pose.rpnp_batch`, refined; warm started, by
    Gauss-Newton from the fit); a segment is ``ok`` only with a margin of at least
-   ``ambiguity_margin`` and a small reprojection error.
+   ``ambiguity_margin`` and a small reprojection error, and only inside a run of
+   three such segments (wrong assignments come in runs along the chain).
 
 Warm start: the previous frame's poses replace steps 1-2.
 
@@ -45,7 +48,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Any
 
@@ -105,6 +108,12 @@ class ClassifierConfig:
             predictions (each followed by the chain DP).
         warm_refine_passes: the same for warm starts (0: match around the previous
             frame's poses only).
+        enum_passes: passes of exhaustive local search around the chosen chain (every
+            combination of each marker's ``enum_nearest`` nearest detections, or
+            missing), each followed by the chain DP; ``enum_keep`` best kept per pose.
+        warm_enum_passes: the same for warm starts.
+        enum_nearest: candidate detections per marker type in the exhaustive search.
+        enum_keep: assignments kept per searched pose in the exhaustive search.
         depth_prior_weight: weight (in segments) of the isocenter magnification in the
             depth given to predicted segments (one segment's image scale is biased by
             radial compression and uncertain by 10-20 %).
@@ -116,6 +125,9 @@ class ClassifierConfig:
             than this fraction are found from the previous frame's poses.
         ambiguity_margin: a segment whose second-best assignment costs less than this
             much more than the best is ``ambiguous``.
+        ok_needs_neighbours: a segment is ``ok`` only inside a run of three segments
+            that are ``ok`` on their own margins (wrong assignments come in runs along
+            the chain).
         head_prior: use the anatomical prior that a segment's axis (distal to proximal)
             points toward the patient's head (aortic and iliac grafts are deployed
             proximal end cranial); the head direction comes from the C-arm angles. It
@@ -150,12 +162,17 @@ class ClassifierConfig:
     gap_compression: float = 0.85
     refine_passes: int = 1
     warm_refine_passes: int = 0
+    enum_passes: int = 1
+    warm_enum_passes: int = 0
+    enum_nearest: int = 3
+    enum_keep: int = 24
     depth_prior_weight: float = 4.0
     accept_cost: float = 60.0
     missing_segment_cost: float = 80.0
     shared_detection_cost: float = 20.0
     warm_min_fraction: float = 0.5
     ambiguity_margin: float = 14.0
+    ok_needs_neighbours: bool = True
     head_prior: bool = True
     head_max_angle_deg: float = 80.0
     head_sigma_deg: float = 10.0
@@ -202,6 +219,10 @@ class ClassifierConfig:
             ("beam_width", 1),
             ("refine_passes", 0),
             ("warm_refine_passes", 0),
+            ("enum_passes", 0),
+            ("warm_enum_passes", 0),
+            ("enum_nearest", 1),
+            ("enum_keep", 1),
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -1582,7 +1603,6 @@ def _build_pools(
     of a wrong assignment carried over from the previous frame.
     """
     model, cfg = frame.model, frame.cfg
-    n, m = model.n, model.m
     excl = frame.known_taken[None, :] & (frame.known_seg[None, :] != req_index[:, None])
     res = _match(
         model,
@@ -1597,14 +1617,32 @@ def _build_pools(
         frame.forced[req_index],
         head=frame.head,
     )
-    # Re-fit the candidates to get their poses (the match returns the best pose only).
-    A = res.cands.shape[1]
-    cost = res.cand_cost
+    return _pool_candidates(frame, req_index, res.cands, res.cand_cost)
+
+
+def _pool_candidates(
+    frame: _Frame, req_index: np.ndarray, cands: np.ndarray, cost: np.ndarray
+) -> _Pools:
+    """Pool scored candidate assignments per segment index.
+
+    Args:
+        frame: the frame.
+        req_index: ``(B,)`` segment index of each request.
+        cands: ``(B, A, m)`` candidate assignments (detection per type, -1 missing).
+        cost: ``(B, A)`` their unary costs (inf: invalid).
+
+    Candidates that contradict a known label pay 100 per contradiction; duplicates of
+    one (index, assignment) keep the lowest cost; every pooled candidate is re-fitted
+    (weak perspective) for its pose.
+    """
+    model = frame.model
+    n, m = model.n, model.m
+    A = cands.shape[1]
     if frame.known_taken.any():
         f = frame.forced[req_index][:, None, :]
-        cost = cost + 100.0 * ((f >= 0) & (f != res.cands)).sum(-1)
+        cost = cost + 100.0 * ((f >= 0) & (f != cands)).sum(-1)
     flat_idx = np.repeat(req_index, A)
-    det = res.cands.reshape(-1, m)
+    det = cands.reshape(-1, m)
     c = cost.ravel()
     keep = np.isfinite(c)
     flat_idx, det, c = flat_idx[keep], det[keep], c[keep]
@@ -1633,6 +1671,72 @@ def _build_pools(
     fit = _wp_fit(frame.q[np.maximum(pdet, 0)], mask, model.W[segb, pat], model.P[segb], frame.fx)
     punary = np.where(fit.ok & (nass >= 4), punary, np.inf)
     return _Pools(pdet, fit.R, fit.t, fit.scale, fit.centre, punary)
+
+
+@lru_cache(maxsize=16)
+def _combos(m: int, k: int, max_missing: int) -> np.ndarray:
+    """``(C, m)`` choices of one of ``k`` options per marker type, option ``k`` meaning
+    "missing", with at most ``max_missing`` types missing."""
+    grid = np.array(list(itertools.product(range(k + 1), repeat=m)), dtype=np.int64)
+    return grid[(grid == k).sum(1) <= max_missing]
+
+
+def _enumerate_pools(
+    frame: _Frame, req_index: np.ndarray, R0: np.ndarray, t0: np.ndarray
+) -> _Pools:
+    """Exhaustive local search around poses: every combination of each marker's
+    ``enum_nearest`` nearest detections within ``gate_px`` (or missing) is scored, and
+    the ``enum_keep`` best per request are pooled.
+
+    Unlike :func:`_build_pools` (one nearest assignment and its single-move
+    alternatives), this reaches assignments two or more moves away -- a distractor
+    taken for one marker *and* two markers swapped -- as long as the pose is roughly
+    right (one chosen segment, or its neighbour's prediction).
+
+    Args:
+        frame: the frame.
+        req_index: ``(B,)`` segment index per request.
+        R0, t0: ``(B, 3, 3)``, ``(B, 3)`` poses to search around (segment -> camera, mm).
+    """
+    model, cfg = frame.model, frame.cfg
+    m, k = model.m, min(cfg.enum_nearest, frame.N)
+    P = model.P[req_index]
+    qp, z = _project_q(R0, t0, P, frame.fx)  # (B, m, 2)
+    diff = frame.q[None, None, :, :] - qp[:, :, None, :]
+    d2 = np.einsum("bmnc,bmnc->bmn", diff, diff)  # (B, m, N)
+    excl = frame.known_taken[None, :] & (frame.known_seg[None, :] != req_index[:, None])
+    d2 = np.where(excl[:, None, :], np.inf, d2)
+    near = np.argpartition(d2, k - 1, axis=-1)[..., :k] if k < frame.N else np.argsort(d2, -1)
+    nd2 = np.take_along_axis(d2, near, axis=-1)
+    opts = np.where(nd2 < cfg.gate_px**2, near, -2)  # -2: option out of the gate
+    forced = frame.forced[req_index]  # (B, m)
+    fm = forced >= 0
+    opts = np.where(fm[..., None], -2, opts)
+    opts[..., 0] = np.where(fm, forced, opts[..., 0])
+    opts = np.concatenate([opts, np.full((*opts.shape[:2], 1), -1)], axis=-1)  # + missing
+    opts[..., -1] = np.where(fm, -2, -1)
+    combo = _combos(m, k, model.max_missing)  # (C, m)
+    cands = opts[:, np.arange(m)[None, :], combo]  # (B, C, m)
+    valid = ~(cands == -2).any(-1) & (z > 1.0).all(-1)[:, None]
+    rb, rc = np.nonzero(valid)
+    cost = np.full(cands.shape[:2], np.inf)
+    if rb.size:
+        c1, _ = _score(
+            model,
+            frame.q,
+            frame.fx,
+            req_index[rb],
+            cands[rb, rc][:, None, :],
+            None,
+            frame.head,
+            cfg,
+        )
+        cost[rb, rc] = c1[:, 0]
+    keep = min(cfg.enum_keep, cost.shape[1])
+    top = np.argpartition(cost, keep - 1, axis=1)[:, :keep]
+    cands = np.take_along_axis(cands, top[..., None], axis=1)
+    cost = np.take_along_axis(cost, top, axis=1)
+    return _pool_candidates(frame, req_index, np.maximum(cands, -1), cost)
 
 
 def _pairwise(frame: _Frame, pools: _Pools) -> np.ndarray:
@@ -1765,29 +1869,18 @@ def _select(
         pools, choice, margins = _alias_pass(frame, pools, choice)
     # Further passes: around each chosen assignment and around its neighbours'
     # predictions (repairs and gap filling); pooled with the earlier candidates.
-    for _ in range(frame.cfg.refine_passes if passes is None else passes):
-        idx2, R2, t2 = [], [], []
-        for i in range(n):
-            h = choice[i]
-            if h >= 0:
-                idx2.append(i)
-                R2.append(pools.R[i, h])
-                t2.append(_at_depth(frame, pools.t[i, h], pools.scale[i, h]))
-            for nb in (i - 1, i + 1):
-                if 0 <= nb < n and choice[nb] >= 0:
-                    R = pools.R[nb, choice[nb]]
-                    t = _at_depth(frame, pools.t[nb, choice[nb]], pools.scale[nb, choice[nb]])
-                    idx2.append(i)
-                    R2.append(R)
-                    t2.append(t + R[:, 2] * frame.step_offset(0, nb, i))
-        if not idx2:
+    n_refine = frame.cfg.refine_passes if passes is None else passes
+    n_enum = frame.cfg.warm_enum_passes if previous else frame.cfg.enum_passes
+    for rnd in range(n_refine + n_enum):
+        req = _requests_around(frame, pools, choice)
+        if req is None:
             break
         old = [pools.det[i, h].copy() if h >= 0 else None for i, h in enumerate(choice)]
-        p2 = _build_pools(frame, np.array(idx2), np.stack(R2), np.stack(t2))
-        pools = _merge_pools(pools, p2)
+        build = _build_pools if rnd < n_refine else _enumerate_pools
+        pools = _merge_pools(pools, build(frame, *req))
         choice, margins = _chain_dp(frame, pools)
         new = [pools.det[i, h] if h >= 0 else None for i, h in enumerate(choice)]
-        if all(
+        if rnd + 1 < n_refine and all(
             (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
             for a, b in zip(old, new, strict=True)
         ):
@@ -1828,6 +1921,32 @@ def _select(
             note = "an unexplained detection lies where a missing marker should be"
             v.reason = f"{v.reason}; {note}" if v.reason else note
     return out, True
+
+
+def _requests_around(
+    frame: _Frame, pools: _Pools, choice: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Search requests around a chosen chain: each chosen assignment's pose, and every
+    segment predicted from each chosen neighbour (design spacing along its axis), both
+    at the depth of the chain prior. ``(index (B,), R (B, 3, 3), t (B, 3))`` or None."""
+    n = frame.model.n
+    idx, Rs, ts = [], [], []
+    for i in range(n):
+        h = choice[i]
+        if h >= 0:
+            idx.append(i)
+            Rs.append(pools.R[i, h])
+            ts.append(_at_depth(frame, pools.t[i, h], pools.scale[i, h]))
+        for nb in (i - 1, i + 1):
+            if 0 <= nb < n and choice[nb] >= 0:
+                R = pools.R[nb, choice[nb]]
+                t = _at_depth(frame, pools.t[nb, choice[nb]], pools.scale[nb, choice[nb]])
+                idx.append(i)
+                Rs.append(R)
+                ts.append(t + R[:, 2] * frame.step_offset(0, nb, i))
+    if not idx:
+        return None
+    return np.array(idx), np.stack(Rs), np.stack(ts)
 
 
 def _alias_pass(
@@ -2199,7 +2318,36 @@ def _assemble(
             for k in range(model.m - 1, -1, -1):
                 if det[k] >= 0:
                     labels[det[k]] = (i, k)
+    if cfg.ok_needs_neighbours:
+        segments = _neighbour_rule(segments)
     return Classification(tuple(segments), labels, timings, warm, index_unique)
+
+
+def _neighbour_rule(segments: list[SegmentAssignment]) -> list[SegmentAssignment]:
+    """Downgrade an ``ok`` segment that is not inside a run of three ``ok`` segments
+    (one pass, on the statuses each segment gets from its own margin and RMS).
+
+    Wrong assignments come in runs along the chain (a chain read one or two segments
+    off, or relabelled by a pattern alias): each segment of such a run can have a large
+    margin, because its alternative -- the whole run moved at once -- is not a
+    single-segment change. A segment is only trusted when the chain agrees around it:
+    the window of three consecutive segments centred on it (moved inward at the ends
+    of the graft, so every segment needs the same support) must be ``ok``.
+    """
+    n = len(segments)
+    ok = np.array([s.status == SegmentStatus.OK for s in segments])
+    if n < 3:
+        return segments
+    out = []
+    for i, s in enumerate(segments):
+        lo = min(max(i - 1, 0), n - 3)
+        if ok[i] and not ok[lo : lo + 3].all():
+            note = "a neighbouring segment is ambiguous or failed"
+            s = replace(
+                s, status=SegmentStatus.AMBIGUOUS, confidence=min(s.confidence, 0.49), reason=note
+            )
+        out.append(s)
+    return out
 
 
 def _all_failed(frame: _Frame, reason: str, timings: dict[str, float]) -> Classification:

@@ -349,6 +349,47 @@ def test_bad_config_raises() -> None:
         ClassifierConfig(pose_solver="opencv")
     with pytest.raises(ClassificationError, match="beam_width"):
         ClassifierConfig(beam_width=0)
+    with pytest.raises(ClassificationError, match="enum_nearest"):
+        ClassifierConfig(enum_nearest=0)
+    with pytest.raises(ClassificationError, match="enum_keep"):
+        ClassifierConfig(enum_keep=0)
+
+
+def test_ok_segments_sit_in_runs_of_three_ok(designs, carm) -> None:
+    """The neighbour rule: a segment is ``ok`` exactly when, judged on its own (margin,
+    RMS), it and the other segments of the window of three centred on it (moved inward
+    at the graft's ends) would be ``ok``; the assignments are not changed by it."""
+    design = designs["thoracic"]
+    n = len(design.segments)
+    off = ClassifierConfig(ok_needs_neighbours=False)
+    isolated = 0
+    for view, case in paper_cases(design, carm, "paper", 1, 0.5, 91, False):
+        res = classify_markers(design, view, case.uv)
+        raw = classify_markers(design, view, case.uv, config=off)
+        ok = np.array([s.status == SegmentStatus.OK for s in res.segments])
+        ok_raw = np.array([s.status == SegmentStatus.OK for s in raw.segments])
+        for i in range(n):
+            lo = min(max(i - 1, 0), n - 3)
+            assert ok[i] == (ok_raw[i] and ok_raw[lo : lo + 3].all()), (view.primary_angle_deg, i)
+            isolated += ok_raw[i] and not ok[i]
+        for a, b in zip(res.segments, raw.segments, strict=True):
+            np.testing.assert_array_equal(a.detections, b.detections)
+            if a.status != b.status:
+                assert a.status == SegmentStatus.AMBIGUOUS and a.confidence < 0.5
+    assert isolated > 0
+
+
+def test_exhaustive_search_does_not_lose_right_segments(designs, carm) -> None:
+    """The exhaustive local search only adds candidates to the chain DP: over one
+    set-up with distractors, it gets at least as many segments right as without it."""
+    design = designs["fenestrated"]
+    no_enum = ClassifierConfig(enum_passes=0)
+    right_with, right_without = 0, 0
+    for view, case in paper_cases(design, carm, "paper", 1, 0.5, 93, True):
+        right_with += int(correct(classify_markers(design, view, case.uv), case).sum())
+        res = classify_markers(design, view, case.uv, config=no_enum)
+        right_without += int(correct(res, case).sum())
+    assert right_with >= right_without
 
 
 def test_gauss_newton_poses_match_rpnp(designs, carm) -> None:
