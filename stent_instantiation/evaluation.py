@@ -244,7 +244,10 @@ def evaluate(
     log: TextIO = sys.stderr,
 ) -> list[FrameResult]:
     """Run the protocol (module docstring) and return every frame's numbers."""
-    rng = np.random.default_rng(preset.seed)
+    # Scenes and views draw from one stream, centres (noise, rendering) from another: the
+    # same seed gives the same deployments whichever source the centres come from.
+    scene_rng = np.random.default_rng([preset.seed, 0])
+    rng = np.random.default_rng([preset.seed, 1])
     views = paper_views(carm)
     results: list[FrameResult] = []
     designs = [load_design(resolve_design(name)) for name in preset.designs]
@@ -260,10 +263,11 @@ def evaluate(
         )
         frame_no = 0
         for setup in range(preset.setups):
-            scene = make_scene(design, rng, opts, reference_mesh=reference)
+            scene = make_scene(design, scene_rng, opts, reference_mesh=reference)
             frames = [(v, False) for v in views]
             for _ in range(preset.motion_frames):
-                frames.append((carm.with_angles(float(rng.uniform(-45, 45)), 0.0), True))
+                angle = float(scene_rng.uniform(-45, 45))
+                frames.append((carm.with_angles(angle, 0.0), True))
             for view, motion in frames:
                 case = _FrameCase(design, scene, view, motion, setup, frame_no)
                 results.extend(_solve_frame(case, solver, preset, rng, detected))
