@@ -34,6 +34,8 @@ ROS_DEPS = [
     # The ros-jazzy-* meta wheels pin the matching ros-* wheels (see DESIGN.md).
     "ros-jazzy-rclpy[fastrtps]>=7.1,<7.2",
     "ros-jazzy-common-interfaces>=5.3,<5.4",
+    # rosbag2 (MCAP) files without rosbag2_py: record-sim, play, the shipped test bag.
+    "rosbags>=0.11.9,<0.12",
 ]
 
 setup(
@@ -83,6 +85,10 @@ setup(
     entry_points={
         "console_scripts": [
             f"stent-instantiation = {PACKAGE}.cli:main",
+            *(
+                f"{node} = {PACKAGE}.nodes.bringup:{node}_main"
+                for node in ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh")
+            ),
         ],
     },
 )

@@ -58,6 +58,7 @@ from msg_adapters.poses import (
     quaternion_to_rotation,
     rotation_to_quaternion,
 )
+from msg_adapters.rviz import polylines_to_marker_array, targets_to_marker_array
 from msg_adapters.units import MM_PER_M, m_to_mm, mm_to_m
 
 __all__ = [
@@ -100,6 +101,7 @@ __all__ = [
     "msg_to_poses",
     "path_to_polyline",
     "polyline_to_path",
+    "polylines_to_marker_array",
     "pose_to_msg",
     "poses_to_msg",
     "quaternion_to_rotation",
@@ -109,4 +111,5 @@ __all__ = [
     "status_level",
     "status_values",
     "tangent_quaternions",
+    "targets_to_marker_array",
 ]

@@ -202,8 +202,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_design_and_carm(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
+def add_design_and_carm(p: argparse.ArgumentParser, design_default: str | None = None) -> None:
+    """Add ``--design`` (required unless ``design_default``) and ``--carm`` to ``p``."""
+    if design_default is None:
+        p.add_argument("--design", required=True, type=_design_arg, help="design file or name")
+    else:
+        p.add_argument(
+            "--design",
+            type=_design_arg,
+            default=resolve_design(design_default),
+            help=f"design file or name (default {design_default})",
+        )
     p.add_argument(
         "--carm", type=resolve_carm, default=resolve_carm(DEFAULT_CARM), help="C-arm file or name"
     )
@@ -234,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_design_mesh)
 
     p = sub.add_parser("simulate", help="simulate fluoroscopy frames with ground truth")
-    _add_design_and_carm(p)
+    add_design_and_carm(p)
     p.add_argument(
         "--views",
         type=_views_arg,
@@ -268,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("solve", help="instantiate the graft from 2D marker centres (JSON)")
-    _add_design_and_carm(p)
+    add_design_and_carm(p)
     p.add_argument(
         "--markers",
         required=True,
@@ -309,6 +318,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setups", type=int, default=None, help="deployments per graft")
     p.add_argument("--out", type=Path, default=Path("out/evaluation"), help="output folder")
     p.set_defaults(func=_cmd_evaluate)
+
+    from stent_instantiation import ros_commands
+
+    ros_commands.add_subcommands(sub)
 
     p = sub.add_parser("demo", help="run the main job (make demo) and write its outputs")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")

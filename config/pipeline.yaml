@@ -1,0 +1,44 @@
+# Parameters of the stent_instantiation graph (stent-instantiation bringup --params FILE,
+# or ros2 run stent_instantiation <node> --ros-args --params-file FILE).
+# "/**" matches every node in any namespace; "/**/<node>" one node. A parameter's type
+# comes from its default: write 1.0, not 1, for a double.
+/**:
+  ros__parameters:
+    design_file: fenestrated        # design YAML path or shipped name
+    carm_file: flat_panel_512       # C-arm YAML path or shipped name (start value;
+                                    # /fluoro/carm messages update the view)
+    diagnostics_period_s: 1.0
+
+/**/fluoro_ingest:
+  ros__parameters:
+    image_qos: sensor_data          # sensor_data (matches any publisher) | reliable
+    queue_depth: 2
+    check_size: true                # refuse frames whose size differs from the C-arm's
+    max_in_flight: 2                # frames in the graph before new ones are dropped
+    in_flight_timeout_s: 0.5
+    min_dynamic_range: 0.000001     # below: all-black / constant frame, refused
+
+/**/marker_segmentation:
+  ros__parameters:
+    detector: onnx                  # onnx (shipped Focal U-Net) | classical
+    model_path: ""                  # "" = the shipped model
+    threshold: 0.0                  # 0 = the model's own detection threshold
+    intra_op_threads: 2
+    min_markers: 4
+
+/**/segment_pose:
+  ros__parameters:
+    output_frame: xray_source       # xray_source | carm_isocenter
+    warm_start: true                # classification starts from the previous frame
+    smoothing_window: 1             # poses averaged per segment (1 = none)
+    jump_threshold_mm: 5.0
+    jump_threshold_deg: 10.0
+    publish_ambiguous: true
+    failed_encoding: "nan"          # "nan" | "zero" (quoted: a bare nan is a double)
+
+/**/graft_mesh:
+  ros__parameters:
+    mesh_height_step_mm: 4.0        # published graft mesh resolution
+    mesh_angle_step_deg: 6.0
+    mesh_period_s: 0.2              # least time between mesh messages (0 = every frame)
+    stent_wire_stride: 4

@@ -1,0 +1,164 @@
+"""Run the graph: all four nodes in one process (``bringup``) or one node alone.
+
+``stent-instantiation bringup --params config/pipeline.yaml`` composes ``fluoro_ingest``,
+``marker_segmentation``, ``segment_pose`` and ``graft_mesh`` in one process on a
+``MultiThreadedExecutor`` (the embedded default; each node has its own mutually exclusive
+callback group, so the stages of consecutive frames overlap). Every node also runs alone
+as its own console script (``ros2 run stent_instantiation segment_pose --ros-args
+--params-file config/pipeline.yaml``); separate processes talk over DDS.
+
+The parameter file is a standard ROS 2 one (``/**:`` keys so remapped namespaces still
+match), applied through ``--ros-args --params-file``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
+from stent_instantiation.nodes.graft_mesh import GraftMeshNode
+from stent_instantiation.nodes.marker_segmentation import MarkerSegmentationNode
+from stent_instantiation.nodes.pipeline_node import PipelineNode
+from stent_instantiation.nodes.segment_pose import SegmentPoseNode
+from stent_instantiation.resources import config_dir
+
+#: The graph's nodes, upstream first.
+NODE_CLASSES: dict[str, type[PipelineNode]] = {
+    "fluoro_ingest": FluoroIngestNode,
+    "marker_segmentation": MarkerSegmentationNode,
+    "segment_pose": SegmentPoseNode,
+    "graft_mesh": GraftMeshNode,
+}
+
+
+def default_params_file() -> Path:
+    """The shipped ``config/pipeline.yaml``."""
+    return config_dir() / "pipeline.yaml"
+
+
+def ros_args(params_file: str | Path | None, extra: Sequence[str] = ()) -> list[str]:
+    """``rclpy.init`` arguments applying a parameter file (checked to exist)."""
+    args = ["stent-instantiation"]
+    ros: list[str] = []
+    if params_file is not None:
+        path = Path(params_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"parameter file not found: {path}")
+        ros += ["--params-file", str(path)]
+    ros += list(extra)
+    return args + (["--ros-args", *ros] if ros else [])
+
+
+def create_pipeline(
+    context: Context | None = None, names: Sequence[str] | None = None, **kwargs: Any
+) -> list[PipelineNode]:
+    """The graph's nodes (all, or ``names``), created in ``context``; a node that fails to
+    start (bad design file, say) destroys the ones already made and re-raises."""
+    nodes: list[PipelineNode] = []
+    try:
+        for name in names or NODE_CLASSES:
+            if name not in NODE_CLASSES:
+                raise ValueError(f"unknown node {name!r}; known: {', '.join(NODE_CLASSES)}")
+            nodes.append(NODE_CLASSES[name](context=context, **kwargs))
+    except Exception:
+        for node in nodes:
+            node.destroy_node()
+        raise
+    return nodes
+
+
+def spin(nodes: Sequence[Any], context: Context | None = None, threads: int = 4) -> int:
+    """Spin ``nodes`` on a MultiThreadedExecutor until shutdown or Ctrl-C; returns 0/130."""
+    executor = MultiThreadedExecutor(num_threads=threads, context=context)
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return 0
+
+
+def run_bringup(args: argparse.Namespace) -> int:
+    """``stent-instantiation bringup``: the whole graph in this process."""
+    rclpy.init(args=ros_args(args.params, args.ros_args or ()))
+    try:
+        nodes = create_pipeline(names=args.nodes)
+    except Exception:
+        rclpy.try_shutdown()
+        raise
+    print(
+        f"bringup: {', '.join(n.get_name() for n in nodes)} running "
+        f"(parameters {args.params}); Ctrl-C stops",
+        file=sys.stderr,
+    )
+    return spin(nodes, threads=args.threads)
+
+
+def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``bringup``."""
+    parser.add_argument(
+        "--params",
+        type=Path,
+        default=default_params_file(),
+        help="ROS 2 parameter file (default: the shipped config/pipeline.yaml)",
+    )
+    parser.add_argument(
+        "--nodes",
+        nargs="+",
+        choices=list(NODE_CLASSES),
+        default=None,
+        help="run only these nodes (default: all four)",
+    )
+    parser.add_argument("--threads", type=int, default=4, help="executor threads (default 4)")
+    parser.add_argument(
+        "--ros-args",
+        nargs=argparse.REMAINDER,
+        default=None,
+        help="further ROS arguments (remappings: -r /fluoro/image_raw:=/my/image)",
+    )
+
+
+def _node_main(name: str, argv: Sequence[str] | None = None) -> int:
+    """One node alone (its console script); ROS arguments as usual after ``--ros-args``."""
+    rclpy.init(args=list(sys.argv if argv is None else argv))
+    try:
+        node = NODE_CLASSES[name]()
+    except Exception as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    return spin([node], threads=2)
+
+
+def fluoro_ingest_main() -> int:
+    """Console script ``fluoro_ingest``."""
+    return _node_main("fluoro_ingest")
+
+
+def marker_segmentation_main() -> int:
+    """Console script ``marker_segmentation``."""
+    return _node_main("marker_segmentation")
+
+
+def segment_pose_main() -> int:
+    """Console script ``segment_pose``."""
+    return _node_main("segment_pose")
+
+
+def graft_mesh_main() -> int:
+    """Console script ``graft_mesh``."""
+    return _node_main("graft_mesh")

@@ -1,0 +1,156 @@
+"""``fluoro_ingest``: validate and normalise fluoroscopy frames for the graph.
+
+Subscribes ``/fluoro/image_raw`` (sensor_msgs/Image mono8, mono16, 16UC1 or 32FC1),
+checks encoding, size (against the C-arm file), finite values and a usable dynamic range
+(not all black, not constant), normalises the frame exactly as the detector was trained
+(:func:`stent_instantiation.detect.normalize_image`) and publishes it as 32FC1 on
+``/stent/image`` with the input's stamp and frame id ``xray_source``.
+
+Back-pressure: a frame is in flight from its publication here until an output with its
+stamp arrives on ``/stent/centerline`` (the mesh node's last output of a frame), or
+``in_flight_timeout_s`` passes. With ``max_in_flight`` frames in flight, a new frame is
+dropped and counted instead of queueing latency.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from nav_msgs.msg import Path
+from sensor_msgs.msg import Image
+
+from msg_adapters import XRAY_SOURCE_FRAME, image_to_msg, msg_to_image, stamp_to_seconds
+from stent_instantiation.carm import load_carm
+from stent_instantiation.detect import DetectionError, normalize_image, validate_image
+from stent_instantiation.nodes.pipeline_node import (
+    RELIABLE_QOS,
+    FrameRejectedError,
+    Param,
+    PipelineNode,
+    image_qos,
+)
+from stent_instantiation.resources import DEFAULT_CARM, resolve_carm
+
+PARAMS = (
+    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name (expected image size)"),
+    Param(
+        "check_size",
+        True,
+        "refuse frames whose size differs from the C-arm file's image_size_px",
+    ),
+    Param(
+        "image_qos",
+        "sensor_data",
+        "QoS of the /fluoro/image_raw subscription",
+        choices=("sensor_data", "reliable"),
+        read_only=True,
+    ),
+    Param(
+        "queue_depth", 2, "depth of the image subscription queue", bounds=(1, 100), read_only=True
+    ),
+    Param("max_in_flight", 2, "frames in the graph before new ones are dropped", bounds=(1, 64)),
+    Param(
+        "in_flight_timeout_s",
+        0.5,
+        "a frame without output after this long no longer counts as in flight (s)",
+        bounds=(0.01, 60.0),
+    ),
+    Param(
+        "min_dynamic_range",
+        1e-6,
+        "refuse frames whose p99.5 - p0.5 range (input units) is below this (all black)",
+        bounds=(0.0, 1e9),
+    ),
+)
+
+
+class FluoroIngestNode(PipelineNode):
+    """The ingest node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("fluoro_ingest", PARAMS, **kwargs)
+        self.check_choices()
+        self._carm = load_carm(resolve_carm(self.param("carm_file")))
+        self._in_flight: OrderedDict[tuple[int, int], float] = OrderedDict()
+        self._pub = self.create_publisher(Image, "/stent/image", RELIABLE_QOS)
+        self.create_subscription(
+            Image,
+            "/fluoro/image_raw",
+            self._on_image,
+            image_qos(self.param("image_qos"), self.param("queue_depth")),
+        )
+        self.create_subscription(Path, "/stent/centerline", self._on_done, RELIABLE_QOS)
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        if "carm_file" in values:
+            self._carm = load_carm(resolve_carm(values["carm_file"]))
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        return {"in_flight": len(self._in_flight), "carm": self._carm.name or self._carm.source}
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_done(self, msg: Path) -> None:
+        self._in_flight.pop((msg.header.stamp.sec, msg.header.stamp.nanosec), None)
+
+    def _behind(self) -> bool:
+        now = time.monotonic()
+        timeout = self.param("in_flight_timeout_s")
+        while self._in_flight and now - next(iter(self._in_flight.values())) > timeout:
+            self._in_flight.popitem(last=False)
+        return len(self._in_flight) >= self.param("max_in_flight")
+
+    def _on_image(self, msg: Image) -> None:
+        if self._behind():
+            self.stats.frames_in += 1
+            self.stats.dropped += 1
+            return
+        self.run_frame(msg.header.stamp, lambda: self._process(msg))
+
+    def _process(self, msg: Image) -> bool:
+        normalized = ingest_image(
+            msg,
+            (self._carm.width, self._carm.height) if self.param("check_size") else None,
+            self.param("min_dynamic_range"),
+        )
+        out = image_to_msg(normalized, "32FC1", msg.header.stamp, XRAY_SOURCE_FRAME)
+        key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self._in_flight[key] = time.monotonic()
+        self._pub.publish(out)
+        return True
+
+
+def ingest_image(
+    msg: Image, expected_size: tuple[int, int] | None, min_dynamic_range: float
+) -> np.ndarray:
+    """The normalised ``(H, W)`` float32 frame of an image message.
+
+    Raises:
+        FrameRejectedError: an unsupported encoding or bad layout, a size other than
+            ``expected_size`` (width, height), non-finite values, or a dynamic range
+            below ``min_dynamic_range`` (an all-black or constant frame).
+    """
+    try:
+        image = msg_to_image(msg)
+    except Exception as exc:  # the adapters name the field and the value
+        raise FrameRejectedError(str(exc)) from exc
+    if expected_size is not None and (image.shape[1], image.shape[0]) != tuple(expected_size):
+        raise FrameRejectedError(
+            f"image size {image.shape[1]}x{image.shape[0]} px differs from the C-arm's "
+            f"{expected_size[0]}x{expected_size[1]} px"
+        )
+    try:
+        image = validate_image(image)
+    except DetectionError as exc:
+        raise FrameRejectedError(str(exc)) from exc
+    sample = image[::4, ::4].astype(np.float32)
+    lo, hi = np.percentile(sample, [0.5, 99.5])
+    if not hi - lo > min_dynamic_range:
+        raise FrameRejectedError(
+            f"no usable contrast: p0.5..p99.5 = {lo:g}..{hi:g} (all black or constant frame, "
+            f"t = {stamp_to_seconds(msg.header.stamp):.6f} s)"
+        )
+    return normalize_image(image).astype(np.float32, copy=False)

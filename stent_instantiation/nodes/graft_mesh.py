@@ -1,0 +1,221 @@
+"""``graft_mesh``: the deployed graft, its centreline and the robot's target paths.
+
+Subscribes ``/stent/segment_poses`` (PoseArray, index = segment, failed = NaN/zero) and
+``/stent/segment_status`` (per-segment statuses from ``segment_pose``, matched by stamp;
+without one, a valid pose counts as ``ok``), builds the shape
+(:class:`stent_instantiation.shape.ShapeBuilder`: failed segments interpolated,
+continuity constraints, graft-gap interpolation) and publishes, stamped with the image's
+stamp and in the poses' frame:
+
+1. ``/stent/targets/<name>`` (nav_msgs/Path), one per fenestration / scallop, from the
+   centreline's end to the hole centre, every 1 mm;
+2. ``/stent/target_paths`` (visualization_msgs/MarkerArray): the same paths, hole centres,
+   outward normals and the centreline, for RViz;
+3. ``/stent/centerline`` (nav_msgs/Path), every 1 mm from the distal end;
+4. at most every ``mesh_period_s``: ``/stent/graft_mesh`` (Marker TRIANGLE_LIST, the graft
+   at ``mesh_height_step_mm`` x ``mesh_angle_step_deg``) and ``/stent/stent_wires``
+   (MarkerArray, one LINE_STRIP per stent).
+
+Paths and meshes are reliable + transient-local: a late subscriber gets the last ones.
+The shape is built in the X-ray source frame (the continuity weights are defined along
+the viewing rays); poses in ``carm_isocenter`` are taken there and back with the C-arm of
+``carm_file`` / ``/fluoro/carm``.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections import OrderedDict
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path
+from visualization_msgs.msg import Marker, MarkerArray
+
+from msg_adapters import (
+    CARM_ISOCENTER_FRAME,
+    XRAY_SOURCE_FRAME,
+    mesh_to_marker,
+    msg_to_poses,
+    polyline_to_path,
+    polylines_to_marker_array,
+    targets_to_marker_array,
+)
+from stent_instantiation.design import Design, load_design
+from stent_instantiation.mesh import build_mesh
+from stent_instantiation.nodes.carm_source import CArmSource
+from stent_instantiation.nodes.pipeline_node import (
+    LATCHED_QOS,
+    RELIABLE_QOS,
+    FrameRejectedError,
+    Param,
+    PipelineNode,
+)
+from stent_instantiation.resources import DEFAULT_CARM, resolve_design
+from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.shape import Shape, ShapeBuilder
+from stent_instantiation.targets import Target
+
+PARAMS = (
+    Param("design_file", "fenestrated", "design file or shipped name"),
+    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name (isocenter-frame poses)"),
+    Param("mesh_height_step_mm", 4.0, "graft mesh ring spacing (mm)", bounds=(0.5, 50.0)),
+    Param("mesh_angle_step_deg", 6.0, "graft mesh angular step (deg)", bounds=(1.0, 45.0)),
+    Param(
+        "mesh_period_s",
+        0.2,
+        "least time between mesh publications (s; 0 = every frame)",
+        bounds=(0.0, 3600.0),
+    ),
+    Param("stent_wire_stride", 4, "publish every k-th stent wire point", bounds=(1, 100)),
+)
+
+
+def topic_name(name: str) -> str:
+    """A valid ROS topic token for a hole name (letters, digits, ``_``; no leading digit)."""
+    token = re.sub(r"[^A-Za-z0-9_]", "_", name).strip("_") or "target"
+    return f"t_{token}" if token[0].isdigit() else token
+
+
+class GraftMeshNode(PipelineNode):
+    """The shape / mesh / paths node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("graft_mesh", PARAMS, **kwargs)
+        self.check_choices()
+        self._carm_source = CArmSource(self)
+        self._statuses: OrderedDict[tuple[int, int], list[SegmentStatus]] = OrderedDict()
+        self._last_mesh_time = -np.inf
+        self._pub_centerline = self.create_publisher(Path, "/stent/centerline", LATCHED_QOS)
+        self._pub_markers = self.create_publisher(MarkerArray, "/stent/target_paths", LATCHED_QOS)
+        self._pub_mesh = self.create_publisher(Marker, "/stent/graft_mesh", LATCHED_QOS)
+        self._pub_wires = self.create_publisher(MarkerArray, "/stent/stent_wires", LATCHED_QOS)
+        self._setup_design(self.param("design_file"), {})
+        self.create_subscription(
+            DiagnosticArray, "/stent/segment_status", self._on_status, RELIABLE_QOS
+        )
+        self.create_subscription(PoseArray, "/stent/segment_poses", self._on_poses, RELIABLE_QOS)
+
+    def _setup_design(self, design_file: str, changes: Mapping[str, Any]) -> None:
+        get = lambda k: changes.get(k, self.param(k))  # noqa: E731
+        design: Design = load_design(resolve_design(design_file))
+        mesh = build_mesh(design, get("mesh_height_step_mm"), get("mesh_angle_step_deg"), 4)
+        self._design = design
+        self._builder = ShapeBuilder(design, mesh)
+        self._pub_targets = {
+            hole.name: self.create_publisher(
+                Path, f"/stent/targets/{topic_name(hole.name)}", LATCHED_QOS
+            )
+            for hole in design.holes
+        }
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        if {"design_file", "mesh_height_step_mm", "mesh_angle_step_deg"} & set(values):
+            self._setup_design(values.get("design_file", self.param("design_file")), values)
+        if "carm_file" in values:
+            self._carm_source.set_file(values["carm_file"])
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        return {"design": self._design.name, "targets": len(self._design.holes)}
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_status(self, msg: DiagnosticArray) -> None:
+        statuses = []
+        for item in msg.status:
+            word = item.message.split(" ")[0] if item.message else "ok"
+            try:
+                statuses.append(SegmentStatus(word))
+            except ValueError:
+                statuses.append(SegmentStatus.AMBIGUOUS)
+        self._statuses[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = statuses
+        while len(self._statuses) > 32:
+            self._statuses.popitem(last=False)
+
+    def _on_poses(self, msg: PoseArray) -> None:
+        self.run_frame(msg.header.stamp, lambda: self._process(msg))
+
+    def _process(self, msg: PoseArray) -> bool:
+        n = len(self._design.segments)
+        try:
+            poses = msg_to_poses(msg)
+        except Exception as exc:
+            raise FrameRejectedError(str(exc)) from exc
+        if len(poses.valid) != n:
+            raise FrameRejectedError(
+                f"{len(poses.valid)} poses for design {self._design.name!r} with {n} segments"
+            )
+        frame = msg.header.frame_id or XRAY_SOURCE_FRAME
+        if frame not in (XRAY_SOURCE_FRAME, CARM_ISOCENTER_FRAME):
+            raise FrameRejectedError(
+                f"poses in frame {frame!r}: expected xray_source or carm_isocenter"
+            )
+        R, t = poses.R, poses.t_mm
+        R_ci, t_ci = self._carm_source.carm.camera_from_isocenter()
+        if frame == CARM_ISOCENTER_FRAME:
+            R = np.einsum("ij,njk->nik", R_ci, R)
+            t = t @ R_ci.T + t_ci
+        key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        given = self._statuses.pop(key, None)
+        if given is None or len(given) != n:
+            given = [SegmentStatus.OK] * n
+        status = [
+            (s if s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) else SegmentStatus.OK)
+            if ok
+            else SegmentStatus.FAILED
+            for s, ok in zip(given, poses.valid, strict=True)
+        ]
+        t0 = time.perf_counter()
+        shape = self._builder.build(R, t, status)
+        self.stats.add_latency("shape", (time.perf_counter() - t0) * 1e3)
+        to_out = _to_frame(frame, R_ci, t_ci)
+        self._publish_paths(shape, to_out, msg.header.stamp, frame)
+        now = time.monotonic()
+        if now - self._last_mesh_time >= self.param("mesh_period_s"):
+            self._last_mesh_time = now
+            t1 = time.perf_counter()
+            self._publish_mesh(shape, to_out, msg.header.stamp, frame)
+            self.stats.add_latency("mesh_msg", (time.perf_counter() - t1) * 1e3)
+        return True
+
+    def _publish_paths(self, shape: Shape, to_out: Any, stamp: Any, frame: str) -> None:
+        targets = [
+            Target(
+                tg.name,
+                tg.kind,
+                to_out(tg.center_mm[None])[0],
+                to_out(tg.normal[None], direction=True)[0],
+                to_out(tg.path_mm),
+            )
+            for tg in shape.targets
+        ]
+        centerline = to_out(shape.centerline_mm)
+        for tg in targets:
+            pub = self._pub_targets.get(tg.name)
+            if pub is not None:
+                pub.publish(polyline_to_path(tg.path_mm, stamp, frame))
+        self._pub_markers.publish(targets_to_marker_array(targets, centerline, stamp, frame))
+        self._pub_centerline.publish(polyline_to_path(centerline, stamp, frame))
+
+    def _publish_mesh(self, shape: Shape, to_out: Any, stamp: Any, frame: str) -> None:
+        graft = shape.mesh.graft
+        self._pub_mesh.publish(mesh_to_marker(to_out(graft.vertices), graft.faces, stamp, frame))
+        k = self.param("stent_wire_stride")
+        wires = [to_out(np.vstack([s.path[::k], s.path[:1]])) for s in shape.mesh.stents]
+        self._pub_wires.publish(polylines_to_marker_array(wires, stamp, frame))
+
+
+def _to_frame(frame: str, R_ci: np.ndarray, t_ci: np.ndarray) -> Any:
+    """Map camera-frame points ``(k, 3)`` (or directions) to the output frame."""
+
+    def identity(p: np.ndarray, direction: bool = False) -> np.ndarray:
+        return np.asarray(p, dtype=float)
+
+    def to_iso(p: np.ndarray, direction: bool = False) -> np.ndarray:
+        p = np.asarray(p, dtype=float)
+        return p @ R_ci if direction else (p - t_ci) @ R_ci
+
+    return to_iso if frame == CARM_ISOCENTER_FRAME else identity

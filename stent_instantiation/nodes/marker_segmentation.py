@@ -1,0 +1,128 @@
+"""``marker_segmentation``: the Focal U-Net (ONNX) on each normalised frame.
+
+Subscribes ``/stent/image`` (32FC1 from ``fluoro_ingest``; any encoding the adapters
+read works), runs :class:`stent_instantiation.detect.MarkerDetector` (or the classical
+detector) and publishes the sub-pixel marker centres with their scores on
+``/stent/markers_2d`` (sensor_msgs/PointCloud2; ``segment`` and ``type`` unknown, -1),
+stamped with the image's stamp. A frame with fewer than ``min_markers`` markers is
+reported on ``/diagnostics`` and publishes nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from sensor_msgs.msg import Image, PointCloud2
+
+from msg_adapters import XRAY_SOURCE_FRAME, MarkerDetections, markers_to_cloud, msg_to_image
+from stent_instantiation.carm import load_carm
+from stent_instantiation.detect import ClassicalDetector, MarkerDetector
+from stent_instantiation.nodes.pipeline_node import (
+    RELIABLE_QOS,
+    FrameRejectedError,
+    Param,
+    PipelineNode,
+)
+from stent_instantiation.resources import DEFAULT_CARM, resolve_carm
+
+PARAMS = (
+    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name"),
+    Param(
+        "detector",
+        "onnx",
+        "marker detector",
+        choices=("onnx", "classical"),
+    ),
+    Param("model_path", "", "ONNX model file ('' = the shipped Focal U-Net)"),
+    Param(
+        "threshold",
+        0.0,
+        "detection threshold on the marker probability (0 = the model's own)",
+        bounds=(0.0, 1.0),
+    ),
+    Param("intra_op_threads", 2, "onnxruntime intra-op threads", bounds=(1, 64), read_only=True),
+    Param("min_markers", 4, "fewer markers than this: no output, a diagnostic", bounds=(0, 1000)),
+)
+
+
+class MarkerSegmentationNode(PipelineNode):
+    """The segmentation node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("marker_segmentation", PARAMS, **kwargs)
+        self.check_choices()
+        self._carm = load_carm(resolve_carm(self.param("carm_file")))
+        # At start-up a missing model falls back to the classical detector, loudly (log
+        # and a WARN diagnostic); a run-time change to a missing model is refused instead.
+        self._detector = self._make_detector(
+            self.param("detector"), self.param("model_path"), self.param("threshold"), True
+        )
+        self._fallback = self.param("detector") == "onnx" and isinstance(
+            self._detector, ClassicalDetector
+        )
+        if self._fallback:
+            self.get_logger().warning(
+                "marker model not found: using the classical detector (less accurate)"
+            )
+        self._pub = self.create_publisher(PointCloud2, "/stent/markers_2d", RELIABLE_QOS)
+        self.create_subscription(Image, "/stent/image", self._on_image, RELIABLE_QOS)
+        self._last_count = 0
+
+    def _make_detector(
+        self, kind: str, model_path: str, threshold: float, fallback: bool = False
+    ) -> MarkerDetector | ClassicalDetector:
+        if kind == "classical":
+            return ClassicalDetector()
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # logged by the caller
+            return MarkerDetector.load(
+                model_path or None,
+                intra_op_threads=self.param("intra_op_threads"),
+                threshold=threshold or None,
+                fallback=fallback,
+            )
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        if "carm_file" in values:
+            self._carm = load_carm(resolve_carm(values["carm_file"]))
+        keys = ("detector", "model_path", "threshold")
+        if any(k in values for k in keys):
+            new = {k: values.get(k, self.param(k)) for k in keys}
+            # Loading first: a bad model path is refused and the running detector stays.
+            self._detector = self._make_detector(
+                new["detector"], new["model_path"], new["threshold"]
+            )
+            self._fallback = False
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        return {
+            "detector": type(self._detector).__name__,
+            "model": str(getattr(self._detector, "model_path", "") or ""),
+            "markers_last_frame": self._last_count,
+            "fallback_to_classical": self._fallback,
+        }
+
+    def _on_image(self, msg: Image) -> None:
+        self.run_frame(msg.header.stamp, lambda: self._process(msg))
+
+    def _process(self, msg: Image) -> bool:
+        try:
+            image = msg_to_image(msg)
+        except Exception as exc:
+            raise FrameRejectedError(str(exc)) from exc
+        det = self._detector.detect(image, self._carm)
+        for stage, ms in det.timings_ms.items():
+            self.stats.add_latency(f"detect_{stage}", ms)
+        self._last_count = len(det)
+        if len(det) < self.param("min_markers"):
+            raise FrameRejectedError(
+                f"{len(det)} markers found, fewer than min_markers = {self.param('min_markers')}"
+            )
+        cloud = markers_to_cloud(
+            MarkerDetections(det.uv, score=det.score), msg.header.stamp, XRAY_SOURCE_FRAME
+        )
+        self._pub.publish(cloud)
+        return True

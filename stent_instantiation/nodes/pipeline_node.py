@@ -1,0 +1,295 @@
+"""What every node of the graph shares: declared parameters, counters, latency, diagnostics.
+
+A :class:`PipelineNode` declares its parameters with descriptors (description, range or
+allowed values), validates run-time changes (``apply_parameters`` may refuse one with a
+reason), counts frames in / out / dropped / rejected, keeps a window of per-stage
+latencies, and publishes a ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` every
+``diagnostics_period_s`` and at once when a frame is rejected. A node never dies on a
+bad frame: the callback reports it and returns.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from msg_adapters import DiagnosticLevel, diagnostic_array, diagnostic_status, stamp_to_seconds
+
+#: Name prefix of every diagnostic status of this package.
+DIAGNOSTIC_PREFIX = "stent_instantiation"
+#: Latencies kept per stage for the diagnostics percentiles.
+LATENCY_WINDOW = 300
+
+#: Reliable, keep-last 10: poses, markers, paths between nodes.
+RELIABLE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Reliable + transient-local, keep-last 1: meshes, paths and static data for late joiners.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def image_qos(kind: str, depth: int = 2) -> QoSProfile:
+    """Subscriber QoS for images: ``"sensor_data"`` (best effort, matches every
+    publisher) or ``"reliable"`` (only matches reliable publishers, never loses a frame
+    on the wire)."""
+    if kind == "sensor_data":
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=depth,
+            reliability=qos_profile_sensor_data.reliability,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+    if kind == "reliable":
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=depth,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+    raise ValueError(f"qos must be 'sensor_data' or 'reliable', got {kind!r}")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter.
+
+    Attributes:
+        name: parameter name.
+        default: default value; its type is the parameter's type (int is not double).
+        description: one line for ``ros2 param describe``.
+        bounds: ``(low, high)`` inclusive for int/float parameters, or None.
+        choices: allowed values of a string parameter, or None.
+        read_only: changes at run time are refused.
+    """
+
+    name: str
+    default: Any
+    description: str
+    bounds: tuple[float, float] | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ROS descriptor (ranges enforced by rclpy itself)."""
+        text = self.description
+        if self.choices:
+            text += f" (one of: {', '.join(self.choices)})"
+        d = ParameterDescriptor(description=text, read_only=self.read_only)
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+            elif isinstance(self.default, float):
+                d.floating_point_range = [
+                    FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+                ]
+        return d
+
+
+@dataclass
+class NodeStats:
+    """Counters and latency windows of one node (ms)."""
+
+    frames_in: int = 0
+    frames_out: int = 0
+    dropped: int = 0
+    rejected: int = 0
+    last_reason: str = ""
+    latency_ms: dict[str, deque] = field(default_factory=dict)
+
+    def add_latency(self, stage: str, ms: float) -> None:
+        """Record one latency sample of ``stage`` (ms)."""
+        self.latency_ms.setdefault(stage, deque(maxlen=LATENCY_WINDOW)).append(float(ms))
+
+    def percentiles(self) -> dict[str, float]:
+        """``{"<stage>_p50_ms", "<stage>_p95_ms"}`` over the window."""
+        out = {}
+        for stage, values in self.latency_ms.items():
+            if values:
+                arr = np.fromiter(values, float)
+                out[f"{stage}_p50_ms"] = float(np.percentile(arr, 50))
+                out[f"{stage}_p95_ms"] = float(np.percentile(arr, 95))
+        return out
+
+
+class FrameRejectedError(Exception):
+    """A frame that cannot be processed (the reason goes to ``/diagnostics``)."""
+
+
+class PipelineNode(Node):
+    """Base of the graph's nodes (module docstring).
+
+    Args:
+        node_name: the node's name.
+        params: the node's own parameters (``diagnostics_period_s`` is added).
+        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``namespace``,
+            ``parameter_overrides``, ...).
+    """
+
+    def __init__(self, node_name: str, params: Sequence[Param], **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        common = [
+            Param(
+                "diagnostics_period_s",
+                1.0,
+                "period of the /diagnostics summary (s)",
+                bounds=(0.05, 60.0),
+                read_only=True,
+            ),
+        ]
+        self._params = {p.name: p for p in (*common, *params)}
+        for p in self._params.values():
+            self.declare_parameter(p.name, p.default, p.descriptor())
+        self.stats = NodeStats()
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE_QOS)
+        self._diag_timer = self.create_timer(
+            self.param("diagnostics_period_s"), self.publish_diagnostics
+        )
+        self._last_stamp: Any = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # ------------------------------------------------------------------ parameters
+    def param(self, name: str) -> Any:
+        """The current value of a declared parameter."""
+        return self.get_parameter(name).value
+
+    def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        values = {}
+        for p in changes:
+            spec = self._params.get(p.name)
+            if spec is None:
+                continue
+            if spec.read_only:
+                return SetParametersResult(
+                    successful=False, reason=f"{p.name} is read-only (set it at start-up)"
+                )
+            if spec.choices is not None and p.value not in spec.choices:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"{p.name}: {p.value!r} is not one of {', '.join(spec.choices)}",
+                )
+            values[p.name] = p.value
+        if not values:
+            return SetParametersResult(successful=True)
+        try:
+            self.apply_parameters(values)
+        except Exception as exc:  # a refused change must not kill the node
+            return SetParametersResult(successful=False, reason=f"{exc}")
+        return SetParametersResult(successful=True)
+
+    def check_choices(self) -> None:
+        """Validate the string parameters given at start-up (raises ValueError)."""
+        for spec in self._params.values():
+            if spec.choices is not None and self.param(spec.name) not in spec.choices:
+                raise ValueError(
+                    f"parameter {spec.name}: {self.param(spec.name)!r} is not one of "
+                    f"{', '.join(spec.choices)}"
+                )
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        """Apply run-time changes (already range-checked); raise to refuse with a reason.
+        The default accepts them: the node reads parameters when it needs them."""
+
+    # ------------------------------------------------------------------ frames
+    def run_frame(self, stamp: Any, work: Callable[[], bool]) -> None:
+        """Run one frame's ``work`` (returns True when it published an output); count it,
+        time it and turn :class:`FrameRejectedError` and any error into a diagnostic."""
+        self.stats.frames_in += 1
+        self._last_stamp = stamp
+        t0 = time.perf_counter()
+        try:
+            published = work()
+        except FrameRejectedError as exc:
+            self.reject(stamp, str(exc), DiagnosticLevel.WARN)
+            return
+        except Exception as exc:  # a node never dies on a bad frame
+            self.reject(stamp, f"{type(exc).__name__}: {exc}", DiagnosticLevel.ERROR)
+            return
+        self.stats.add_latency("callback", (time.perf_counter() - t0) * 1e3)
+        if published:
+            self.stats.frames_out += 1
+
+    def reject(self, stamp: Any, reason: str, level: DiagnosticLevel) -> None:
+        """Count a rejected frame and publish the reason on ``/diagnostics`` at once."""
+        self.stats.rejected += 1
+        t = stamp_to_seconds(stamp) if stamp is not None else math.nan
+        self.stats.last_reason = f"frame {t:.6f}: {reason}"
+        self.get_logger().warning(f"rejected frame {t:.6f}: {reason}", throttle_duration_sec=1.0)
+        self._publish([self._status(level, f"rejected frame: {reason}")], stamp)
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostic_values(self) -> dict[str, Any]:
+        """Extra key/values of the node's summary status (override to add)."""
+        return {}
+
+    def extra_statuses(self) -> list[DiagnosticStatus]:
+        """Further statuses of the periodic summary (override, e.g. per-segment)."""
+        return []
+
+    def _status(self, level: DiagnosticLevel, message: str) -> DiagnosticStatus:
+        s = self.stats
+        values = {
+            "frames_in": s.frames_in,
+            "frames_out": s.frames_out,
+            "dropped": s.dropped,
+            "rejected": s.rejected,
+            "last_reject_reason": s.last_reason,
+            **s.percentiles(),
+            **self.diagnostic_values(),
+        }
+        return diagnostic_status(
+            f"{DIAGNOSTIC_PREFIX}: {self.get_name()}",
+            self.get_fully_qualified_name(),
+            level,
+            message,
+            values,
+        )
+
+    def publish_diagnostics(self) -> None:
+        """The periodic summary: OK, or WARN while frames are being rejected or dropped."""
+        s = self.stats
+        level = DiagnosticLevel.OK
+        message = "running"
+        if s.frames_in == 0:
+            message = "waiting for input"
+        elif s.rejected or s.dropped:
+            level = DiagnosticLevel.WARN
+            message = f"{s.rejected} rejected, {s.dropped} dropped of {s.frames_in} frames"
+        self._publish([self._status(level, message), *self.extra_statuses()], self._last_stamp)
+
+    def _publish(self, statuses: list[DiagnosticStatus], stamp: Any) -> None:
+        if stamp is None:
+            stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(diagnostic_array(stamp, statuses))

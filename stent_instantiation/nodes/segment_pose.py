@@ -1,0 +1,240 @@
+"""``segment_pose``: classify the markers and pose every stent segment (RPnP).
+
+Subscribes ``/stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
+-1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
+(warm-started from the previous frame's solution when ``warm_start``), optionally smooths
+the poses over a short window and flags jumps (:mod:`stent_instantiation.pose_smoothing`),
+and publishes, all stamped with the image's stamp:
+
+- ``/stent/segment_status`` (diagnostic_msgs/DiagnosticArray): one status per segment,
+  name ``segment <i>``, message ``ok`` / ``ambiguous`` / ``failed`` (+ ``jump``), level
+  OK / WARN / ERROR, values ``confidence``, ``reprojection_rms_px``, ``n_markers``,
+  ``margin``, ``reason``;
+- ``/stent/markers_2d_labeled`` (PointCloud2): the markers with their (segment, type),
+  -1 for distractors and noise;
+- ``/stent/segment_poses`` (geometry_msgs/PoseArray): index = segment index, failed
+  segments (and ambiguous ones unless ``publish_ambiguous``) encoded as ``failed_encoding``
+  (NaN by default, msg_adapters.poses); frame ``xray_source``, or ``carm_isocenter`` when
+  ``output_frame`` says so (the C-arm angles from ``carm_file`` / ``/fluoro/carm``).
+
+A frame where no segment could be posed is reported on ``/diagnostics`` and publishes
+nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from sensor_msgs.msg import PointCloud2
+
+from msg_adapters import (
+    CARM_ISOCENTER_FRAME,
+    XRAY_SOURCE_FRAME,
+    DiagnosticLevel,
+    MarkerDetections,
+    cloud_to_markers,
+    diagnostic_array,
+    diagnostic_status,
+    markers_to_cloud,
+    poses_to_msg,
+)
+from stent_instantiation.classify import Classification, classify_markers
+from stent_instantiation.design import load_design
+from stent_instantiation.nodes.carm_source import CArmSource
+from stent_instantiation.nodes.pipeline_node import (
+    RELIABLE_QOS,
+    FrameRejectedError,
+    Param,
+    PipelineNode,
+)
+from stent_instantiation.pose_smoothing import PoseSmoother
+from stent_instantiation.resources import DEFAULT_CARM, resolve_design
+from stent_instantiation.segment_status import SegmentStatus
+
+PARAMS = (
+    Param("design_file", "fenestrated", "design file or shipped name"),
+    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name (start value)"),
+    Param(
+        "output_frame",
+        XRAY_SOURCE_FRAME,
+        "frame of the published poses",
+        choices=(XRAY_SOURCE_FRAME, CARM_ISOCENTER_FRAME),
+    ),
+    Param("warm_start", True, "start each frame's classification from the previous one"),
+    Param("smoothing_window", 1, "poses averaged per segment (1 = none)", bounds=(1, 30)),
+    Param(
+        "jump_threshold_mm", 5.0, "frame-to-frame move flagged as a jump (mm)", bounds=(0.0, 1e4)
+    ),
+    Param(
+        "jump_threshold_deg",
+        10.0,
+        "frame-to-frame turn flagged as a jump (deg)",
+        bounds=(0.0, 180.0),
+    ),
+    Param("publish_ambiguous", True, "publish the poses of ambiguous segments"),
+    Param(
+        "failed_encoding",
+        "nan",
+        "how failed segments appear in the PoseArray",
+        choices=("nan", "zero"),
+    ),
+)
+
+_LEVEL = {
+    SegmentStatus.OK: DiagnosticLevel.OK,
+    SegmentStatus.AMBIGUOUS: DiagnosticLevel.WARN,
+    SegmentStatus.FAILED: DiagnosticLevel.ERROR,
+    SegmentStatus.INTERPOLATED: DiagnosticLevel.WARN,
+}
+
+
+class SegmentPoseNode(PipelineNode):
+    """The classification + RPnP node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("segment_pose", PARAMS, **kwargs)
+        self.check_choices()
+        self._design = load_design(resolve_design(self.param("design_file")))
+        self._previous: Classification | None = None
+        self._smoother = self._new_smoother()
+        self._carm_source = CArmSource(self, self._on_view_change)
+        self._status_counts = {s.value: 0 for s in SegmentStatus}
+        self._jumps = 0
+        self._pub_status = self.create_publisher(
+            DiagnosticArray, "/stent/segment_status", RELIABLE_QOS
+        )
+        self._pub_labeled = self.create_publisher(
+            PointCloud2, "/stent/markers_2d_labeled", RELIABLE_QOS
+        )
+        self._pub_poses = self.create_publisher(PoseArray, "/stent/segment_poses", RELIABLE_QOS)
+        self.create_subscription(PointCloud2, "/stent/markers_2d", self._on_markers, RELIABLE_QOS)
+
+    def _new_smoother(self, changes: Mapping[str, Any] | None = None) -> PoseSmoother:
+        """A smoother from the parameters, with ``changes`` (not yet set) taking precedence."""
+        values = {
+            k: (changes or {}).get(k, self.param(k))
+            for k in ("smoothing_window", "jump_threshold_mm", "jump_threshold_deg")
+        }
+        return PoseSmoother(
+            len(self._design.segments),
+            values["smoothing_window"],
+            values["jump_threshold_mm"],
+            values["jump_threshold_deg"],
+        )
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        if "design_file" in values:
+            design = load_design(resolve_design(values["design_file"]))
+            self._design, self._previous = design, None
+        if "carm_file" in values:
+            self._carm_source.set_file(values["carm_file"])
+        if {"design_file", "smoothing_window", "jump_threshold_mm", "jump_threshold_deg"} & set(
+            values
+        ):
+            self._smoother = self._new_smoother(values)
+
+    def _on_view_change(self, _carm: Any) -> None:
+        # Camera-frame history means nothing in a new view.
+        self._smoother.reset()
+        self._previous = None
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        return {
+            "design": self._design.name,
+            "carm_updates": self._carm_source.updates,
+            "jumps": self._jumps,
+            **{f"segments_{k}": v for k, v in self._status_counts.items()},
+        }
+
+    def _on_markers(self, msg: PointCloud2) -> None:
+        self.run_frame(msg.header.stamp, lambda: self._process(msg))
+
+    def _process(self, msg: PointCloud2) -> bool:
+        try:
+            markers = cloud_to_markers(msg, required=("u", "v"))
+        except Exception as exc:
+            raise FrameRejectedError(str(exc)) from exc
+        known = np.column_stack([markers.segment, markers.type])
+        carm = self._carm_source.carm
+        cls = classify_markers(
+            self._design,
+            carm,
+            markers.uv,
+            None if np.all(np.isnan(markers.score)) else np.nan_to_num(markers.score, nan=0.0),
+            previous=self._previous if self.param("warm_start") else None,
+            known=known if np.any(known >= 0) else None,
+        )
+        for stage, ms in cls.timings_ms.items():
+            self.stats.add_latency(f"classify_{stage}", ms)
+        if cls.n_ok == 0 and not any(s.status == SegmentStatus.AMBIGUOUS for s in cls.segments):
+            self._previous = None
+            raise FrameRejectedError("no stent segment could be posed from the markers")
+        self._previous = cls
+        stamp = msg.header.stamp
+        statuses = [s.status for s in cls.segments]
+        for s in statuses:
+            self._status_counts[s.value] += 1
+        R = np.array([s.R for s in cls.segments])
+        t = np.array([s.t for s in cls.segments])
+        valid = np.array(
+            [
+                s == SegmentStatus.OK
+                or (s == SegmentStatus.AMBIGUOUS and self.param("publish_ambiguous"))
+                for s in statuses
+            ]
+        )
+        valid &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
+        smooth = self._smoother.update(R, t, valid)
+        self._jumps += int(smooth.jump.sum())
+        R_out, t_out = smooth.R, smooth.t
+        frame = self.param("output_frame")
+        if frame == CARM_ISOCENTER_FRAME:
+            R_ci, t_ci = carm.camera_from_isocenter()
+            R_out = np.einsum("ji,njk->nik", R_ci, R_out)
+            t_out = (t_out - t_ci) @ R_ci  # R_ci^T (t - t_ci), row-wise
+        self._pub_status.publish(self._status_msg(cls, smooth.jump, stamp))
+        self._pub_labeled.publish(
+            markers_to_cloud(
+                MarkerDetections(markers.uv, cls.labels[:, 0], cls.labels[:, 1], markers.score),
+                stamp,
+                XRAY_SOURCE_FRAME,
+            )
+        )
+        self._pub_poses.publish(
+            poses_to_msg(
+                np.where(valid[:, None, None], R_out, np.nan),
+                np.where(valid[:, None], t_out, np.nan),
+                stamp,
+                frame,
+                valid=valid,
+                failed=self.param("failed_encoding"),
+            )
+        )
+        return True
+
+    def _status_msg(self, cls: Classification, jump: np.ndarray, stamp: Any) -> DiagnosticArray:
+        items = []
+        for s, j in zip(cls.segments, jump, strict=True):
+            level = _LEVEL[s.status]
+            if j and level == DiagnosticLevel.OK:
+                level = DiagnosticLevel.WARN
+            items.append(
+                diagnostic_status(
+                    f"segment {s.index}",
+                    self._design.name,
+                    level,
+                    s.status.value + (" jump" if j else ""),
+                    {
+                        "confidence": float(s.confidence),
+                        "reprojection_rms_px": float(s.reprojection_rms_px),
+                        "n_markers": int(s.n_markers),
+                        "margin": float(s.margin),
+                        "reason": s.reason,
+                    },
+                )
+            )
+        return diagnostic_array(stamp, items, XRAY_SOURCE_FRAME)
