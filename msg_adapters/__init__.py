@@ -45,6 +45,7 @@ from msg_adapters.mesh import (
     DEFAULT_MESH_NS,
     marker_to_triangles,
     mesh_to_marker,
+    mesh_to_marker_bytes,
     mesh_to_shape_msg,
     shape_msg_to_mesh,
 )
@@ -94,6 +95,7 @@ __all__ = [
     "marker_to_triangles",
     "markers_to_cloud",
     "mesh_to_marker",
+    "mesh_to_marker_bytes",
     "mesh_to_shape_msg",
     "mm_to_m",
     "msg_to_image",

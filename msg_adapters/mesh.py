@@ -122,6 +122,68 @@ def mesh_to_marker(
     return msg
 
 
+#: A value no real coordinate takes: marks the points sequence in a serialised template.
+_SENTINEL = np.array([1.234567891e300, -2.345678912e300, 3.456789123e300], "<f8").tobytes()
+
+
+def mesh_to_marker_bytes(
+    vertices_mm: np.ndarray,
+    faces: np.ndarray,
+    stamp: StampLike,
+    frame_id: str = XRAY_SOURCE_FRAME,
+    *,
+    ns: str = DEFAULT_MESH_NS,
+    marker_id: int = 0,
+    color: Sequence[float] = DEFAULT_MESH_COLOR,
+) -> bytes:
+    """The serialised (CDR) ``Marker`` that :func:`mesh_to_marker` would give, made fast.
+
+    Building one rclpy ``Point`` per vertex and serialising them costs ~6 µs per point
+    (~60 ms for a 3,500-face graft); here rclpy serialises the marker with one sentinel
+    point and the points' bytes are written by NumPy in its place. In CDR the sequence is
+    a uint32 count, padding to 8 bytes, then 24 bytes per point; changing the count by
+    ``k`` moves the rest of the message by ``24 k`` bytes, a multiple of 8, so every later
+    field keeps its alignment. Publish the bytes with ``Publisher.publish(data)``.
+
+    Raises:
+        MeshConversionError: as :func:`mesh_to_marker`.
+    """
+    from rclpy.serialization import serialize_message
+
+    vertices, f = _check_mesh(vertices_mm, faces)
+    template = mesh_to_marker(
+        np.frombuffer(_SENTINEL, "<f8").reshape(1, 3) * 1e3,
+        np.zeros((1, 3), np.int64),
+        stamp,
+        frame_id,
+        ns=ns,
+        marker_id=marker_id,
+        color=color,
+    )
+    template.points = template.points[:1]
+    buf = serialize_message(template)
+    if buf[:2] != b"\x00\x01":  # not little-endian CDR: no splicing
+        return serialize_message(
+            mesh_to_marker(vertices, f, stamp, frame_id, ns=ns, marker_id=marker_id, color=color)
+        )
+    at = buf.find(_SENTINEL)
+    count_at = next(
+        (c for c in (at - 4, at - 8) if buf[c : c + 4] == (1).to_bytes(4, "little")), None
+    )
+    if at < 0 or count_at is None or buf.find(_SENTINEL, at + 1) >= 0:
+        raise MeshConversionError("cannot locate the points sequence in the serialised marker")
+    points = np.ascontiguousarray(mm_to_m(vertices[f].reshape(-1, 3)), dtype="<f8")
+    return b"".join(
+        (
+            buf[:count_at],
+            len(points).to_bytes(4, "little"),
+            buf[count_at + 4 : at],
+            points.tobytes(),
+            buf[at + 24 :],
+        )
+    )
+
+
 def marker_to_triangles(msg: Marker) -> tuple[np.ndarray, np.ndarray]:
     """Unwelded triangles of a TRIANGLE_LIST ``Marker``, in mm.
 

@@ -591,3 +591,23 @@ def test_diagnostics_content() -> None:
         ma.diagnostic_status("n", "", 4, "")
     with pytest.raises(ma.DiagnosticsConversionError, match="key 3"):
         ma.diagnostic_status("n", "", "OK", "", {3: 1})  # type: ignore[dict-item]
+
+
+@pytest.mark.parametrize(
+    "frame_id, ns", [("xray_source", "stent_graft"), ("a", "bc"), ("", "x" * 7)]
+)
+def test_serialised_mesh_marker_equals_the_message_path(frame_id: str, ns: str) -> None:
+    """The NumPy-spliced CDR bytes deserialise to exactly the Marker of mesh_to_marker,
+    whatever the string lengths before the points (they move the alignment)."""
+    rng = np.random.default_rng(3)
+    vertices = rng.normal(0, 50, (40, 3))
+    faces = rng.integers(0, 40, (25, 3))
+    data = ma.mesh_to_marker_bytes(vertices, faces, (12, 345), frame_id, ns=ns, marker_id=7)
+    assert isinstance(data, bytes)
+    fast = deserialize_message(data, Marker)
+    slow = ma.mesh_to_marker(vertices, faces, (12, 345), frame_id, ns=ns, marker_id=7)
+    # Compared after the wire (the colour is float32 there).
+    assert fast == deserialize_message(serialize_message(slow), Marker)
+    assert len(fast.points) == 75
+    with pytest.raises(ma.MeshConversionError):
+        ma.mesh_to_marker_bytes(vertices, faces + 100, (0, 0))
