@@ -430,12 +430,14 @@ def extract_markers(
 # ---------------------------------------------------------------------- onnxruntime
 
 
-def make_session(path: str | Path, intra_op_threads: int = 2) -> Any:
+def make_session(path: str | Path, intra_op_threads: int = 2, allow_spinning: bool = True) -> Any:
     """An onnxruntime CPU session tuned for one small model on a few cores.
 
     Sequential execution, ``intra_op_threads`` threads inside operators (2 on this
     project's 2-core machines), one thread between operators, all graph optimisations
-    (conv + batch-norm + ReLU fusion, NCHWc layout).
+    (conv + batch-norm + ReLU fusion, NCHWc layout). ``allow_spinning=False`` stops idle
+    operator threads from busy-waiting: slower alone, but it leaves the cores to the other
+    stages when the whole graph shares one process.
     """
     import onnxruntime as ort
 
@@ -445,6 +447,8 @@ def make_session(path: str | Path, intra_op_threads: int = 2) -> Any:
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     so.log_severity_level = 3
+    if not allow_spinning:
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
@@ -516,8 +520,11 @@ class MarkerDetector:
         intra_op_threads: int = 2,
         threshold: float | None = None,
         fallback: bool = True,
+        allow_spinning: bool = True,
     ) -> MarkerDetector | ClassicalDetector:
         """The detector of ``model_path`` (default: the shipped ``models/marker_unet.onnx``).
+
+        ``intra_op_threads`` and ``allow_spinning`` go to :func:`make_session`.
 
         If the model file is missing (or onnxruntime is not installed) and ``fallback``
         is true, warns (``RuntimeWarning``) and returns a :class:`ClassicalDetector`;
@@ -542,7 +549,7 @@ class MarkerDetector:
                 stacklevel=2,
             )
             return ClassicalDetector()
-        session = make_session(path, intra_op_threads=intra_op_threads)
+        session = make_session(path, intra_op_threads, allow_spinning)
         return cls(session, threshold=threshold, model_path=path)
 
     def predict(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:

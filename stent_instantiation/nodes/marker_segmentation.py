@@ -38,10 +38,16 @@ PARAMS = (
     Param(
         "threshold",
         0.0,
-        "detection threshold on the marker probability (0 = the model's own)",
+        "probability threshold of the components that become markers (0 = the model's own)",
         bounds=(0.0, 1.0),
     ),
     Param("intra_op_threads", 2, "onnxruntime intra-op threads", bounds=(1, 64), read_only=True),
+    Param(
+        "onnx_spinning",
+        False,
+        "let idle onnxruntime threads busy-wait (faster alone, slower in a shared process)",
+        read_only=True,
+    ),
     Param("min_markers", 4, "fewer markers than this: no output, a diagnostic", bounds=(0, 1000)),
 )
 
@@ -78,12 +84,15 @@ class MarkerSegmentationNode(PipelineNode):
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # logged by the caller
-            return MarkerDetector.load(
+            det = MarkerDetector.load(
                 model_path or None,
                 intra_op_threads=self.param("intra_op_threads"),
-                threshold=threshold or None,
                 fallback=fallback,
+                allow_spinning=self.param("onnx_spinning"),
             )
+        if threshold > 0 and isinstance(det, MarkerDetector):
+            det.detection_threshold = float(threshold)
+        return det
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         if "carm_file" in values:
