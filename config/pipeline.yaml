@@ -12,9 +12,9 @@
 /**/fluoro_ingest:
   ros__parameters:
     image_qos: sensor_data          # sensor_data (matches any publisher) | reliable
-    queue_depth: 2
+    queue_depth: 10                 # keep-last: a full queue overwrites the oldest
     check_size: true                # refuse frames whose size differs from the C-arm's
-    max_in_flight: 2                # frames in the graph before new ones are dropped
+    max_in_flight: 3                # frames in the graph before new ones are dropped
     in_flight_timeout_s: 0.5
     min_dynamic_range: 0.000001     # below: all-black / constant frame, refused
 
@@ -24,6 +24,7 @@
     model_path: ""                  # "" = the shipped model
     threshold: 0.0                  # 0 = the model's own detection threshold
     intra_op_threads: 2
+    onnx_spinning: false            # idle onnxruntime threads busy-wait (faster alone)
     min_markers: 4
 
 /**/segment_pose:
@@ -41,4 +42,4 @@
     mesh_height_step_mm: 4.0        # published graft mesh resolution
     mesh_angle_step_deg: 6.0
     mesh_period_s: 0.2              # least time between mesh messages (0 = every frame)
-    stent_wire_stride: 4
+    stent_wire_stride: 8

@@ -1,9 +1,10 @@
 """Run the graph: all four nodes in one process (``bringup``) or one node alone.
 
 ``stent-instantiation bringup --params config/pipeline.yaml`` composes ``fluoro_ingest``,
-``marker_segmentation``, ``segment_pose`` and ``graft_mesh`` in one process on a
-``MultiThreadedExecutor`` (the embedded default; each node has its own mutually exclusive
-callback group, so the stages of consecutive frames overlap). Every node also runs alone
+``marker_segmentation``, ``segment_pose`` and ``graft_mesh`` in one process, each node on
+its own thread with its own single-threaded executor (:class:`PerNodeExecutors`; the
+stages of consecutive frames overlap), or on one ``MultiThreadedExecutor``
+(``--executor multi``). Every node also runs alone
 as its own console script (``ros2 run stent_instantiation segment_pose --ros-args
 --params-file config/pipeline.yaml``); separate processes talk over DDS.
 
@@ -15,13 +16,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 
 from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
 from stent_instantiation.nodes.graft_mesh import GraftMeshNode
@@ -75,17 +81,91 @@ def create_pipeline(
     return nodes
 
 
-def spin(nodes: Sequence[Any], context: Context | None = None, threads: int = 4) -> int:
-    """Spin ``nodes`` on a MultiThreadedExecutor until shutdown or Ctrl-C; returns 0/130."""
-    executor = MultiThreadedExecutor(num_threads=threads, context=context)
-    for node in nodes:
-        executor.add_node(node)
+class PerNodeExecutors:
+    """One ``SingleThreadedExecutor`` per node, each spinning on its own thread.
+
+    The nodes' callbacks run in parallel as with a ``MultiThreadedExecutor`` (each node's
+    callbacks stay serialised), but every thread blocks in its own wait set. rclpy 7.1's
+    ``MultiThreadedExecutor`` re-polls its wait set while callbacks are running; with
+    four busy nodes on two cores that polling holds the GIL and roughly doubled the
+    image-to-paths latency here (docs/ros.md, "Executors").
+    """
+
+    def __init__(self, nodes: Sequence[Any], context: Context | None = None) -> None:
+        self._context = context
+        self._executors = []
+        for node in nodes:
+            ex = SingleThreadedExecutor(context=context)
+            ex.add_node(node)
+            self._executors.append(ex)
+        self._threads = [
+            threading.Thread(target=self._run, args=(ex,), daemon=True, name=f"spin-{n.get_name()}")
+            for ex, n in zip(self._executors, nodes, strict=True)
+        ]
+        self.error: BaseException | None = None
+
+    def _run(self, executor: SingleThreadedExecutor) -> None:
+        ok = self._context.ok if self._context is not None else rclpy.ok
+        try:
+            while ok():
+                executor.spin_once(timeout_sec=0.1)
+        except (ExternalShutdownException, KeyboardInterrupt):
+            return
+        except Exception as exc:  # shutdown races end the thread; others are reported
+            if ok():
+                self.error = exc
+
+    def start(self) -> None:
+        """Start every node's thread."""
+        for t in self._threads:
+            t.start()
+
+    def join(self, timeout_s: float | None = None) -> None:
+        """Wait for the threads (they end when the context shuts down)."""
+        for t in self._threads:
+            t.join(timeout_s)
+
+    def shutdown(self) -> None:
+        """Shut the executors down (after the context, or the threads keep spinning)."""
+        for ex in self._executors:
+            ex.shutdown(timeout_sec=1.0)
+
+
+def spin(
+    nodes: Sequence[Any],
+    context: Context | None = None,
+    threads: int = 4,
+    executor: str = "per-node",
+) -> int:
+    """Spin ``nodes`` until shutdown or Ctrl-C; returns 0 (or 130 on Ctrl-C).
+
+    ``executor``: ``"per-node"`` (:class:`PerNodeExecutors`, the default) or ``"multi"``
+    (one ``MultiThreadedExecutor`` with ``threads`` threads).
+    """
     try:
-        executor.spin()
+        if executor == "multi":
+            multi = MultiThreadedExecutor(num_threads=threads, context=context)
+            for node in nodes:
+                multi.add_node(node)
+            try:
+                multi.spin()
+            finally:
+                multi.shutdown()
+        elif executor == "per-node":
+            per_node = PerNodeExecutors(nodes, context)
+            per_node.start()
+            try:
+                while any(t.is_alive() for t in per_node._threads):
+                    per_node.join(0.2)
+            finally:
+                rclpy.try_shutdown(context=context)
+                per_node.join(2.0)
+                per_node.shutdown()
+        else:
+            raise ValueError(f"executor must be 'per-node' or 'multi', got {executor!r}")
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130
     finally:
-        executor.shutdown()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -105,7 +185,7 @@ def run_bringup(args: argparse.Namespace) -> int:
         f"(parameters {args.params}); Ctrl-C stops",
         file=sys.stderr,
     )
-    return spin(nodes, threads=args.threads)
+    return spin(nodes, threads=args.threads, executor=args.executor)
 
 
 def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
@@ -123,7 +203,16 @@ def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="run only these nodes (default: all four)",
     )
-    parser.add_argument("--threads", type=int, default=4, help="executor threads (default 4)")
+    parser.add_argument(
+        "--executor",
+        choices=["per-node", "multi"],
+        default="per-node",
+        help="one single-threaded executor per node on its own thread (default), or one "
+        "MultiThreadedExecutor",
+    )
+    parser.add_argument(
+        "--threads", type=int, default=4, help="MultiThreadedExecutor threads (default 4)"
+    )
     parser.add_argument(
         "--ros-args",
         nargs=argparse.REMAINDER,

@@ -50,9 +50,13 @@ PARAMS = (
         read_only=True,
     ),
     Param(
-        "queue_depth", 2, "depth of the image subscription queue", bounds=(1, 100), read_only=True
+        "queue_depth",
+        10,
+        "depth of the image subscription queue (keep-last: a full queue overwrites)",
+        bounds=(1, 100),
+        read_only=True,
     ),
-    Param("max_in_flight", 2, "frames in the graph before new ones are dropped", bounds=(1, 64)),
+    Param("max_in_flight", 3, "frames in the graph before new ones are dropped", bounds=(1, 64)),
     Param(
         "in_flight_timeout_s",
         0.5,

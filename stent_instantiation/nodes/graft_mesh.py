@@ -39,7 +39,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from msg_adapters import (
     CARM_ISOCENTER_FRAME,
     XRAY_SOURCE_FRAME,
-    mesh_to_marker,
+    mesh_to_marker_bytes,
     msg_to_poses,
     polyline_to_path,
     polylines_to_marker_array,
@@ -71,7 +71,7 @@ PARAMS = (
         "least time between mesh publications (s; 0 = every frame)",
         bounds=(0.0, 3600.0),
     ),
-    Param("stent_wire_stride", 4, "publish every k-th stent wire point", bounds=(1, 100)),
+    Param("stent_wire_stride", 8, "publish every k-th stent wire point", bounds=(1, 100)),
 )
 
 
@@ -202,7 +202,10 @@ class GraftMeshNode(PipelineNode):
 
     def _publish_mesh(self, shape: Shape, to_out: Any, stamp: Any, frame: str) -> None:
         graft = shape.mesh.graft
-        self._pub_mesh.publish(mesh_to_marker(to_out(graft.vertices), graft.faces, stamp, frame))
+        # Serialised directly (msg_adapters.mesh_to_marker_bytes): ~1 ms instead of ~60.
+        self._pub_mesh.publish(
+            mesh_to_marker_bytes(to_out(graft.vertices), graft.faces, stamp, frame)
+        )
         k = self.param("stent_wire_stride")
         wires = [to_out(np.vstack([s.path[::k], s.path[:1]])) for s in shape.mesh.stents]
         self._pub_wires.publish(polylines_to_marker_array(wires, stamp, frame))

@@ -23,12 +23,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from stent_instantiation.nodes.bringup import create_pipeline, ros_args
+from stent_instantiation.nodes.bringup import PerNodeExecutors, create_pipeline, ros_args
 from stent_instantiation.nodes.pipeline_node import LATCHED_QOS, RELIABLE_QOS, PipelineNode
 
 Stamp = tuple[int, int]
@@ -53,6 +52,7 @@ class FrameOutputs:
     target_paths_at: float = float("nan")
     mesh: Marker | None = None
     targets: dict[str, Path] = field(default_factory=dict)
+    arrivals: dict[str, float] = field(default_factory=dict)
 
     @property
     def latency_ms(self) -> float:
@@ -69,7 +69,6 @@ class GraphHarness:
         nodes: which nodes to create here (None: all four; ``()``: none, the graph runs in
             other processes).
         target_names: hole names whose ``/stent/targets/<name>`` paths are recorded.
-        threads: executor threads.
     """
 
     def __init__(
@@ -78,7 +77,6 @@ class GraphHarness:
         params_file: str | None = None,
         nodes: Sequence[str] | None = None,
         target_names: Sequence[str] = (),
-        threads: int = 4,
         ros_arguments: Sequence[str] = (),
     ) -> None:
         self.context = Context()
@@ -114,22 +112,10 @@ class GraphHarness:
                 Path, f"/stent/targets/{topic_name(name)}", self._target_recorder(name), LATCHED_QOS
             )
         sink.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, RELIABLE_QOS)
-        self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
-        for node in [*self.nodes, sink]:
-            self.executor.add_node(node)
-        self._spin = threading.Thread(target=self._spin_loop, daemon=True)
-        self._spin.start()
+        self.executor = PerNodeExecutors([*self.nodes, sink], self.context)
+        self.executor.start()
 
     # ------------------------------------------------------------------ recording
-    def _spin_loop(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # shutdown races
-                if not self.context.ok():
-                    return
-                raise
-
     def _recorder(self, attr: str) -> Any:
         def record(msg: Any) -> None:
             now = time.monotonic()
@@ -141,6 +127,7 @@ class GraphHarness:
             with self._done:
                 out = self.frames[key]
                 setattr(out, attr, msg)
+                out.arrivals[attr] = now
                 if attr == "target_paths":
                     out.target_paths_at = now
                     self._done.notify_all()
@@ -236,13 +223,11 @@ class GraphHarness:
 
     def close(self) -> None:
         """Destroy the nodes and shut the context down."""
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-        finally:
-            for node in [*self.nodes, self.sink]:
-                node.destroy_node()
-            rclpy.try_shutdown(context=self.context)
-            self._spin.join(timeout=2.0)
+        rclpy.try_shutdown(context=self.context)
+        self.executor.join(2.0)
+        self.executor.shutdown()
+        for node in [*self.nodes, self.sink]:
+            node.destroy_node()
 
     def __enter__(self) -> GraphHarness:
         return self
