@@ -196,9 +196,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from stent_instantiation.demo import run_demo
+    from stent_instantiation.ros_commands import import_ros_module
 
-    run_demo(args.out)
+    job = import_ros_module("stent_instantiation.nodes.demo_job")
+    job.run_demo_job(args.out, frames=args.frames, bag=args.bag, seed=args.seed)
     return 0
 
 
@@ -323,8 +324,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     ros_commands.add_subcommands(sub)
 
-    p = sub.add_parser("demo", help="run the main job (make demo) and write its outputs")
+    p = sub.add_parser(
+        "demo", help="the main job (make demo): a simulated stream through the ROS 2 graph"
+    )
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
+    p.add_argument("--frames", type=int, default=30, help="frames to simulate (default 30)")
+    p.add_argument("--bag", type=Path, default=None, help="use this bag instead of simulating")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated stream")
     p.set_defaults(func=_cmd_demo)
     return parser
 

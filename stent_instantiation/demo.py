@@ -1,8 +1,9 @@
-"""The main job run by ``make demo``.
+"""The design part of the main job (``make demo``): every shipped design's mesh.
 
-For now (the package foundation): load every shipped design, build its full-resolution
-reference mesh and write it as .ply, .stl and .obj with a summary (Markdown and JSON)
-under the output folder. Later stages extend it to the whole image-to-paths pipeline.
+Loads every shipped design, builds its full-resolution reference mesh and writes it as
+.ply, .stl and .obj with a summary (Markdown and JSON) under the output folder. The rest
+of the job (a simulated stream through the ROS 2 graph) is
+:mod:`stent_instantiation.nodes.demo_job`.
 """
 
 from __future__ import annotations

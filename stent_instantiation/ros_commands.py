@@ -35,7 +35,8 @@ _COMMANDS = (
 )
 
 
-def _module(name: str) -> Any:
+def import_ros_module(name: str) -> Any:
+    """Import a module that needs ROS 2; exit with a clear message where it is missing."""
     import importlib
 
     try:
@@ -52,7 +53,7 @@ def add_subcommands(sub: Any) -> None:
     for name, text, module, add_args, run in _COMMANDS:
         p = sub.add_parser(name, help=text)
         try:
-            getattr(_module(module), add_args)(p)
+            getattr(import_ros_module(module), add_args)(p)
         except SystemExit:
             # ROS missing: keep the subcommand, fail when it is run.
             p.add_argument("rest", nargs=argparse.REMAINDER)
@@ -61,6 +62,6 @@ def add_subcommands(sub: Any) -> None:
 
 def _runner(module: str, run: str) -> Any:
     def call(args: argparse.Namespace) -> int:
-        return int(getattr(_module(module), run)(args))
+        return int(getattr(import_ros_module(module), run)(args))
 
     return call

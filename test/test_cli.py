@@ -72,8 +72,10 @@ def test_console_script_help_runs() -> None:
     assert "--json" in result.stdout
 
 
-def test_demo_writes_meshes_and_summary(tmp_path: Path) -> None:
-    assert main(["demo", "--out", str(tmp_path)]) == 0
+def test_design_meshes_and_summary(tmp_path: Path) -> None:
+    from stent_instantiation.demo import run_demo
+
+    run_demo(tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     names = sorted(r["name"] for r in summary["designs"])
     assert names == ["fenestrated", "iliac", "paper_fig3c", "thoracic"]
@@ -81,3 +83,23 @@ def test_demo_writes_meshes_and_summary(tmp_path: Path) -> None:
         for ext in (".ply", ".stl", ".obj"):
             assert (tmp_path / "meshes" / f"{name}{ext}").stat().st_size > 0
     assert "| fenestrated | 117 | 22-30 |" in (tmp_path / "summary.md").read_text()
+
+
+@pytest.mark.slow
+def test_demo_runs_the_graph_and_writes_its_outputs(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("ROS_DOMAIN_ID", "141")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    assert main(["demo", "--out", str(tmp_path), "--frames", "6"]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["frames"] == 6 and report["frames_with_paths"] == 6
+    assert report["mesh_distance_mm"]["mean"] < 2.5
+    assert report["latency_ms"]["n"] == 6
+    md = (tmp_path / "report.md").read_text()
+    assert "## Accuracy against the simulator's ground truth" in md
+    assert len(list((tmp_path / "overlays").glob("frame_*.png"))) == 6
+    assert (tmp_path / "meshes" / "final_full.ply").stat().st_size > 100_000
+    targets = json.loads((tmp_path / "targets.json").read_text())
+    assert len(targets["frames"]) == 6 and targets["frames"][0]["targets"]
+    header = (tmp_path / "targets.csv").read_text().splitlines()[0]
+    assert header == "frame,stamp_s,path,index,x_mm,y_mm,z_mm"
+    assert (tmp_path / "designs" / "meshes" / "fenestrated.ply").is_file()

@@ -19,20 +19,17 @@ from rclpy.parameter import Parameter
 
 from msg_adapters import (
     image_to_msg,
-    marker_to_triangles,
-    msg_to_poses,
     path_to_polyline,
     status_values,
 )
 from stent_instantiation.carm import CArm
 from stent_instantiation.design import load_design
 from stent_instantiation.mesh import build_mesh
-from stent_instantiation.mesh_distance import MeshDistance
 from stent_instantiation.nodes.carm_source import carm_from_json
+from stent_instantiation.nodes.graph_accuracy import frame_accuracy
 from stent_instantiation.nodes.graph_run import GraphHarness, read_bag_frames, stamp_key
 from stent_instantiation.pose_smoothing import PoseSmoother, chordal_mean
 from stent_instantiation.resources import resolve_design
-from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.shape import ShapeBuilder
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -81,31 +78,15 @@ def check_against_truth(frames, bag_frames, frame_id: str, carm: CArm | None = N
         for msg in (out.poses, out.centerline, out.target_paths.markers[0], out.mesh):
             assert msg.header.frame_id == frame_id
             assert stamp_key(msg.header) == stamp_key(bf.image.header)
-        est = msg_to_poses(out.poses)
-        gt = msg_to_poses(bf.gt_poses)
-        R_est, t_est = est.R, est.t_mm
-        if carm is not None:  # isocenter frame: back to the camera frame of the truth
-            R_ci, t_ci = carm.camera_from_isocenter()
-            R_est = np.einsum("ij,njk->nik", R_ci, R_est)
-            t_est = t_est @ R_ci.T + t_ci
-        ok = est.valid
-        assert ok.sum() >= 4
-        rot_err.extend(rotation_deg(R_est[ok], gt.R[ok]))
-        # Mesh: cloud-to-mesh distance (the evaluation's) to the shape built from the true
-        # poses, after aligning the centres (the paper's correction of the displacement).
-        verts, _ = marker_to_triangles(out.mesh)
-        truth = coarse.build(gt.R, gt.t_mm, [SegmentStatus.OK] * len(gt.valid))
-        gv = truth.mesh.graft.vertices
-        if carm is not None:
-            R_ci, t_ci = carm.camera_from_isocenter()
-            gv = (gv - t_ci) @ R_ci
-        shift = gv.mean(axis=0) - verts.mean(axis=0)
-        mesh_err.append(MeshDistance(gv, truth.mesh.graft.faces)(verts + shift).mean())
-        for tg in truth.targets:
-            path = path_to_polyline(out.targets[tg.name])
-            centre = tg.center_mm if carm is None else (tg.center_mm - t_ci) @ R_ci
-            target_err.append(np.linalg.norm(path[-1] + shift - centre))
+        for name in HOLES:
+            path = path_to_polyline(out.targets[name])
             assert np.allclose(np.linalg.norm(np.diff(path, axis=0), axis=1)[:-1], 1.0, atol=1e-6)
+        acc = frame_accuracy(out, bf, coarse, carm)
+        assert acc.valid_segments >= 4
+        assert len(acc.target_error_mm) == len(HOLES)
+        rot_err.extend(acc.rotation_deg)
+        mesh_err.append(acc.mesh_distance_mm)
+        target_err.extend(acc.target_error_mm)
     # The accuracy of the instantiation issue (manual-correspondence level on this graft).
     assert np.median(rot_err) < 5.0
     assert np.mean(mesh_err) < 2.5
@@ -185,7 +166,7 @@ def test_parameters_are_declared_and_changes_validated() -> None:
         assert d.floating_point_range[0].to_value == 1.0 and "threshold" in d.description
         # In range: applied; out of range, bad choice, bad file, read-only: refused.
         assert seg.set_parameters([Parameter("threshold", value=0.6)])[0].successful
-        assert seg._detector.threshold == pytest.approx(0.6)
+        assert seg._detector.detection_threshold == pytest.approx(0.6)
         r = seg.set_parameters([Parameter("threshold", value=1.5)])[0]
         assert not r.successful
         r = pose.set_parameters([Parameter("output_frame", value="map")])[0]
