@@ -39,6 +39,9 @@ HOLES = [h.name for h in DESIGN.holes]
 # Large best-effort messages over UDP lose fragments under load (sensor-data QoS is the
 # right default for a live C-arm, not for a test that counts every frame).
 RELIABLE = ("-p", "image_qos:=reliable")
+# Several processes on one host: frames larger than Fast DDS's default shared-memory
+# segment need the shipped profile (docs/ros.md).
+DDS_PROFILE = str(Path(__file__).parents[1] / "config" / "fastdds_large_messages.xml")
 
 
 def rotation_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -201,9 +204,15 @@ def test_isocenter_output_frame(bag_frames) -> None:
 
 
 @pytest.mark.slow
-def test_nodes_in_separate_processes(bag_frames, tmp_path: Path) -> None:
-    """Each node its own process (console scripts), talking over DDS (loopback)."""
-    env = {**os.environ, "ROS_DOMAIN_ID": "135", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+def test_nodes_in_separate_processes(bag_frames, tmp_path: Path, monkeypatch) -> None:
+    """Each node its own process (console scripts) and the bag played by `play` in another,
+    talking over DDS on loopback; this process records the outputs."""
+    env = {
+        **os.environ,
+        "ROS_DOMAIN_ID": "135",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTRTPS_DEFAULT_PROFILES_FILE": DDS_PROFILE,
+    }
     bindir = Path(sys.executable).parent
     procs = []
     for node in ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh"):
@@ -218,11 +227,19 @@ def test_nodes_in_separate_processes(bag_frames, tmp_path: Path) -> None:
         )
     try:
         with GraphHarness(135, nodes=(), target_names=HOLES) as g:
-            assert g.wait_for_graph(timeout_s=60.0), [p.poll() for p in procs]
-            g.publish_carm(bag_frames[0].carm_json)
-            time.sleep(1.0)
-            assert g.prime(bag_frames[0].image)
-            g.feed([f.image for f in bag_frames[:6]], timeout_s=5.0)
+            t_end = time.monotonic() + 60
+            while g.sink.count_publishers("/stent/target_paths") == 0:
+                assert time.monotonic() < t_end, [p.poll() for p in procs]
+                time.sleep(0.1)
+            # Two loops: the first frame may pass before every connection between the
+            # processes is matched; the second loop's outputs replace the first's.
+            play = subprocess.run(
+                [str(bindir / "stent-instantiation"), "play", str(BAG), "--fast", "--loop", "2"],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
             g.settle(1.0)
             frames = dict(g.frames)
     finally:
@@ -230,7 +247,9 @@ def test_nodes_in_separate_processes(bag_frames, tmp_path: Path) -> None:
             p.terminate()
         for p in procs:
             p.wait(timeout=10)
-    check_against_truth(frames, bag_frames[:6], "xray_source")
+    assert play.returncode == 0, play.stderr
+    assert "40 frames" in play.stderr, play.stderr
+    check_against_truth(frames, bag_frames, "xray_source")
 
 
 def test_pose_smoother_averages_and_flags_jumps() -> None:
@@ -277,3 +296,34 @@ def test_rclpy_is_not_imported_by_the_core() -> None:
         "print(bad); sys.exit(1 if bad else 0)"
     )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+@pytest.mark.slow
+def test_bringup_and_play_commands(tmp_path: Path) -> None:
+    """`stent-instantiation bringup` in one process, `play --fast` in another: every
+    frame of the shipped bag comes back as target paths."""
+    env = {
+        **os.environ,
+        "ROS_DOMAIN_ID": "136",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTRTPS_DEFAULT_PROFILES_FILE": DDS_PROFILE,
+    }
+    exe = str(Path(sys.executable).parent / "stent-instantiation")
+    log = (tmp_path / "bringup.log").open("w")
+    bringup = subprocess.Popen(
+        [exe, "bringup", "--ros-args", *RELIABLE], env=env, stdout=log, stderr=subprocess.STDOUT
+    )
+    try:
+        play = subprocess.run(
+            [exe, "play", str(BAG), "--fast", "--wait-subscribers", "30", "--wait-timeout", "5"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+    finally:
+        bringup.terminate()
+        bringup.wait(timeout=20)
+    assert play.returncode == 0, play.stderr
+    assert "20 frames" in play.stderr and "outputs 20, timeouts 0" in play.stderr, play.stderr
+    assert bringup.returncode in (0, -15), (tmp_path / "bringup.log").read_text()

@@ -364,7 +364,11 @@ class BagPlayer(Node):
     def _wait_for_graph(self) -> None:
         deadline = time.monotonic() + self.options.wait_for_subscribers_s
         while time.monotonic() < deadline and not self._stop.is_set():
-            ready = all(p.get_subscription_count() > 0 for p in self._publishers_by_topic.values())
+            # The image topic is what the graph consumes; ground-truth topics may have no
+            # subscriber at all (waiting for every topic would always time out).
+            image_pub = self._publishers_by_topic.get(self.options.image_topic)
+            pubs = [image_pub] if image_pub is not None else self._publishers_by_topic.values()
+            ready = all(p.get_subscription_count() > 0 for p in pubs)
             if self.options.fast:
                 ready = ready and self.count_publishers(self.options.wait_topic) > 0
             if ready:
