@@ -31,6 +31,8 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/mesh_build.py
+	$(PY) bench/detect.py
+	$(PY) bench/pipeline_latency.py --frames 300
 
 clean:
 	rm -rf out build install log .pytest_cache .ruff_cache *.egg-info

@@ -40,6 +40,12 @@ def main() -> int:
     parser.add_argument("--domain-id", type=int, default=151)
     parser.add_argument("--json", default=None, help="also write the numbers here")
     parser.add_argument(
+        "--gil-switch-interval-ms",
+        type=float,
+        default=None,
+        help="set Python's GIL switch interval (default: CPython's 5 ms; 1 ms measured worse)",
+    )
+    parser.add_argument(
         "--ros-param", action="append", default=[], help="NAME:=VALUE for the nodes (repeatable)"
     )
     args = parser.parse_args()
@@ -56,7 +62,9 @@ def main() -> int:
     print(f" ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
 
     ros = ("-p", "image_qos:=reliable", *sum((("-p", a) for a in args.ros_param), ()))
-    with GraphHarness(args.domain_id, ros_arguments=ros) as g:
+    if args.gil_switch_interval_ms is not None:
+        sys.setswitchinterval(args.gil_switch_interval_ms / 1e3)
+    with GraphHarness(args.domain_id, ros_arguments=ros, record=("target_paths",)) as g:
         if not g.wait_for_graph():
             raise SystemExit("the graph did not come up")
         g.publish_carm(json.dumps(carm.to_dict()))
@@ -76,7 +84,8 @@ def main() -> int:
     p50, p95, p99 = np.percentile(lat[got], [50, 95, 99])
     print(
         f"\n{os.cpu_count()} cores; {args.design}, {args.frames} frames 512 x 512 at "
-        f"{args.fps:g} fps (reliable), {wall:.1f} s\n"
+        f"{args.fps:g} fps (reliable), GIL switch interval {sys.getswitchinterval() * 1e3:g} ms, "
+        f"{wall:.1f} s\n"
     )
     print("| latency image -> target paths | p50 (ms) | p95 (ms) | p99 (ms) | frames out | lost |")
     print("|---|---|---|---|---|---|")

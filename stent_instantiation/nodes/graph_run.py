@@ -69,6 +69,9 @@ class GraphHarness:
         nodes: which nodes to create here (None: all four; ``()``: none, the graph runs in
             other processes).
         target_names: hole names whose ``/stent/targets/<name>`` paths are recorded.
+        ros_arguments: further ``--ros-args`` for the nodes (``-p name:=value``).
+        record: which :class:`FrameOutputs` fields to subscribe (None: all); a benchmark
+            records only ``target_paths`` (receiving a mesh costs this process time).
     """
 
     def __init__(
@@ -78,6 +81,7 @@ class GraphHarness:
         nodes: Sequence[str] | None = None,
         target_names: Sequence[str] = (),
         ros_arguments: Sequence[str] = (),
+        record: Sequence[str] | None = None,
     ) -> None:
         self.context = Context()
         rclpy.init(
@@ -104,7 +108,8 @@ class GraphHarness:
             (Marker, "/stent/graft_mesh", "mesh", LATCHED_QOS),
         )
         for msg_type, topic, attr, qos in subs:
-            sink.create_subscription(msg_type, topic, self._recorder(attr), qos)
+            if record is None or attr in record:
+                sink.create_subscription(msg_type, topic, self._recorder(attr), qos)
         for name in target_names:
             from stent_instantiation.nodes.graft_mesh import topic_name
 
