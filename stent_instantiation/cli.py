@@ -219,6 +219,22 @@ def add_design_and_carm(p: argparse.ArgumentParser, design_default: str | None =
     )
 
 
+def add_scene_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the simulated scene's options (``--preset``, ``--distractors``, ``--catheter``,
+    ``--background``) to ``p`` (``simulate``, ``record-sim``)."""
+    p.add_argument(
+        "--preset", choices=["rigid", "mild", "paper"], default="paper", help="deployment"
+    )
+    p.add_argument("--distractors", action="store_true", help="commercial markers at holes")
+    p.add_argument("--catheter", action="store_true", help="add a delivery catheter")
+    p.add_argument(
+        "--background",
+        choices=["bank", "procedural", "none"],
+        default="bank",
+        help="patient background: real-anatomy bank, procedural, or none",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stent-instantiation`` command."""
     parser = argparse.ArgumentParser(
@@ -254,17 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=int, default=1, help="deployments to simulate")
     p.add_argument("--seed", type=int, default=0, help="random seed (recorded in index.json)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument(
-        "--preset", choices=["rigid", "mild", "paper"], default="paper", help="deployment"
-    )
-    p.add_argument("--distractors", action="store_true", help="commercial markers at holes")
-    p.add_argument("--catheter", action="store_true", help="add a delivery catheter")
-    p.add_argument(
-        "--background",
-        choices=["bank", "procedural", "none"],
-        default="bank",
-        help="patient background: real-anatomy bank, procedural, or none",
-    )
+    add_scene_arguments(p)
     p.add_argument("--motion-px", type=float, default=0.0, help="motion blur length (px)")
     p.add_argument(
         "--quanta",

@@ -416,17 +416,7 @@ def add_record_sim_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed (recorded in the bag)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing bag")
-    parser.add_argument(
-        "--preset", choices=["rigid", "mild", "paper"], default="paper", help="deployment"
-    )
-    parser.add_argument("--distractors", action="store_true", help="commercial markers at holes")
-    parser.add_argument("--catheter", action="store_true", help="add a delivery catheter")
-    parser.add_argument(
-        "--background",
-        choices=["bank", "procedural", "none"],
-        default="bank",
-        help="patient background (default: real-anatomy bank)",
-    )
+    cli.add_scene_arguments(parser)
     parser.add_argument(
         "--respiration-mm",
         type=float,
