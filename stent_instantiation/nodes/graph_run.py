@@ -23,6 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rclpy.context import Context
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
@@ -98,14 +99,22 @@ class GraphHarness:
         self.sink = sink
         self._image_pub = sink.create_publisher(Image, "/fluoro/image_raw", RELIABLE_QOS)
         self._carm_pub = sink.create_publisher(String, "/fluoro/carm", LATCHED_QOS)
+        # Deep reader queues: a keep-last reader overwrites what it has not taken yet, and
+        # the recorder must see every frame's output (the latched topics' publishers keep 1).
+        deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        deep_latched = QoSProfile(
+            depth=100,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
         subs = (
-            (PointCloud2, "/stent/markers_2d", "markers_2d", RELIABLE_QOS),
-            (PointCloud2, "/stent/markers_2d_labeled", "labeled", RELIABLE_QOS),
-            (DiagnosticArray, "/stent/segment_status", "status", RELIABLE_QOS),
-            (PoseArray, "/stent/segment_poses", "poses", RELIABLE_QOS),
-            (Path, "/stent/centerline", "centerline", LATCHED_QOS),
-            (MarkerArray, "/stent/target_paths", "target_paths", LATCHED_QOS),
-            (Marker, "/stent/graft_mesh", "mesh", LATCHED_QOS),
+            (PointCloud2, "/stent/markers_2d", "markers_2d", deep),
+            (PointCloud2, "/stent/markers_2d_labeled", "labeled", deep),
+            (DiagnosticArray, "/stent/segment_status", "status", deep),
+            (PoseArray, "/stent/segment_poses", "poses", deep),
+            (Path, "/stent/centerline", "centerline", deep_latched),
+            (MarkerArray, "/stent/target_paths", "target_paths", deep_latched),
+            (Marker, "/stent/graft_mesh", "mesh", deep_latched),
         )
         for msg_type, topic, attr, qos in subs:
             if record is None or attr in record:
@@ -114,9 +123,12 @@ class GraphHarness:
             from stent_instantiation.nodes.graft_mesh import topic_name
 
             sink.create_subscription(
-                Path, f"/stent/targets/{topic_name(name)}", self._target_recorder(name), LATCHED_QOS
+                Path,
+                f"/stent/targets/{topic_name(name)}",
+                self._target_recorder(name),
+                deep_latched,
             )
-        sink.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, RELIABLE_QOS)
+        sink.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, deep)
         self.executor = PerNodeExecutors([*self.nodes, sink], self.context)
         self.executor.start()
 
