@@ -86,7 +86,7 @@ def run_demo_job(
     bag_frames = read_bag_frames(str(bag))
     if not bag_frames:
         raise ValueError(f"bag {bag} holds no /fluoro/image_raw frames")
-    design_name = _design_of(bag_frames, bag)
+    design_name = _design_of(bag_frames)
     design = load_design(resolve_design(design_name))
     carm = carm_from_json(bag_frames[0].carm_json)
 
@@ -141,7 +141,7 @@ def _param(name: str, value: Any) -> Any:
     return Parameter(name, value=value)
 
 
-def _design_of(frames: list[BagFrame], bag: str | Path) -> str:
+def _design_of(frames: list[BagFrame]) -> str:
     """The design name of a bag (its ground-truth frame JSON), default fenestrated."""
     try:
         return json.loads(frames[0].gt_frame_json).get("design") or "fenestrated"

@@ -106,6 +106,8 @@ class GraftMeshNode(PipelineNode):
         mesh = build_mesh(design, get("mesh_height_step_mm"), get("mesh_angle_step_deg"), 4)
         self._design = design
         self._builder = ShapeBuilder(design, mesh)
+        for pub in getattr(self, "_pub_targets", {}).values():
+            self.destroy_publisher(pub)  # the previous design's holes
         self._pub_targets = {
             hole.name: self.create_publisher(
                 Path, f"/stent/targets/{topic_name(hole.name)}", LATCHED_QOS
