@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -235,8 +236,12 @@ def add_scene_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``stent-instantiation`` command."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser of the ``stent-instantiation`` command.
+
+    The ROS subcommands' options (which import rclpy) are only built when ``argv`` (None:
+    ``sys.argv[1:]``) asks for one of them or for help.
+    """
     parser = argparse.ArgumentParser(
         prog="stent-instantiation",
         description="3D shape instantiation of fenestrated stent grafts from fluoroscopy.",
@@ -328,7 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from stent_instantiation import ros_commands
 
-    ros_commands.add_subcommands(sub)
+    args = list(sys.argv[1:] if argv is None else argv)
+    wanted = (
+        any(a in ros_commands.NAMES for a in args[:1]) or not args or args[0] in ("-h", "--help")
+    )
+    ros_commands.add_subcommands(sub, full=wanted)
 
     p = sub.add_parser(
         "demo", help="the main job (make demo): a simulated stream through the ROS 2 graph"
@@ -343,13 +352,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (2 on bad input, with the reason on stderr)."""
-    parser = build_parser()
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except (StentInstantiationError, FileNotFoundError, ValueError) as exc:
         print(f"stent-instantiation: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # the reader went away (| head): not an error of ours
+        sys.stdout = open(os.devnull, "w")  # silences the flush at exit
+        return 0
 
 
 if __name__ == "__main__":

@@ -48,14 +48,24 @@ def import_ros_module(name: str) -> Any:
         ) from exc
 
 
-def add_subcommands(sub: Any) -> None:
-    """Add the ROS subcommands to the ``stent-instantiation`` sub-parsers ``sub``."""
+#: The subcommand names.
+NAMES = tuple(c[0] for c in _COMMANDS)
+
+
+def add_subcommands(sub: Any, full: bool = True) -> None:
+    """Add the ROS subcommands to the ``stent-instantiation`` sub-parsers ``sub``.
+
+    ``full=False`` adds them by name only, without importing rclpy (about 1 s): for a
+    command line that runs another subcommand.
+    """
     for name, text, module, add_args, run in _COMMANDS:
         p = sub.add_parser(name, help=text)
         try:
+            if not full:
+                raise SystemExit
             getattr(import_ros_module(module), add_args)(p)
         except SystemExit:
-            # ROS missing: keep the subcommand, fail when it is run.
+            # Not needed now, or ROS missing: keep the subcommand, fail when it is run.
             p.add_argument("rest", nargs=argparse.REMAINDER)
         p.set_defaults(func=_runner(module, run))
 
