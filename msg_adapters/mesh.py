@@ -152,15 +152,17 @@ def mesh_to_marker_bytes(
 
     vertices, f = _check_mesh(vertices_mm, faces)
     template = mesh_to_marker(
-        np.frombuffer(_SENTINEL, "<f8").reshape(1, 3) * 1e3,
-        np.zeros((1, 3), np.int64),
+        np.zeros((3, 3)),
+        np.array([[0, 1, 2]]),
         stamp,
         frame_id,
         ns=ns,
         marker_id=marker_id,
         color=color,
     )
-    template.points = template.points[:1]
+    # The sentinel set in metres as it is (no mm -> m rounding can alter its bytes).
+    x, y, z = np.frombuffer(_SENTINEL, "<f8").tolist()
+    template.points = [Point(x=x, y=y, z=z)]
     buf = serialize_message(template)
     if buf[:2] != b"\x00\x01":  # not little-endian CDR: no splicing
         return serialize_message(
@@ -168,7 +170,8 @@ def mesh_to_marker_bytes(
         )
     at = buf.find(_SENTINEL)
     count_at = next(
-        (c for c in (at - 4, at - 8) if buf[c : c + 4] == (1).to_bytes(4, "little")), None
+        (c for c in (at - 4, at - 8) if c >= 0 and buf[c : c + 4] == (1).to_bytes(4, "little")),
+        None,
     )
     if at < 0 or count_at is None or buf.find(_SENTINEL, at + 1) >= 0:
         raise MeshConversionError("cannot locate the points sequence in the serialised marker")
