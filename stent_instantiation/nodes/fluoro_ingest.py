@@ -24,19 +24,19 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import Image
 
 from msg_adapters import XRAY_SOURCE_FRAME, image_to_msg, msg_to_image, stamp_to_seconds
-from stent_instantiation.carm import load_carm
 from stent_instantiation.detect import DetectionError, normalize_image, validate_image
+from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
     FrameRejectedError,
     Param,
     PipelineNode,
+    carm_file_param,
     image_qos,
 )
-from stent_instantiation.resources import DEFAULT_CARM, resolve_carm
 
 PARAMS = (
-    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name (expected image size)"),
+    carm_file_param("expected image size"),
     Param(
         "check_size",
         True,
@@ -78,7 +78,7 @@ class FluoroIngestNode(PipelineNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("fluoro_ingest", PARAMS, **kwargs)
         self.check_choices()
-        self._carm = load_carm(resolve_carm(self.param("carm_file")))
+        self._carm_source = CArmSource(self)
         self._in_flight: OrderedDict[tuple[int, int], float] = OrderedDict()
         self._pub = self.create_publisher(Image, "/stent/image", RELIABLE_QOS)
         self.create_subscription(
@@ -91,10 +91,13 @@ class FluoroIngestNode(PipelineNode):
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         if "carm_file" in values:
-            self._carm = load_carm(resolve_carm(values["carm_file"]))
+            self._carm_source.set_file(values["carm_file"])
 
     def diagnostic_values(self) -> dict[str, Any]:
-        return {"in_flight": len(self._in_flight), "carm": self._carm.name or self._carm.source}
+        return {
+            "in_flight": len(self._in_flight),
+            "carm": self._carm_source.carm.name or self._carm_source.carm.source,
+        }
 
     # ------------------------------------------------------------------ callbacks
     def _on_done(self, msg: Path) -> None:
@@ -117,7 +120,9 @@ class FluoroIngestNode(PipelineNode):
     def _process(self, msg: Image) -> bool:
         normalized = ingest_image(
             msg,
-            (self._carm.width, self._carm.height) if self.param("check_size") else None,
+            (self._carm_source.carm.width, self._carm_source.carm.height)
+            if self.param("check_size")
+            else None,
             self.param("min_dynamic_range"),
         )
         out = image_to_msg(normalized, "32FC1", msg.header.stamp, XRAY_SOURCE_FRAME)

@@ -54,15 +54,17 @@ from stent_instantiation.nodes.pipeline_node import (
     FrameRejectedError,
     Param,
     PipelineNode,
+    carm_file_param,
+    design_file_param,
 )
-from stent_instantiation.resources import DEFAULT_CARM, resolve_design
+from stent_instantiation.resources import resolve_design
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.shape import Shape, ShapeBuilder
 from stent_instantiation.targets import Target
 
 PARAMS = (
-    Param("design_file", "fenestrated", "design file or shipped name"),
-    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name (isocenter-frame poses)"),
+    design_file_param(),
+    carm_file_param("isocenter-frame poses"),
     Param("mesh_height_step_mm", 4.0, "graft mesh ring spacing (mm)", bounds=(0.5, 50.0)),
     Param("mesh_angle_step_deg", 6.0, "graft mesh angular step (deg)", bounds=(1.0, 45.0)),
     Param(

@@ -16,18 +16,18 @@ from typing import Any
 from sensor_msgs.msg import Image, PointCloud2
 
 from msg_adapters import XRAY_SOURCE_FRAME, MarkerDetections, markers_to_cloud, msg_to_image
-from stent_instantiation.carm import load_carm
 from stent_instantiation.detect import ClassicalDetector, MarkerDetector
+from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
     FrameRejectedError,
     Param,
     PipelineNode,
+    carm_file_param,
 )
-from stent_instantiation.resources import DEFAULT_CARM, resolve_carm
 
 PARAMS = (
-    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name"),
+    carm_file_param("pixel size at the isocentre"),
     Param(
         "detector",
         "onnx",
@@ -58,7 +58,7 @@ class MarkerSegmentationNode(PipelineNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("marker_segmentation", PARAMS, **kwargs)
         self.check_choices()
-        self._carm = load_carm(resolve_carm(self.param("carm_file")))
+        self._carm_source = CArmSource(self)
         # At start-up a missing model falls back to the classical detector, loudly (log
         # and a WARN diagnostic); a run-time change to a missing model is refused instead.
         self._detector = self._make_detector(
@@ -96,7 +96,7 @@ class MarkerSegmentationNode(PipelineNode):
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         if "carm_file" in values:
-            self._carm = load_carm(resolve_carm(values["carm_file"]))
+            self._carm_source.set_file(values["carm_file"])
         keys = ("detector", "model_path", "threshold")
         if any(k in values for k in keys):
             new = {k: values.get(k, self.param(k)) for k in keys}
@@ -122,7 +122,7 @@ class MarkerSegmentationNode(PipelineNode):
             image = msg_to_image(msg)
         except Exception as exc:
             raise FrameRejectedError(str(exc)) from exc
-        det = self._detector.detect(image, self._carm)
+        det = self._detector.detect(image, self._carm_source.carm)
         for stage, ms in det.timings_ms.items():
             self.stats.add_latency(f"detect_{stage}", ms)
         self._last_count = len(det)

@@ -36,6 +36,7 @@ from rclpy.qos import (
 )
 
 from msg_adapters import DiagnosticLevel, diagnostic_array, diagnostic_status, stamp_to_seconds
+from stent_instantiation.resources import DEFAULT_CARM
 
 #: Name prefix of every diagnostic status of this package.
 DIAGNOSTIC_PREFIX = "stent_instantiation"
@@ -142,6 +143,16 @@ class NodeStats:
                 out[f"{stage}_p50_ms"] = float(np.percentile(arr, 50))
                 out[f"{stage}_p95_ms"] = float(np.percentile(arr, 95))
         return out
+
+
+def design_file_param() -> Param:
+    """The ``design_file`` parameter (the nodes that need the design)."""
+    return Param("design_file", "fenestrated", "design file or shipped name")
+
+
+def carm_file_param(use: str) -> Param:
+    """The ``carm_file`` parameter; ``use`` says what the node takes from it."""
+    return Param("carm_file", DEFAULT_CARM, f"C-arm file or shipped name ({use})")
 
 
 class FrameRejectedError(Exception):

@@ -50,14 +50,16 @@ from stent_instantiation.nodes.pipeline_node import (
     FrameRejectedError,
     Param,
     PipelineNode,
+    carm_file_param,
+    design_file_param,
 )
 from stent_instantiation.pose_smoothing import PoseSmoother
-from stent_instantiation.resources import DEFAULT_CARM, resolve_design
+from stent_instantiation.resources import resolve_design
 from stent_instantiation.segment_status import SegmentStatus
 
 PARAMS = (
-    Param("design_file", "fenestrated", "design file or shipped name"),
-    Param("carm_file", DEFAULT_CARM, "C-arm file or shipped name (start value)"),
+    design_file_param(),
+    carm_file_param("start value; /fluoro/carm updates the view"),
     Param(
         "output_frame",
         XRAY_SOURCE_FRAME,
