@@ -25,6 +25,7 @@ from stent_instantiation.classify import Classification, ClassifierConfig, class
 from stent_instantiation.design import Design
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.radial_scale import RadialScaleConfig, refine_with_detections
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.shape import Shape, ShapeBuilder, ShapeConfig
 
@@ -38,9 +39,10 @@ class MarkerInputError(StentInstantiationError):
 
 @dataclass(frozen=True)
 class InstantiatorConfig:
-    """Options of the classification and shape stages."""
+    """Options of the classification, pose and shape stages."""
 
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
+    radial_scale: RadialScaleConfig = field(default_factory=RadialScaleConfig)
     shape: ShapeConfig = field(default_factory=ShapeConfig)
 
 
@@ -54,9 +56,13 @@ class SegmentResult:
         t: ``(3,)`` pose translation (mm), after the continuity constraints.
         status: ok / ambiguous / failed / interpolated.
         confidence: classification confidence in [0, 1] (0 for interpolated).
-        reprojection_rms_px: RPnP reprojection RMS of its markers (NaN if none).
+        reprojection_rms_px: reprojection RMS of its markers with the published pose
+            and radial scale (NaN if none).
         n_markers: markers used for its pose.
-        markers_mm: ``(m, 3)`` its design markers placed with the pose, type order.
+        markers_mm: ``(m, 3)`` its design markers placed with the pose and radial
+            scale, type order.
+        radial_scale: the segment's radial scale (1: as designed; < 1: compressed by
+            the vessel), :mod:`stent_instantiation.radial_scale`.
     """
 
     index: int
@@ -67,6 +73,7 @@ class SegmentResult:
     reprojection_rms_px: float
     n_markers: int
     markers_mm: np.ndarray
+    radial_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +105,7 @@ class Instantiation:
                     "status": s.status.value,
                     "confidence": s.confidence,
                     "n_markers": s.n_markers,
+                    "radial_scale": s.radial_scale,
                 }
                 for s in self.segments
             ],
@@ -184,7 +192,12 @@ class Instantiator:
         segs = classification.segments
         R = np.array([s.R for s in segs])
         t = np.array([s.t for s in segs])
-        shape = self.shape_builder.build(R, t, [s.status for s in segs])
+        rms = np.array([s.reprojection_rms_px for s in segs], dtype=float)
+        scale = None
+        if self.config.radial_scale.enabled:
+            R, t, scale, rms = self._radial_scale(uv_px, segs, R, t, rms)
+        t_scale = time.perf_counter()
+        shape = self.shape_builder.build(R, t, [s.status for s in segs], scale)
         t2 = time.perf_counter()
         results = []
         for s, sp in zip(segs, shape.segments, strict=True):
@@ -196,18 +209,42 @@ class Instantiator:
                     t=sp.t,
                     status=sp.status,
                     confidence=0.0 if interpolated else float(s.confidence),
-                    reprojection_rms_px=float(s.reprojection_rms_px),
+                    reprojection_rms_px=float(rms[s.index]),
                     n_markers=0 if interpolated else int(s.n_markers),
                     markers_mm=shape.markers_mm[s.index],
+                    radial_scale=sp.radial_scale,
                 )
             )
         timings = {
             "classify_and_pose": (t1 - t0) * 1e3,
-            "shape": (t2 - t1) * 1e3,
+            "radial_scale": (t_scale - t1) * 1e3,
+            "shape": (t2 - t_scale) * 1e3,
             **{f"shape.{k}": v for k, v in shape.timings_ms.items()},
             "total": (time.perf_counter() - t0) * 1e3,
         }
         return Instantiation(tuple(results), shape, classification, timings)
+
+    def _radial_scale(
+        self,
+        uv_px: np.ndarray,
+        segs: Any,
+        R: np.ndarray,
+        t: np.ndarray,
+        rms: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Poses refined with each segment's radial scale, the scales and the new RMS."""
+        usable = np.array([s.status in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in segs])
+        res = refine_with_detections(
+            R,
+            t,
+            self._markers_local,
+            uv_px,
+            np.array([s.detections for s in segs], dtype=np.int64),
+            usable,
+            self.carm,
+            self.config.radial_scale,
+        )
+        return res.R, res.t, res.scale, np.where(res.refined, res.rms_px, rms)
 
 
 def parse_markers_json(doc: Any, source: str = "<markers>") -> tuple[np.ndarray, np.ndarray]:

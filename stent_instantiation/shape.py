@@ -83,6 +83,7 @@ class SegmentPose:
         t: ``(3,)`` translation (mm): the segment centre in the camera frame.
         status: ok / ambiguous / failed / interpolated.
         correction_mm: ``(3,)`` continuity correction applied to ``t``.
+        radial_scale: the segment's radial scale (1: as designed).
     """
 
     index: int
@@ -90,6 +91,7 @@ class SegmentPose:
     t: np.ndarray
     status: SegmentStatus
     correction_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    radial_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -171,8 +173,14 @@ class ShapeBuilder:
         R: np.ndarray,
         t: np.ndarray,
         status: list[SegmentStatus] | tuple[SegmentStatus, ...],
+        radial_scale: np.ndarray | None = None,
     ) -> Shape:
         """The shape from segment poses ``R (n, 3, 3)``, ``t (n, 3)`` (camera, mm).
+
+        ``radial_scale`` ``(n,)``: each segment's radial scale (:mod:`stent_instantiation.
+        radial_scale`; None: 1, as designed). A segment's points are placed as
+        ``R diag(s, s, 1) p + t``; a gap circle's radius scale is interpolated linearly
+        between its two segments, like its centre.
 
         Raises:
             ShapeError: wrong shapes, or no segment with a usable pose.
@@ -186,6 +194,12 @@ class ShapeBuilder:
             raise ShapeError(
                 f"poses must be R ({n}, 3, 3), t ({n}, 3) and {n} statuses for design "
                 f"{self.design.name!r}, got R {R.shape}, t {t.shape}, {len(status)} statuses"
+            )
+        scale = np.ones(n) if radial_scale is None else np.asarray(radial_scale, dtype=float)
+        if scale.shape != (n,) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise ShapeError(
+                f"radial_scale must be {n} finite positive values for design "
+                f"{self.design.name!r}, got {np.asarray(radial_scale).tolist()!r}"
             )
         status = [SegmentStatus(s) for s in status]
         usable = np.array([s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in status])
@@ -203,22 +217,29 @@ class ShapeBuilder:
         timings["continuity"] = _ms(t1)
 
         t2 = time.perf_counter()
-        frames = _Frames(self.design, R, t)
+        frames = _Frames(self.design, R, t, scale)
         graft_v = self._graft.apply(frames)
+        RS = frames.RS
         stents = tuple(
             StentWire(
                 s.segment,
-                _rigid(R[s.segment], t[s.segment], local_path),
+                _rigid(RS[s.segment], t[s.segment], local_path),
                 s.moved,
-                _rigid(R[s.segment], t[s.segment], local_v),
+                _rigid(RS[s.segment], t[s.segment], local_v),
                 s.faces,
             )
             for s, (local_v, local_path) in zip(
                 self.reference_mesh.stents, self._stent_local, strict=True
             )
         )
+        # Marker boxes keep their shape; their centres move with the radial scale.
         Rm, tm = R[self._marker_seg], t[self._marker_seg]
-        boxes = np.einsum("mvj,mij->mvi", self._marker_local, Rm) + tm[:, None, :]
+        sm = scale[self._marker_seg]
+        centre = self._marker_local.mean(axis=1)
+        shift = centre * np.column_stack([sm - 1.0, sm - 1.0, np.zeros_like(sm)])
+        boxes = (
+            np.einsum("mvj,mij->mvi", self._marker_local + shift[:, None, :], Rm) + tm[:, None, :]
+        )
         markers = tuple(
             MarkerSolid(m.segment, m.type, boxes[k].mean(axis=0), boxes[k], m.faces)
             for k, m in enumerate(self.reference_mesh.markers)
@@ -230,7 +251,7 @@ class ShapeBuilder:
             markers,
             self.reference_mesh.resolution,
         )
-        markers_mm = np.einsum("nij,nmj->nmi", R, self._markers_design_local) + t[:, None, :]
+        markers_mm = np.einsum("nij,nmj->nmi", RS, self._markers_design_local) + t[:, None, :]
         timings["mesh"] = _ms(t2)
 
         t3 = time.perf_counter()
@@ -250,7 +271,9 @@ class ShapeBuilder:
                     )
                 )
         timings["targets"] = _ms(t3)
-        segments = tuple(SegmentPose(i, R[i], t[i], status[i], correction[i]) for i in range(n))
+        segments = tuple(
+            SegmentPose(i, R[i], t[i], status[i], correction[i], float(scale[i])) for i in range(n)
+        )
         return Shape(segments, markers_mm, mesh, centerline, tuple(targets), timings)
 
     # ------------------------------------------------------------------ steps
@@ -326,11 +349,16 @@ def _rigid(R: np.ndarray, t: np.ndarray, local_t: np.ndarray) -> np.ndarray:
 
 
 class _Frames:
-    """Per-segment poses plus the data to evaluate gap circles."""
+    """Per-segment poses and radial scales plus the data to evaluate gap circles."""
 
-    def __init__(self, design: Design, R: np.ndarray, t: np.ndarray) -> None:
+    def __init__(
+        self, design: Design, R: np.ndarray, t: np.ndarray, scale: np.ndarray | None = None
+    ) -> None:
         self.R = R
         self.t = t
+        self.scale = np.ones(len(R)) if scale is None else scale
+        # R diag(s, s, 1): places a segment's local points with its radial scale.
+        self.RS = R * np.stack([self.scale, self.scale, np.ones(len(R))], axis=1)[:, None, :]
         half = np.array([s.height_mm / 2.0 for s in design.segments])
         self.top = np.einsum("nij,j->ni", R, [0.0, 0.0, 1.0]) * half[:, None] + t
         self.bottom = t - R[:, :, 2] * half[:, None]
@@ -364,15 +392,17 @@ class _PointMap:
         out = np.empty((self.n_points, 3))
         rot = np.empty((self.n_points, 3, 3)) if with_rotation else None
         for i, idx, local_t in self.segment_groups:
-            out[idx] = _rigid(frames.R[i], frames.t[i], local_t)
+            out[idx] = _rigid(frames.RS[i], frames.t[i], local_t)
             if rot is not None:
                 rot[idx] = frames.R[i]
         for g, idx, fr, inverse, (x, y) in self.gap_groups:
             Rf, cf = gap_frames(
                 frames.R[g], frames.top[g], frames.R[g + 1], frames.bottom[g + 1], fr
             )
-            # Ring points are (x, y, 0): only the first two columns of each rotation act.
-            out[idx] = cf[inverse] + Rf[inverse, :, 0] * x + Rf[inverse, :, 1] * y
+            # Ring points are (x, y, 0): only the first two columns of each rotation act;
+            # the radius scale is interpolated across the gap like the centre.
+            sf = ((1.0 - fr) * frames.scale[g] + fr * frames.scale[g + 1])[inverse][:, None]
+            out[idx] = cf[inverse] + (Rf[inverse, :, 0] * x + Rf[inverse, :, 1] * y) * sf
             if rot is not None:
                 rot[idx] = Rf[inverse]
         if rot is not None:
