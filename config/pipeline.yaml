@@ -31,6 +31,7 @@
   ros__parameters:
     output_frame: xray_source       # xray_source | carm_isocenter
     warm_start: true                # classification starts from the previous frame
+    radial_scale: true              # estimate each segment's radial compression with its pose
     smoothing_window: 1             # poses averaged per segment (1 = none)
     jump_threshold_mm: 5.0
     jump_threshold_deg: 10.0

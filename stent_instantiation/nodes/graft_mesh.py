@@ -1,8 +1,9 @@
 """``graft_mesh``: the deployed graft, its centreline and the robot's target paths.
 
 Subscribes ``/stent/segment_poses`` (PoseArray, index = segment, failed = NaN/zero) and
-``/stent/segment_status`` (per-segment statuses from ``segment_pose``, matched by stamp;
-without one, a valid pose counts as ``ok``), builds the shape
+``/stent/segment_status`` (per-segment statuses and radial scales from ``segment_pose``,
+matched by stamp; without one, a valid pose counts as ``ok`` with radial scale 1), builds
+the shape
 (:class:`stent_instantiation.shape.ShapeBuilder`: failed segments interpolated,
 continuity constraints, graft-gap interpolation) and publishes, stamped with the image's
 stamp and in the poses' frame:
@@ -83,6 +84,18 @@ def topic_name(name: str) -> str:
     return f"t_{token}" if token[0].isdigit() else token
 
 
+def _radial_scale_value(item: Any) -> float:
+    """A segment status's ``radial_scale`` value; 1 when absent or not a positive number."""
+    for kv in item.values:
+        if kv.key == "radial_scale":
+            try:
+                value = float(kv.value)
+            except ValueError:
+                return 1.0
+            return value if np.isfinite(value) and value > 0 else 1.0
+    return 1.0
+
+
 class GraftMeshNode(PipelineNode):
     """The shape / mesh / paths node (module docstring)."""
 
@@ -90,7 +103,9 @@ class GraftMeshNode(PipelineNode):
         super().__init__("graft_mesh", PARAMS, **kwargs)
         self.check_choices()
         self._carm_source = CArmSource(self)
-        self._statuses: OrderedDict[tuple[int, int], list[SegmentStatus]] = OrderedDict()
+        self._statuses: OrderedDict[tuple[int, int], tuple[list[SegmentStatus], list[float]]] = (
+            OrderedDict()
+        )
         self._last_mesh_time = -np.inf
         self._pub_centerline = self.create_publisher(Path, "/stent/centerline", LATCHED_QOS)
         self._pub_markers = self.create_publisher(MarkerArray, "/stent/target_paths", LATCHED_QOS)
@@ -128,14 +143,15 @@ class GraftMeshNode(PipelineNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_status(self, msg: DiagnosticArray) -> None:
-        statuses = []
+        statuses, scales = [], []
         for item in msg.status:
             word = item.message.split(" ")[0] if item.message else "ok"
             try:
                 statuses.append(SegmentStatus(word))
             except ValueError:
                 statuses.append(SegmentStatus.AMBIGUOUS)
-        self._statuses[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = statuses
+            scales.append(_radial_scale_value(item))
+        self._statuses[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = (statuses, scales)
         while len(self._statuses) > 32:
             self._statuses.popitem(last=False)
 
@@ -163,9 +179,9 @@ class GraftMeshNode(PipelineNode):
             R = np.einsum("ij,njk->nik", R_ci, R)
             t = t @ R_ci.T + t_ci
         key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        given = self._statuses.pop(key, None)
+        given, scales = self._statuses.pop(key, (None, None))
         if given is None or len(given) != n:
-            given = [SegmentStatus.OK] * n
+            given, scales = [SegmentStatus.OK] * n, [1.0] * n
         status = [
             (s if s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) else SegmentStatus.OK)
             if ok
@@ -173,7 +189,7 @@ class GraftMeshNode(PipelineNode):
             for s, ok in zip(given, poses.valid, strict=True)
         ]
         t0 = time.perf_counter()
-        shape = self._builder.build(R, t, status)
+        shape = self._builder.build(R, t, status, np.asarray(scales, dtype=float))
         self.stats.add_latency("shape", (time.perf_counter() - t0) * 1e3)
         to_out = _to_frame(frame, R_ci, t_ci)
         self._publish_paths(shape, to_out, msg.header.stamp, frame)

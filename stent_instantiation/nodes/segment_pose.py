@@ -2,14 +2,16 @@
 
 Subscribes ``/stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
 -1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
-(warm-started from the previous frame's solution when ``warm_start``), optionally smooths
+(warm-started from the previous frame's solution when ``warm_start``), refines each
+segment's pose with its radial scale (:mod:`stent_instantiation.radial_scale`, when
+``radial_scale``), optionally smooths
 the poses over a short window and flags jumps (:mod:`stent_instantiation.pose_smoothing`),
 and publishes, all stamped with the image's stamp:
 
 - ``/stent/segment_status`` (diagnostic_msgs/DiagnosticArray): one status per segment,
   name ``segment <i>``, message ``ok`` / ``ambiguous`` / ``failed`` (+ ``jump``), level
   OK / WARN / ERROR, values ``confidence``, ``reprojection_rms_px``, ``n_markers``,
-  ``margin``, ``reason``;
+  ``margin``, ``reason``, ``radial_scale``;
 - ``/stent/markers_2d_labeled`` (PointCloud2): the markers with their (segment, type),
   -1 for distractors and noise;
 - ``/stent/segment_poses`` (geometry_msgs/PoseArray): index = segment index, failed
@@ -54,6 +56,7 @@ from stent_instantiation.nodes.pipeline_node import (
     design_file_param,
 )
 from stent_instantiation.pose_smoothing import PoseSmoother
+from stent_instantiation.radial_scale import refine_with_detections
 from stent_instantiation.resources import resolve_design
 from stent_instantiation.segment_status import SegmentStatus
 
@@ -67,6 +70,7 @@ PARAMS = (
         choices=(XRAY_SOURCE_FRAME, CARM_ISOCENTER_FRAME),
     ),
     Param("warm_start", True, "start each frame's classification from the previous one"),
+    Param("radial_scale", True, "estimate each segment's radial compression with its pose"),
     Param("smoothing_window", 1, "poses averaged per segment (1 = none)", bounds=(1, 30)),
     Param(
         "jump_threshold_mm", 5.0, "frame-to-frame move flagged as a jump (mm)", bounds=(0.0, 1e4)
@@ -100,7 +104,7 @@ class SegmentPoseNode(PipelineNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("segment_pose", PARAMS, **kwargs)
         self.check_choices()
-        self._design = load_design(resolve_design(self.param("design_file")))
+        self._set_design(load_design(resolve_design(self.param("design_file"))))
         self._previous: Classification | None = None
         self._smoother = self._new_smoother()
         self._carm_source = CArmSource(self, self._on_view_change)
@@ -130,14 +134,20 @@ class SegmentPoseNode(PipelineNode):
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         if "design_file" in values:
-            design = load_design(resolve_design(values["design_file"]))
-            self._design, self._previous = design, None
+            self._set_design(load_design(resolve_design(values["design_file"])))
+            self._previous = None
         if "carm_file" in values:
             self._carm_source.set_file(values["carm_file"])
         if {"design_file", "smoothing_window", "jump_threshold_mm", "jump_threshold_deg"} & set(
             values
         ):
             self._smoother = self._new_smoother(values)
+
+    def _set_design(self, design: Any) -> None:
+        self._design = design
+        self._markers_local = np.stack(
+            [design.segment_markers_local(i) for i in range(len(design.segments))]
+        )
 
     def _on_view_change(self, _carm: Any) -> None:
         # Camera-frame history means nothing in a new view.
@@ -182,6 +192,14 @@ class SegmentPoseNode(PipelineNode):
             self._status_counts[s.value] += 1
         R = np.array([s.R for s in cls.segments])
         t = np.array([s.t for s in cls.segments])
+        rms = np.array([s.reprojection_rms_px for s in cls.segments], dtype=float)
+        scale = np.ones(len(statuses))
+        if self.param("radial_scale"):
+            usable = np.array([s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in statuses])
+            det = np.array([s.detections for s in cls.segments], dtype=np.int64)
+            res = refine_with_detections(R, t, self._markers_local, markers.uv, det, usable, carm)
+            R, t, scale = res.R, res.t, res.scale
+            rms = np.where(res.refined, res.rms_px, rms)
         valid = np.array(
             [
                 s == SegmentStatus.OK
@@ -198,7 +216,7 @@ class SegmentPoseNode(PipelineNode):
             R_ci, t_ci = carm.camera_from_isocenter()
             R_out = np.einsum("ji,njk->nik", R_ci, R_out)
             t_out = (t_out - t_ci) @ R_ci  # R_ci^T (t - t_ci), row-wise
-        self._pub_status.publish(self._status_msg(cls, smooth.jump, stamp))
+        self._pub_status.publish(self._status_msg(cls, smooth.jump, stamp, scale, rms))
         self._pub_labeled.publish(
             markers_to_cloud(
                 MarkerDetections(markers.uv, cls.labels[:, 0], cls.labels[:, 1], markers.score),
@@ -218,9 +236,16 @@ class SegmentPoseNode(PipelineNode):
         )
         return True
 
-    def _status_msg(self, cls: Classification, jump: np.ndarray, stamp: Any) -> DiagnosticArray:
+    def _status_msg(
+        self,
+        cls: Classification,
+        jump: np.ndarray,
+        stamp: Any,
+        scale: np.ndarray,
+        rms: np.ndarray,
+    ) -> DiagnosticArray:
         items = []
-        for s, j in zip(cls.segments, jump, strict=True):
+        for s, j, sc, rm in zip(cls.segments, jump, scale, rms, strict=True):
             level = _LEVEL[s.status]
             if j and level == DiagnosticLevel.OK:
                 level = DiagnosticLevel.WARN
@@ -232,10 +257,11 @@ class SegmentPoseNode(PipelineNode):
                     s.status.value + (" jump" if j else ""),
                     {
                         "confidence": float(s.confidence),
-                        "reprojection_rms_px": float(s.reprojection_rms_px),
+                        "reprojection_rms_px": float(rm),
                         "n_markers": int(s.n_markers),
                         "margin": float(s.margin),
                         "reason": s.reason,
+                        "radial_scale": float(sc),
                     },
                 )
             )
