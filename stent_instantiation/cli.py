@@ -191,6 +191,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         seed=args.seed,
         setups=args.setups,
         detector=args.detector,
+        radial_scale=not args.no_radial_scale,
     )
     print(f"wrote {args.out}/evaluation.md, evaluation.json and plots", file=sys.stderr)
     return 0
@@ -328,6 +329,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--carm", type=resolve_carm, default=None, help="C-arm file or name")
     p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
     p.add_argument("--setups", type=int, default=None, help="deployments per graft")
+    p.add_argument(
+        "--no-radial-scale",
+        action="store_true",
+        help="rigid segment poses at the design radius (for comparison; docs/pose.md)",
+    )
     p.add_argument("--out", type=Path, default=Path("out/evaluation"), help="output folder")
     p.set_defaults(func=_cmd_evaluate)
 

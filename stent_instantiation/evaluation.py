@@ -47,9 +47,10 @@ import numpy as np
 
 from stent_instantiation.carm import CArm, load_carm, paper_views
 from stent_instantiation.design import Design, load_design
-from stent_instantiation.instantiate import Instantiation, Instantiator
+from stent_instantiation.instantiate import Instantiation, Instantiator, InstantiatorConfig
 from stent_instantiation.mesh import build_mesh
 from stent_instantiation.mesh_distance import MeshDistance
+from stent_instantiation.radial_scale import RadialScaleConfig
 from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.sim.detections import (
@@ -147,6 +148,7 @@ class FrameResult:
     wrong_unflagged: int
     status_counts: dict[str, int]
     time_ms: dict[str, float] = field(default_factory=dict)
+    radial_scale_error_pct: float = math.nan
 
 
 def _angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -162,8 +164,11 @@ def frame_metrics(
     gt_t: np.ndarray,
     gt_mesh: MeshDistance,
     mesh_stride: int,
+    gt_radial_scale: np.ndarray | None = None,
 ) -> dict[str, float]:
-    """Marker, angle and mesh errors of one instantiation against the ground truth."""
+    """Marker, angle and mesh errors of one instantiation against the ground truth, and
+    (given ``gt_radial_scale (n,)``) the mean relative error of the segments' radial
+    scales, %."""
     est = np.array([s.markers_mm for s in result.segments])
     diff = np.linalg.norm(est - gt_markers, axis=-1)
     shift = gt_markers.reshape(-1, 3).mean(axis=0) - est.reshape(-1, 3).mean(axis=0)
@@ -173,7 +178,12 @@ def frame_metrics(
     d_theta = _angles_in_frame(est + shift, gt_R, gt_t) - _angles_in_frame(gt_markers, gt_R, gt_t)
     d_theta = np.abs((d_theta + np.pi) % (2 * np.pi) - np.pi)
     verts = result.mesh.graft.vertices[::mesh_stride]
+    scale_err = math.nan
+    if gt_radial_scale is not None:
+        est_scale = np.array([s.radial_scale for s in result.segments])
+        scale_err = float(100.0 * np.mean(np.abs(est_scale / gt_radial_scale - 1.0)))
     return {
+        "radial_scale_error_pct": scale_err,
         "marker_error_mm": float(diff.mean()),
         "marker_error_aligned_mm": float(diff_aligned.mean()),
         "angular_error_deg": float(np.degrees(d_theta.mean())),
@@ -242,8 +252,12 @@ def evaluate(
     preset: EvaluationPreset,
     carm: CArm,
     log: TextIO = sys.stderr,
+    config: InstantiatorConfig | None = None,
 ) -> list[FrameResult]:
-    """Run the protocol (module docstring) and return every frame's numbers."""
+    """Run the protocol (module docstring) and return every frame's numbers.
+
+    ``config``: the instantiation options (default: :class:`InstantiatorConfig`'s).
+    """
     # Scenes and views draw from one stream, centres (noise, rendering) from another: the
     # same seed gives the same deployments whichever source the centres come from.
     scene_rng = np.random.default_rng([preset.seed, 0])
@@ -256,7 +270,7 @@ def evaluate(
     done = 0
     for design in designs:
         reference = build_mesh(design)
-        solver = Instantiator(design, carm, reference_mesh=reference)
+        solver = Instantiator(design, carm, config, reference_mesh=reference)
         opts = SceneOptions(
             deployment_preset=preset.deployment_preset,
             distractors=design.name in preset.distractors,
@@ -354,7 +368,10 @@ def _solve_frame(
     for mode in MODES:
         uv, known, scores, truth = inputs[mode]
         result = solver.solve(uv, known=known, scores=scores)
-        metrics = frame_metrics(result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride)
+        gt_scale = np.array([d.radial_scale for d in dep.deformations])
+        metrics = frame_metrics(
+            result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride, gt_scale
+        )
         correct, total, unflagged, counts = _classification_counts(result, truth)
         times = dict(result.timings_ms)
         if detect_ms is not None:
@@ -410,6 +427,7 @@ def summary_table(results: Sequence[FrameResult]) -> str:
         row("Marker distance (A) mm", "automatic", "marker_error_aligned_mm"),
         row("Marker distance (M) mm", "manual", "marker_error_aligned_mm"),
         row("Marker distance raw (A) mm", "automatic", "marker_error_mm"),
+        row("Radial scale error (M) %", "manual", "radial_scale_error_pct", "{:.1f}"),
     ]
     cls = []
     for c in columns:
@@ -449,6 +467,7 @@ def per_design(results: Sequence[FrameResult]) -> dict[str, dict[str, Any]]:
                     "angular_error_deg",
                     "mesh_distance_mm",
                     "mesh_distance_aligned_mm",
+                    "radial_scale_error_pct",
                 )
             }
             d[mode]["classification_pct"] = (
@@ -510,11 +529,13 @@ def run_evaluation(
     setups: int | None = None,
     log: TextIO = sys.stderr,
     detector: str | None = None,
+    radial_scale: bool = True,
 ) -> dict[str, Any]:
     """``stent-instantiation evaluate``: run a preset, write JSON, Markdown and plots.
 
     ``detector`` (``"onnx"``, ``"weighted"`` or ``"classical"``): take the centres from that
     detector on rendered frames (module docstring) instead of the synthetic centres.
+    ``radial_scale`` False: rigid segment poses (design radius), for comparison.
     """
     if preset_name not in PRESETS:
         raise ValueError(f"unknown preset {preset_name!r}; known: {', '.join(PRESETS)}")
@@ -535,12 +556,14 @@ def run_evaluation(
     if changes:
         preset = EvaluationPreset(**{**asdict(preset), **changes})
     carm = load_carm(carm_path or resolve_carm(DEFAULT_CARM))
-    results = evaluate(preset, carm, log=log)
+    config = InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=radial_scale))
+    results = evaluate(preset, carm, log=log, config=config)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = summary_table(results)
     doc = {
         "preset": asdict(preset),
+        "radial_scale": radial_scale,
         "carm": carm.to_dict(),
         "per_design": per_design(results),
         "frames": [asdict(r) for r in results],
@@ -552,6 +575,8 @@ def run_evaluation(
         if preset.centres == "detector"
         else "synthetic centres"
     )
+    if not radial_scale:
+        source += ", rigid segments (no radial scale)"
     md = [f"# Evaluation, preset `{preset.name}` (seed {preset.seed}, {source})", "", table, ""]
     md += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "evaluation.md").write_text("\n".join(md) + "\n", encoding="utf-8")

@@ -103,3 +103,18 @@ def test_demo_runs_the_graph_and_writes_its_outputs(tmp_path: Path, monkeypatch)
     header = (tmp_path / "targets.csv").read_text().splitlines()[0]
     assert header == "frame,stamp_s,path,index,x_mm,y_mm,z_mm"
     assert (tmp_path / "designs" / "meshes" / "fenestrated.ply").is_file()
+
+
+@pytest.mark.parametrize(("flag", "expected"), [([], True), (["--no-radial-scale"], False)])
+def test_evaluate_radial_scale_flag(tmp_path: Path, monkeypatch, flag, expected) -> None:
+    import stent_instantiation.evaluation as evaluation
+
+    seen = {}
+
+    def fake(preset, out, carm, **kwargs):
+        seen.update(kwargs, preset=preset)
+        return {}
+
+    monkeypatch.setattr(evaluation, "run_evaluation", fake)
+    assert main(["evaluate", "--preset", "quick", "--out", str(tmp_path), *flag]) == 0
+    assert seen["radial_scale"] is expected and seen["preset"] == "quick"

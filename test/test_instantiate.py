@@ -125,12 +125,15 @@ def test_rigid_evaluation_manual_mode_is_exact(rigid_evaluation) -> None:
         assert m["mesh_distance_mm"] < 0.01, design
         assert m["angular_error_deg"] < 1e-6, design
         assert m["classification_pct"] == 100.0, design
+        assert m["radial_scale_error_pct"] < 1e-6, design  # uncompressed: s = 1 exactly
+    assert doc["radial_scale"] is True
     # Automatic classification: every wrong segment is flagged, and nearly all are right.
     for design, modes in doc["per_design"].items():
         assert modes["automatic"]["wrong_unflagged"] == 0, design
         assert modes["automatic"]["classification_pct"] >= 95.0, design
     md = (out / "evaluation.md").read_text()
     assert "| Angle (A) deg |" in md and "| Classification (A) % |" in md
+    assert "| Radial scale error (M) % |" in md
     for name in ("angular_error", "mesh_distance", "marker_error"):
         assert (out / f"{name}.png").stat().st_size > 1000
     frames = doc["frames"]
