@@ -5,7 +5,8 @@ Usage: .venv/bin/python bench/instantiate.py [--frames N] [--seed S]
 For each experimental graft: "paper" deployments seen from the 13 views, centres with
 0.5 px noise; times Instantiator.solve with known labels (poses + shape only), with
 automatic classification from cold, and warm-started from the previous frame (the same
-view again with fresh noise, as in a stream). Prints median and p90 per stage.
+view again with fresh noise, as in a stream). Prints median and p90 per stage
+(classification + RPnP poses, the radial-scale refinement, the shape: mesh and paths).
 """
 
 from __future__ import annotations
@@ -30,8 +31,11 @@ def main() -> None:
     carm = load_carm(resolve_carm(DEFAULT_CARM))
     views = paper_views(carm)
     print(f"{os.cpu_count()} cores, {args.frames} frames per graft and mode, seed {args.seed}\n")
-    print("| graft | mode | total p50 (ms) | p90 (ms) | classify+pose p50 | shape p50 |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| graft | mode | total p50 (ms) | p90 (ms) | classify+pose p50 | radial scale p50 "
+        "| shape p50 |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for name in ("iliac", "fenestrated", "thoracic"):
         design = load_design(resolve_design(name))
         solver = Instantiator(design, carm)
@@ -50,7 +54,7 @@ def main() -> None:
             cases.append((uv, view))
         solver.solve(cases[0][0], known=labels)  # warm-up
         for mode in ("known labels", "automatic cold", "automatic warm"):
-            totals, cls, shp = [], [], []
+            totals, cls, rad, shp = [], [], [], []
             for uv, view in cases:
                 solver.carm = view
                 noisy = uv + rng.normal(0.0, 0.5, uv.shape)
@@ -63,10 +67,11 @@ def main() -> None:
                     res = solver.solve(noisy + rng.normal(0.0, 0.2, uv.shape), previous=prev)
                 totals.append(res.timings_ms["total"])
                 cls.append(res.timings_ms["classify_and_pose"])
+                rad.append(res.timings_ms["radial_scale"])
                 shp.append(res.timings_ms["shape"])
             print(
                 f"| {name} | {mode} | {np.median(totals):.1f} | {np.percentile(totals, 90):.1f} "
-                f"| {np.median(cls):.1f} | {np.median(shp):.1f} |"
+                f"| {np.median(cls):.1f} | {np.median(rad):.1f} | {np.median(shp):.1f} |"
             )
 
 

@@ -149,6 +149,7 @@ class FrameResult:
     status_counts: dict[str, int]
     time_ms: dict[str, float] = field(default_factory=dict)
     radial_scale_error_pct: float = math.nan
+    angular_error_floor_deg: float = math.nan
 
 
 def _angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -190,6 +191,21 @@ def frame_metrics(
         "mesh_distance_mm": float(gt_mesh(verts).mean()),
         "mesh_distance_aligned_mm": float(gt_mesh(verts + shift).mean()),
     }
+
+
+def _angle_floor_deg(
+    design: Design, dep: Any, gt_R: np.ndarray, gt_t: np.ndarray, gt_markers: np.ndarray
+) -> float:
+    """The angular error (deg) of the *true* segment poses and deformations with the
+    design's (undrifted) markers: what marker drift alone costs any pose solver."""
+    local = np.stack([design.segment_markers_local(i) for i in range(len(design.segments))])
+    local[..., :2] = np.einsum(
+        "nij,nmj->nmi", np.array([d.in_plane for d in dep.deformations]), local[..., :2]
+    )
+    est = np.einsum("nij,nmj->nmi", gt_R, local) + gt_t[:, None, :]
+    shift = gt_markers.reshape(-1, 3).mean(axis=0) - est.reshape(-1, 3).mean(axis=0)
+    d = _angles_in_frame(est + shift, gt_R, gt_t) - _angles_in_frame(gt_markers, gt_R, gt_t)
+    return float(np.degrees(np.abs((d + np.pi) % (2 * np.pi) - np.pi).mean()))
 
 
 def _classification_counts(
@@ -369,6 +385,7 @@ def _solve_frame(
         uv, known, scores, truth = inputs[mode]
         result = solver.solve(uv, known=known, scores=scores)
         gt_scale = np.array([d.radial_scale for d in dep.deformations])
+        floor = _angle_floor_deg(case.design, dep, gt_R, gt_t, markers_cam)
         metrics = frame_metrics(
             result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride, gt_scale
         )
@@ -389,6 +406,7 @@ def _solve_frame(
                 wrong_unflagged=unflagged,
                 status_counts=counts,
                 time_ms=times,
+                angular_error_floor_deg=floor,
                 **metrics,
             )
         )
@@ -421,6 +439,7 @@ def summary_table(results: Sequence[FrameResult]) -> str:
     lines += [
         row("Angle (A) deg", "automatic", "angular_error_deg"),
         row("Angle (M) deg", "manual", "angular_error_deg"),
+        row("Angle floor, true poses deg", "manual", "angular_error_floor_deg"),
         row("Mesh distance (A) mm", "automatic", "mesh_distance_aligned_mm"),
         row("Mesh distance (M) mm", "manual", "mesh_distance_aligned_mm"),
         row("Mesh distance raw (A) mm", "automatic", "mesh_distance_mm"),
@@ -468,6 +487,7 @@ def per_design(results: Sequence[FrameResult]) -> dict[str, dict[str, Any]]:
                     "mesh_distance_mm",
                     "mesh_distance_aligned_mm",
                     "radial_scale_error_pct",
+                    "angular_error_floor_deg",
                 )
             }
             d[mode]["classification_pct"] = (

@@ -329,7 +329,7 @@ def _solve(
             step *= 0.5
         if not improved:
             break
-        converged = cost - cn <= 1e-12 * max(cost, 1.0)
+        converged = cost - cn <= 1e-7 * cost + 1e-15
         Rb, tb, ls, g, r, Y, X, Q, cost = Rn, tn, lsn, gn, rn, Yn, Xn, Qn, cn
         if converged:
             break

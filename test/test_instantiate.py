@@ -126,6 +126,7 @@ def test_rigid_evaluation_manual_mode_is_exact(rigid_evaluation) -> None:
         assert m["angular_error_deg"] < 1e-6, design
         assert m["classification_pct"] == 100.0, design
         assert m["radial_scale_error_pct"] < 1e-6, design  # uncompressed: s = 1 exactly
+        assert m["angular_error_floor_deg"] < 1e-6, design  # no drift
     assert doc["radial_scale"] is True
     # Automatic classification: every wrong segment is flagged, and nearly all are right.
     for design, modes in doc["per_design"].items():
