@@ -6,7 +6,8 @@ For each experimental graft: "paper" deployments seen from the 13 views, centres
 0.5 px noise; times Instantiator.solve with known labels (poses + shape only), with
 automatic classification from cold, and warm-started from the previous frame (the same
 view again with fresh noise, as in a stream). Prints median and p90 per stage
-(classification + RPnP poses, the radial-scale refinement, the shape: mesh and paths).
+(classification + RPnP poses, their refinement: neighbour check and radial scale, the
+shape: mesh and paths).
 """
 
 from __future__ import annotations
@@ -32,8 +33,7 @@ def main() -> None:
     views = paper_views(carm)
     print(f"{os.cpu_count()} cores, {args.frames} frames per graft and mode, seed {args.seed}\n")
     print(
-        "| graft | mode | total p50 (ms) | p90 (ms) | classify+pose p50 | radial scale p50 "
-        "| shape p50 |"
+        "| graft | mode | total p50 (ms) | p90 (ms) | classify+pose p50 | refine p50 | shape p50 |"
     )
     print("|---|---|---|---|---|---|---|")
     for name in ("iliac", "fenestrated", "thoracic"):
@@ -67,7 +67,7 @@ def main() -> None:
                     res = solver.solve(noisy + rng.normal(0.0, 0.2, uv.shape), previous=prev)
                 totals.append(res.timings_ms["total"])
                 cls.append(res.timings_ms["classify_and_pose"])
-                rad.append(res.timings_ms["radial_scale"])
+                rad.append(res.timings_ms["refine_poses"])
                 shp.append(res.timings_ms["shape"])
             print(
                 f"| {name} | {mode} | {np.median(totals):.1f} | {np.percentile(totals, 90):.1f} "

@@ -20,11 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from stent_instantiation.carm import CArm
+from stent_instantiation.carm import CArm, pixels_to_normalized
 from stent_instantiation.classify import Classification, ClassifierConfig, classify_markers
 from stent_instantiation.design import Design
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.neighbour_prior import NeighbourPriorConfig, check_weak_segments
 from stent_instantiation.radial_scale import RadialScaleConfig, refine_with_detections
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.shape import Shape, ShapeBuilder, ShapeConfig
@@ -42,6 +43,7 @@ class InstantiatorConfig:
     """Options of the classification, pose and shape stages."""
 
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
+    neighbour_prior: NeighbourPriorConfig = field(default_factory=NeighbourPriorConfig)
     radial_scale: RadialScaleConfig = field(default_factory=RadialScaleConfig)
     shape: ShapeConfig = field(default_factory=ShapeConfig)
 
@@ -192,10 +194,10 @@ class Instantiator:
         segs = classification.segments
         R = np.array([s.R for s in segs])
         t = np.array([s.t for s in segs])
-        rms = np.array([s.reprojection_rms_px for s in segs], dtype=float)
-        scale = None
-        if self.config.radial_scale.enabled:
-            R, t, scale, rms = self._radial_scale(uv_px, segs, R, t, rms)
+        refined = refine_segment_poses(
+            self.design, self.carm, uv_px, classification, self.config, self._markers_local
+        )
+        R, t, scale, rms = refined.R, refined.t, refined.radial_scale, refined.rms_px
         t_scale = time.perf_counter()
         shape = self.shape_builder.build(R, t, [s.status for s in segs], scale)
         t2 = time.perf_counter()
@@ -217,34 +219,85 @@ class Instantiator:
             )
         timings = {
             "classify_and_pose": (t1 - t0) * 1e3,
-            "radial_scale": (t_scale - t1) * 1e3,
+            "refine_poses": (t_scale - t1) * 1e3,
             "shape": (t2 - t_scale) * 1e3,
             **{f"shape.{k}": v for k, v in shape.timings_ms.items()},
             "total": (time.perf_counter() - t0) * 1e3,
         }
         return Instantiation(tuple(results), shape, classification, timings)
 
-    def _radial_scale(
-        self,
-        uv_px: np.ndarray,
-        segs: Any,
-        R: np.ndarray,
-        t: np.ndarray,
-        rms: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Poses refined with each segment's radial scale, the scales and the new RMS."""
-        usable = np.array([s.status in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in segs])
-        res = refine_with_detections(
-            R,
-            t,
-            self._markers_local,
-            uv_px,
-            np.array([s.detections for s in segs], dtype=np.int64),
-            usable,
-            self.carm,
-            self.config.radial_scale,
-        )
-        return res.R, res.t, res.scale, np.where(res.refined, res.rms_px, rms)
+
+@dataclass(frozen=True)
+class RefinedPoses:
+    """Segment poses after the neighbour check and the radial scale (camera frame, mm).
+
+    Attributes:
+        R: ``(n, 3, 3)``; t: ``(n, 3)``; radial_scale: ``(n,)``.
+        rms_px: ``(n,)`` reprojection RMS with the published pose (NaN if none).
+        resolved_from_neighbours: ``(n,)`` bool, four-marker segments whose pose came
+            from the neighbours' prediction (:mod:`stent_instantiation.neighbour_prior`).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    radial_scale: np.ndarray
+    rms_px: np.ndarray
+    resolved_from_neighbours: np.ndarray
+
+
+def refine_segment_poses(
+    design: Design,
+    carm: CArm,
+    uv_px: np.ndarray,
+    classification: Classification,
+    config: InstantiatorConfig | None = None,
+    markers_local: np.ndarray | None = None,
+) -> RefinedPoses:
+    """The poses a frame publishes, from its classification's RPnP poses: every pose
+    refined with its segment's radial scale, then weak (four-marker) segments checked
+    against their neighbours. The ``Instantiator`` and the ``segment_pose`` node both
+    call this.
+
+    Args:
+        design: the design; carm: the view; uv_px: ``(N, 2)`` the frame's centres (px).
+        classification: :func:`~stent_instantiation.classify.classify_markers`' result.
+        config: the options (:class:`InstantiatorConfig`).
+        markers_local: ``(n, m, 3)`` the design's markers per segment (precomputed).
+    """
+    cfg = config or InstantiatorConfig()
+    segs = classification.segments
+    n = len(segs)
+    if markers_local is None:
+        markers_local = np.stack([design.segment_markers_local(i) for i in range(n)])
+    R = np.array([s.R for s in segs])
+    t = np.array([s.t for s in segs])
+    rms = np.array([s.reprojection_rms_px for s in segs], dtype=float)
+    det = np.array([s.detections for s in segs], dtype=np.int64)
+    usable = np.array([s.status in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in segs])
+    usable &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    seen = det >= 0
+    xy = np.zeros((*det.shape, 2))
+    if len(uv):
+        xy = pixels_to_normalized(uv, carm)[np.maximum(det, 0)]
+    scale = np.ones(n)
+    if cfg.radial_scale.enabled:
+        res = refine_with_detections(R, t, markers_local, uv, det, usable, carm, cfg.radial_scale)
+        R, t, scale = res.R, res.t, res.scale
+        rms = np.where(res.refined, res.rms_px, rms)
+    # Weak segments last: the radial-scale fit has no prior that would keep a four-marker
+    # segment out of its alias pose.
+    scaled = markers_local.copy()
+    scaled[..., :2] *= scale[:, None, None]
+    centers = np.array([s.center_height_mm for s in design.segments])
+    R, t, changed = check_weak_segments(
+        R, t, scaled, xy, seen, usable, centers, float(carm.f_px[0]), cfg.neighbour_prior
+    )
+    for i in np.flatnonzero(changed):
+        X = scaled[i][seen[i]] @ R[i].T + t[i]
+        r = (X[:, :2] / X[:, 2:3] - xy[i][seen[i]]) * carm.f_px
+        rms[i] = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
+    return RefinedPoses(R, t, scale, rms, changed)
 
 
 def parse_markers_json(doc: Any, source: str = "<markers>") -> tuple[np.ndarray, np.ndarray]:

@@ -84,6 +84,10 @@ def check_against_truth(frames, bag_frames, frame_id: str, carm: CArm | None = N
         for name in HOLES:
             path = path_to_polyline(out.targets[name])
             assert np.allclose(np.linalg.norm(np.diff(path, axis=0), axis=1)[:-1], 1.0, atol=1e-6)
+        if out.status is not None:  # the radial scale graft_mesh builds with
+            scales = [float(status_values(st)["radial_scale"]) for st in out.status.status]
+            assert len(scales) == len(DESIGN.segments)
+            assert all(0.6 <= sc <= 1.4 for sc in scales)
         acc = frame_accuracy(out, bf, coarse, carm)
         assert acc.valid_segments >= 4
         assert len(acc.target_error_mm) == len(HOLES)

@@ -2,8 +2,9 @@
 
 Subscribes ``/stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
 -1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
-(warm-started from the previous frame's solution when ``warm_start``), refines each
-segment's pose with its radial scale (:mod:`stent_instantiation.radial_scale`, when
+(warm-started from the previous frame's solution when ``warm_start``), refines the poses
+(:func:`stent_instantiation.instantiate.refine_segment_poses`: four-marker segments
+checked against their neighbours, each pose with its segment's radial scale when
 ``radial_scale``), optionally smooths
 the poses over a short window and flags jumps (:mod:`stent_instantiation.pose_smoothing`),
 and publishes, all stamped with the image's stamp:
@@ -46,6 +47,7 @@ from msg_adapters import (
 )
 from stent_instantiation.classify import Classification, classify_markers
 from stent_instantiation.design import load_design
+from stent_instantiation.instantiate import InstantiatorConfig, refine_segment_poses
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
@@ -56,7 +58,7 @@ from stent_instantiation.nodes.pipeline_node import (
     design_file_param,
 )
 from stent_instantiation.pose_smoothing import PoseSmoother
-from stent_instantiation.radial_scale import refine_with_detections
+from stent_instantiation.radial_scale import RadialScaleConfig
 from stent_instantiation.resources import resolve_design
 from stent_instantiation.segment_status import SegmentStatus
 
@@ -192,14 +194,15 @@ class SegmentPoseNode(PipelineNode):
             self._status_counts[s.value] += 1
         R = np.array([s.R for s in cls.segments])
         t = np.array([s.t for s in cls.segments])
-        rms = np.array([s.reprojection_rms_px for s in cls.segments], dtype=float)
-        scale = np.ones(len(statuses))
-        if self.param("radial_scale"):
-            usable = np.array([s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in statuses])
-            det = np.array([s.detections for s in cls.segments], dtype=np.int64)
-            res = refine_with_detections(R, t, self._markers_local, markers.uv, det, usable, carm)
-            R, t, scale = res.R, res.t, res.scale
-            rms = np.where(res.refined, res.rms_px, rms)
+        refined = refine_segment_poses(
+            self._design,
+            carm,
+            markers.uv,
+            cls,
+            InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=self.param("radial_scale"))),
+            self._markers_local,
+        )
+        R, t, scale, rms = refined.R, refined.t, refined.radial_scale, refined.rms_px
         valid = np.array(
             [
                 s == SegmentStatus.OK

@@ -749,3 +749,33 @@ def rpnp(
     if st != PnPStatus.OK:
         raise PoseError(f"rpnp: {_STATUS_MESSAGES.get(st, st.name)}")
     return R, t
+
+
+def refine_poses(
+    R: np.ndarray, t: np.ndarray, P: np.ndarray, m: np.ndarray, iterations: int = 10
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Newton refinement of given poses on the reprojection error (RPnP's step 9).
+
+    Args:
+        R: ``(M, 3, 3)``, t: ``(M, 3)`` initial poses (``p_cam = R p + t``).
+        P: ``(M, n, 3)`` object points; m: ``(M, n, 2)`` normalised image points.
+        iterations: at most this many steps (0: just evaluate the error).
+
+    Returns:
+        refined ``R``, ``t`` and the final ``E = Σ_j |π(R P_j + t) - m_j|²`` ``(M,)``
+        (normalised units; ``inf`` where a point is behind the camera).
+    """
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float)
+    P = np.asarray(P, dtype=float)
+    m = np.asarray(m, dtype=float)
+    X, proj = _project(R, t, P)
+    if not (X[..., 2] > 0.0).all():
+        bad = ~(X[..., 2] > 0.0).all(axis=-1)
+        r = proj - m
+        cost = np.where(bad, np.inf, np.einsum("mni,mni->m", r, r))
+        return R.copy(), t.copy(), cost
+    if iterations <= 0:
+        r = proj - m
+        return R.copy(), t.copy(), np.einsum("mni,mni->m", r, r)
+    return _refine(R, t, P, m, iterations)
