@@ -169,6 +169,8 @@ def check_weak_segments(
         x_rpnp = start(R[i], t[i])
         best_x, best_cost = x_rpnp, float(np.sum(residuals(x_rpnp) ** 2))
         rpnp_cost = best_cost
+        if rpnp_cost <= cfg.min_improvement:
+            continue  # no pose can beat it by the margin (costs are >= 0): skip the search
         for x0 in (start(Rp, tp), x_rpnp):
             sol = least_squares(residuals, x0, method="lm", max_nfev=10 * cfg.iterations)
             c = float(np.sum(sol.fun**2))
