@@ -29,7 +29,7 @@ Exact data of an uncompressed graft give ``s = 1`` and leave the poses unchanged
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -51,7 +51,8 @@ class RadialScaleConfig:
         marker_sigma_px: error of one marker's centre in the image (px): detection noise
             plus marker drift. None: estimated from the residuals of a first solve (pooled
             over the segments, ``sum r^2 / (2 N - 7 B)``, at least
-            ``min_marker_sigma_px``), then solved again with it.
+            ``min_marker_sigma_px``) after a first solve of at most 2 iterations, then
+            solved again with it.
         initial_marker_sigma_px: the first solve's value when ``marker_sigma_px`` is None.
         min_marker_sigma_px: lower bound of the estimated value.
         segment_sigma: standard deviation of a segment's ``log s`` around the graft's
@@ -230,7 +231,13 @@ def estimate_radial_scale(
     ob = np.where(seen[idx][..., None], obs[idx], 0.0)
     sb = seen[idx]
     sigma = cfg.marker_sigma_px or cfg.initial_marker_sigma_px
-    Rb, tb, ls, g, r, H = _solve(R[idx], t[idx], np.zeros(len(idx)), 0.0, Pb, ob, sb, f, sigma, cfg)
+    # With sigma to be estimated, the first pass only needs to get near the minimum.
+    first = (
+        cfg if cfg.marker_sigma_px is not None else replace(cfg, iterations=min(cfg.iterations, 2))
+    )
+    Rb, tb, ls, g, r, H = _solve(
+        R[idx], t[idx], np.zeros(len(idx)), 0.0, Pb, ob, sb, f, sigma, first
+    )
     if cfg.marker_sigma_px is None:
         pix = r * sigma
         dof = 2 * int(sb.sum()) - 7 * len(idx)
