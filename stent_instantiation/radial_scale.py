@@ -35,6 +35,7 @@ import numpy as np
 
 from stent_instantiation.carm import CArm, pixels_to_normalized
 from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.pose.rpnp import rotations_from_vectors
 
 
 class RadialScaleError(StentInstantiationError):
@@ -127,18 +128,6 @@ def _skew_cross_jac(Y: np.ndarray) -> np.ndarray:
     J[..., 0, 1], J[..., 2, 1] = Y[..., 2], -Y[..., 0]
     J[..., 0, 2], J[..., 1, 2] = -Y[..., 1], Y[..., 0]
     return J
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """``(B, 3, 3)`` rotations of rotation vectors ``w (B, 3)``."""
-    th = np.linalg.norm(w, axis=-1)
-    safe = np.where(th < 1e-12, 1.0, th)
-    k = w / safe[:, None]
-    K = np.zeros((len(w), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
 def _residuals(
@@ -324,7 +313,7 @@ def _solve(
         step = 1.0
         improved = False
         for _half in range(6):
-            Rn = _rodrigues(step * delta[:, :3]) @ Rb
+            Rn = rotations_from_vectors(step * delta[:, :3]) @ Rb
             tn = tb + step * delta[:, 3:6]
             lsn = np.clip(ls + step * delta[:, 6], lo, hi)
             gn = float(np.clip(g + step * dg, lo, hi))

@@ -779,3 +779,9 @@ def refine_poses(
         r = proj - m
         return R.copy(), t.copy(), np.einsum("mni,mni->m", r, r)
     return _refine(R, t, P, m, iterations)
+
+
+def rotations_from_vectors(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(M, 3, 3)`` of rotation vectors ``w (M, 3)`` (axis times angle,
+    rad; Rodrigues' formula with a series near 0)."""
+    return _rodrigues(np.asarray(w, dtype=float).reshape(-1, 3))
