@@ -199,7 +199,8 @@ class Instantiator:
         )
         R, t, scale, rms = refined.R, refined.t, refined.radial_scale, refined.rms_px
         t_scale = time.perf_counter()
-        shape = self.shape_builder.build(R, t, [s.status for s in segs], scale)
+        statuses = refined.statuses(classification)
+        shape = self.shape_builder.build(R, t, statuses, scale)
         t2 = time.perf_counter()
         results = []
         for s, sp in zip(segs, shape.segments, strict=True):
@@ -210,7 +211,13 @@ class Instantiator:
                     R=sp.R,
                     t=sp.t,
                     status=sp.status,
-                    confidence=0.0 if interpolated else float(s.confidence),
+                    confidence=0.0
+                    if interpolated
+                    else float(
+                        min(s.confidence, 0.49)
+                        if refined.resolved_from_neighbours[s.index]
+                        else s.confidence
+                    ),
                     reprojection_rms_px=float(rms[s.index]),
                     n_markers=0 if interpolated else int(s.n_markers),
                     markers_mm=shape.markers_mm[s.index],
@@ -235,7 +242,8 @@ class RefinedPoses:
         R: ``(n, 3, 3)``; t: ``(n, 3)``; radial_scale: ``(n,)``.
         rms_px: ``(n,)`` reprojection RMS with the published pose (NaN if none).
         resolved_from_neighbours: ``(n,)`` bool, four-marker segments whose pose came
-            from the neighbours' prediction (:mod:`stent_instantiation.neighbour_prior`).
+            from the neighbours' prediction (:mod:`stent_instantiation.neighbour_prior`);
+            they are reported ``ambiguous`` (:meth:`statuses`).
     """
 
     R: np.ndarray
@@ -243,6 +251,19 @@ class RefinedPoses:
     radial_scale: np.ndarray
     rms_px: np.ndarray
     resolved_from_neighbours: np.ndarray
+
+    #: Reason given for a segment whose pose came from its neighbours.
+    NEIGHBOUR_REASON = "four markers: pose taken from the neighbours' prediction"
+
+    def statuses(self, classification: Classification) -> list[SegmentStatus]:
+        """The classification's statuses, with ``ok`` segments whose pose came from the
+        neighbours downgraded to ``ambiguous`` (their markers alone chose another pose)."""
+        return [
+            SegmentStatus.AMBIGUOUS
+            if self.resolved_from_neighbours[s.index] and s.status == SegmentStatus.OK
+            else s.status
+            for s in classification.segments
+        ]
 
 
 def refine_segment_poses(

@@ -79,3 +79,39 @@ def test_bad_input_is_rejected(straight) -> None:
         check_weak_segments(R, t, P, xy, np.ones(P.shape[:2], bool), [True], z, 1.0)
     with pytest.raises(NeighbourPriorError, match="rotation_sigma_deg"):
         NeighbourPriorConfig(rotation_sigma_deg=0.0)
+
+
+def test_a_segment_posed_from_its_neighbours_is_reported_ambiguous(straight) -> None:
+    from stent_instantiation.classify import classify_markers
+    from stent_instantiation.instantiate import (
+        Instantiator,
+        InstantiatorConfig,
+        refine_segment_poses,
+    )
+    from stent_instantiation.radial_scale import RadialScaleConfig
+    from stent_instantiation.segment_status import SegmentStatus
+
+    design, carm, R, _, P, xy, _ = straight
+    n, m = P.shape[:2]
+    uv = (xy * carm.f_px + carm.K[:2, 2]).reshape(-1, 2)
+    keep = np.ones(n * m, bool)
+    keep[2 * m + 1] = False  # segment 2 loses one marker
+    labels = np.column_stack([np.repeat(np.arange(n), m), np.tile(np.arange(m), n)])[keep]
+    cls = classify_markers(design, carm, uv[keep], known=labels)
+    # Force an alias pose on segment 2, as RPnP sometimes returns with four markers.
+    seg = cls.segments[2]
+    alias = Rotation.from_rotvec([0.0, 1.2, 0.3]).as_matrix() @ seg.R
+    segs = list(cls.segments)
+    segs[2] = type(seg)(**{**seg.__dict__, "R": alias, "t": seg.t + [3.0, -4.0, 250.0]})
+    forced = type(cls)(tuple(segs), cls.labels, cls.timings_ms)
+    # Without the radial-scale fit (which, on exact data, also walks out of this alias).
+    rigid = InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=False))
+    refined = refine_segment_poses(design, carm, uv[keep], forced, rigid)
+    assert refined.resolved_from_neighbours.tolist() == [False, False, True, False, False, False]
+    np.testing.assert_allclose(refined.R[2], R[2], atol=1e-5)
+    statuses = refined.statuses(forced)
+    assert statuses[2] == SegmentStatus.AMBIGUOUS
+    assert all(s == SegmentStatus.OK for i, s in enumerate(statuses) if i != 2)
+    # The exact frame itself: nothing is re-solved, every segment stays ok.
+    result = Instantiator(design, carm).solve(uv[keep], known=labels)
+    assert all(s.status == SegmentStatus.OK for s in result.segments)

@@ -47,7 +47,11 @@ from msg_adapters import (
 )
 from stent_instantiation.classify import Classification, classify_markers
 from stent_instantiation.design import load_design
-from stent_instantiation.instantiate import InstantiatorConfig, refine_segment_poses
+from stent_instantiation.instantiate import (
+    InstantiatorConfig,
+    RefinedPoses,
+    refine_segment_poses,
+)
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
@@ -189,11 +193,6 @@ class SegmentPoseNode(PipelineNode):
             raise FrameRejectedError("no stent segment could be posed from the markers")
         self._previous = cls
         stamp = msg.header.stamp
-        statuses = [s.status for s in cls.segments]
-        for s in statuses:
-            self._status_counts[s.value] += 1
-        R = np.array([s.R for s in cls.segments])
-        t = np.array([s.t for s in cls.segments])
         refined = refine_segment_poses(
             self._design,
             carm,
@@ -202,7 +201,10 @@ class SegmentPoseNode(PipelineNode):
             InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=self.param("radial_scale"))),
             self._markers_local,
         )
-        R, t, scale, rms = refined.R, refined.t, refined.radial_scale, refined.rms_px
+        R, t = refined.R, refined.t
+        statuses = refined.statuses(cls)
+        for s in statuses:
+            self._status_counts[s.value] += 1
         valid = np.array(
             [
                 s == SegmentStatus.OK
@@ -219,7 +221,7 @@ class SegmentPoseNode(PipelineNode):
             R_ci, t_ci = carm.camera_from_isocenter()
             R_out = np.einsum("ji,njk->nik", R_ci, R_out)
             t_out = (t_out - t_ci) @ R_ci  # R_ci^T (t - t_ci), row-wise
-        self._pub_status.publish(self._status_msg(cls, smooth.jump, stamp, scale, rms))
+        self._pub_status.publish(self._status_msg(cls, statuses, refined, smooth.jump, stamp))
         self._pub_labeled.publish(
             markers_to_cloud(
                 MarkerDetections(markers.uv, cls.labels[:, 0], cls.labels[:, 1], markers.score),
@@ -242,29 +244,33 @@ class SegmentPoseNode(PipelineNode):
     def _status_msg(
         self,
         cls: Classification,
+        statuses: list[SegmentStatus],
+        refined: RefinedPoses,
         jump: np.ndarray,
         stamp: Any,
-        scale: np.ndarray,
-        rms: np.ndarray,
     ) -> DiagnosticArray:
         items = []
-        for s, j, sc, rm in zip(cls.segments, jump, scale, rms, strict=True):
-            level = _LEVEL[s.status]
+        for s, status, j in zip(cls.segments, statuses, jump, strict=True):
+            level = _LEVEL[status]
             if j and level == DiagnosticLevel.OK:
                 level = DiagnosticLevel.WARN
+            reason, confidence = s.reason, float(s.confidence)
+            if refined.resolved_from_neighbours[s.index]:
+                reason = "; ".join(r for r in (reason, RefinedPoses.NEIGHBOUR_REASON) if r)
+                confidence = min(confidence, 0.49)
             items.append(
                 diagnostic_status(
                     f"segment {s.index}",
                     self._design.name,
                     level,
-                    s.status.value + (" jump" if j else ""),
+                    status.value + (" jump" if j else ""),
                     {
-                        "confidence": float(s.confidence),
-                        "reprojection_rms_px": float(rm),
+                        "confidence": confidence,
+                        "reprojection_rms_px": float(refined.rms_px[s.index]),
                         "n_markers": int(s.n_markers),
                         "margin": float(s.margin),
-                        "reason": s.reason,
-                        "radial_scale": float(sc),
+                        "reason": reason,
+                        "radial_scale": float(refined.radial_scale[s.index]),
                     },
                 )
             )
