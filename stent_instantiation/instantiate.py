@@ -192,8 +192,6 @@ class Instantiator:
         )
         t1 = time.perf_counter()
         segs = classification.segments
-        R = np.array([s.R for s in segs])
-        t = np.array([s.t for s in segs])
         refined = refine_segment_poses(
             self.design, self.carm, uv_px, classification, self.config, self._markers_local
         )
@@ -236,7 +234,7 @@ class Instantiator:
 
 @dataclass(frozen=True)
 class RefinedPoses:
-    """Segment poses after the neighbour check and the radial scale (camera frame, mm).
+    """Segment poses after the radial scale and the neighbour check (camera frame, mm).
 
     Attributes:
         R: ``(n, 3, 3)``; t: ``(n, 3)``; radial_scale: ``(n,)``.
