@@ -318,7 +318,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_detect)
 
     p = sub.add_parser("evaluate", help="the paper's evaluation protocol on the simulator")
-    p.add_argument("--preset", default="paper", help="paper, rigid or quick (default paper)")
+    p.add_argument("--preset", default="paper", help="paper, rigid, quick or mild (default paper)")
     p.add_argument(
         "--detector",
         choices=["onnx", "weighted", "classical"],

@@ -125,6 +125,9 @@ PRESETS: dict[str, EvaluationPreset] = {
         mesh_stride=1,
     ),
     "quick": EvaluationPreset("quick", setups=1, motion_frames=1),
+    # Half the paper's deformation and no marker drift: what the method does when the
+    # markers sit where the design says (docs/pose.md#radial-scale).
+    "mild": EvaluationPreset("mild", deployment_preset="mild", motion_frames=0),
 }
 
 
