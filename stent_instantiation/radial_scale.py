@@ -178,7 +178,9 @@ def estimate_radial_scale(
 
     Returns:
         :class:`RadialScaleResult`. Segments that are not usable or have fewer than
-        ``min_markers`` markers keep their pose and get the graft's scale.
+        ``min_markers`` markers keep their pose and get the graft's scale. If the normal
+        equations are singular (a degenerate layout), every pose is returned unchanged
+        with scale 1 and ``refined`` all False.
 
     Raises:
         RadialScaleError: inconsistent shapes.
@@ -224,15 +226,20 @@ def estimate_radial_scale(
     first = (
         cfg if cfg.marker_sigma_px is not None else replace(cfg, iterations=min(cfg.iterations, 2))
     )
-    Rb, tb, ls, g, r, H = _solve(
-        R[idx], t[idx], np.zeros(len(idx)), 0.0, Pb, ob, sb, f, sigma, first
-    )
-    if cfg.marker_sigma_px is None:
-        pix = r * sigma
-        dof = 2 * int(sb.sum()) - 7 * len(idx)
-        if dof > 0:
-            sigma = max(float(np.sqrt(np.sum(pix * pix) / dof)), cfg.min_marker_sigma_px)
-            Rb, tb, ls, g, r, H = _solve(Rb, tb, ls, g, Pb, ob, sb, f, sigma, cfg)
+    try:
+        Rb, tb, ls, g, r, H = _solve(
+            R[idx], t[idx], np.zeros(len(idx)), 0.0, Pb, ob, sb, f, sigma, first
+        )
+        if cfg.marker_sigma_px is None:
+            pix = r * sigma
+            dof = 2 * int(sb.sum()) - 7 * len(idx)
+            if dof > 0:
+                sigma = max(float(np.sqrt(np.sum(pix * pix) / dof)), cfg.min_marker_sigma_px)
+                Rb, tb, ls, g, r, H = _solve(Rb, tb, ls, g, Pb, ob, sb, f, sigma, cfg)
+    except np.linalg.LinAlgError:
+        # A degenerate marker layout (e.g. every centre merged into one): keep the RPnP
+        # poses at the design radius rather than fail the frame.
+        return RadialScaleResult(R_out, t_out, scale, sd, 1.0, np.zeros(n, bool), rms)
 
     R_out[idx], t_out[idx] = Rb, tb
     scale[:] = np.exp(g)

@@ -169,3 +169,21 @@ def test_instantiator_is_exact_on_a_compressed_rigid_graft() -> None:
     rigid = off.solve(uv, known=labels)
     # Without the scale the rings are placed ~10 % too far: centimetres off.
     assert np.abs(rigid.mesh.graft.vertices - gt).max() > 20.0
+
+
+def test_singular_normal_equations_keep_the_rpnp_poses(thoracic, monkeypatch) -> None:
+    import stent_instantiation.radial_scale as rs
+
+    _, P = thoracic
+    rng = np.random.default_rng(4)
+    R, t = _poses(len(P), rng)
+    xy = _observe(R, t, P, np.full(len(P), 0.9))
+
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(rs, "_solve", singular)
+    res = rs.estimate_radial_scale(R, t, P, xy, np.ones(P.shape[:2], bool), (3900.0, 3900.0))
+    assert not res.refined.any() and np.all(res.scale == 1.0)
+    np.testing.assert_array_equal(res.R, R)
+    np.testing.assert_array_equal(res.t, t)
