@@ -47,6 +47,7 @@ import numpy as np
 
 from stent_instantiation.carm import CArm, load_carm, paper_views
 from stent_instantiation.design import Design, load_design
+from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.instantiate import Instantiation, Instantiator, InstantiatorConfig
 from stent_instantiation.mesh import build_mesh
 from stent_instantiation.mesh_distance import MeshDistance
@@ -153,6 +154,7 @@ class FrameResult:
     time_ms: dict[str, float] = field(default_factory=dict)
     radial_scale_error_pct: float = math.nan
     angular_error_floor_deg: float = math.nan
+    instantiated: bool = True
 
 
 def _angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -386,7 +388,35 @@ def _solve_frame(
     out = []
     for mode in MODES:
         uv, known, scores, truth = inputs[mode]
-        result = solver.solve(uv, known=known, scores=scores)
+        try:
+            result = solver.solve(uv, known=known, scores=scores)
+        except StentInstantiationError:
+            # No segment could be posed: a frame the pipeline reports and skips. Its
+            # errors are NaN (left out of the means) and every segment counts as failed.
+            n = len(case.design.segments)
+            out.append(
+                FrameResult(
+                    design=case.design.name,
+                    setup=case.setup,
+                    frame=case.frame_no,
+                    view_deg=case.view.primary_angle_deg,
+                    motion=case.motion,
+                    mode=mode,
+                    marker_error_mm=math.nan,
+                    marker_error_aligned_mm=math.nan,
+                    angular_error_deg=math.nan,
+                    mesh_distance_mm=math.nan,
+                    mesh_distance_aligned_mm=math.nan,
+                    segments_correct=0,
+                    segments_total=n,
+                    wrong_unflagged=0,
+                    status_counts={
+                        s.value: (n if s == SegmentStatus.FAILED else 0) for s in SegmentStatus
+                    },
+                    instantiated=False,
+                )
+            )
+            continue
         gt_scale = np.array([d.radial_scale for d in dep.deformations])
         floor = _angle_floor_deg(case.design, dep, gt_R, gt_t, markers_cam)
         metrics = frame_metrics(
@@ -418,8 +448,11 @@ def _solve_frame(
 
 # ------------------------------------------------------------------------ reports
 def _mean(rows: Sequence[FrameResult], key: str) -> float:
-    vals = [getattr(r, key) for r in rows]
-    return float(np.mean(vals)) if vals else math.nan
+    """Mean of ``key`` over the rows where it is finite (frames that could not be
+    instantiated carry NaN errors and are counted apart)."""
+    vals = np.array([getattr(r, key) for r in rows], dtype=float)
+    vals = vals[np.isfinite(vals)]
+    return float(vals.mean()) if len(vals) else math.nan
 
 
 def summary_table(results: Sequence[FrameResult]) -> str:
@@ -466,6 +499,12 @@ def summary_table(results: Sequence[FrameResult]) -> str:
     ]
     unflagged.append(str(sum(r.wrong_unflagged for r in auto)))
     lines.append("| Wrong and not flagged (A) | " + " | ".join(unflagged) + " |")
+    if any(not r.instantiated for r in results):
+        failed = [
+            str(sum(not r.instantiated for r in c[2] if r.mode == "automatic")) for c in columns
+        ]
+        failed.append(str(sum(not r.instantiated for r in auto)))
+        lines.append("| Frames not instantiated (A) | " + " | ".join(failed) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -480,7 +519,7 @@ def per_design(results: Sequence[FrameResult]) -> dict[str, dict[str, Any]]:
             for r in rows:
                 for k, v in r.status_counts.items():
                     counts[k] = counts.get(k, 0) + v
-            totals = [r.time_ms.get("total", math.nan) for r in rows]
+            totals = [r.time_ms["total"] for r in rows if "total" in r.time_ms]
             d[mode] = {
                 key: _mean(rows, key)
                 for key in (
@@ -499,6 +538,7 @@ def per_design(results: Sequence[FrameResult]) -> dict[str, dict[str, Any]]:
                 / max(sum(r.segments_total for r in rows), 1)
             )
             d[mode]["wrong_unflagged"] = sum(r.wrong_unflagged for r in rows)
+            d[mode]["frames_not_instantiated"] = sum(not r.instantiated for r in rows)
             d[mode]["status_counts"] = counts
             d[mode]["time_ms_p50"] = float(np.median(totals)) if totals else math.nan
             d[mode]["time_ms_p90"] = float(np.percentile(totals, 90)) if totals else math.nan

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -203,3 +204,31 @@ def test_evaluation_with_detected_centres(tmp_path: Path) -> None:
     assert sum(r.segments_correct for r in auto) >= 0.8 * sum(r.segments_total for r in auto)
     with pytest.raises(ValueError, match="centres"):
         EvaluationPreset("bad", centres="gt")
+
+
+def test_evaluation_survives_a_frame_without_any_pose(monkeypatch) -> None:
+    from dataclasses import replace
+
+    import stent_instantiation.evaluation as ev
+    from stent_instantiation.errors import StentInstantiationError
+
+    original = Instantiator.solve
+    calls = {"n": 0}
+
+    def flaky(self, uv, known=None, scores=None, previous=None):
+        calls["n"] += 1
+        if calls["n"] == 3:  # frame 1, manual mode
+            raise StentInstantiationError("no stent segment has a usable pose")
+        return original(self, uv, known=known, scores=scores, previous=previous)
+
+    monkeypatch.setattr(Instantiator, "solve", flaky)
+    carm = load_carm(CONFIG / "carm" / "flat_panel_512.yaml")
+    preset = replace(ev.PRESETS["rigid"], designs=("iliac",), setups=1)
+    results = evaluate(preset, carm, log=io.StringIO())
+    bad = [r for r in results if not r.instantiated]
+    assert len(bad) == 1 and bad[0].frame == 1 and bad[0].mode == "manual"
+    assert bad[0].status_counts["failed"] == 6 and math.isnan(bad[0].mesh_distance_mm)
+    summary = ev.per_design(results)["iliac"]["manual"]
+    assert summary["frames_not_instantiated"] == 1
+    assert summary["mesh_distance_mm"] < 0.01  # the other 12 frames, exact
+    assert summary["classification_pct"] < 100.0  # the failed frame's segments count as wrong
