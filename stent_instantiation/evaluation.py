@@ -386,6 +386,9 @@ def _solve_frame(
     solver.carm = case.view  # the classifier's head prior uses the view's angles
     inputs, detect_ms = _frame_inputs(case, preset, rng, detected)
     out = []
+    # The same for both modes: the true radial scales and the drift's angle floor.
+    gt_scale = np.array([d.radial_scale for d in dep.deformations])
+    floor = _angle_floor_deg(case.design, dep, gt_R, gt_t, markers_cam)
     for mode in MODES:
         uv, known, scores, truth = inputs[mode]
         try:
@@ -417,8 +420,6 @@ def _solve_frame(
                 )
             )
             continue
-        gt_scale = np.array([d.radial_scale for d in dep.deformations])
-        floor = _angle_floor_deg(case.design, dep, gt_R, gt_t, markers_cam)
         metrics = frame_metrics(
             result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride, gt_scale
         )
