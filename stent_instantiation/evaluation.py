@@ -163,6 +163,17 @@ def _angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.nda
     return np.arctan2(local[..., 1], local[..., 0])
 
 
+#: The per-frame errors :func:`frame_metrics` returns (NaN for a frame not instantiated).
+_FRAME_METRICS = (
+    "radial_scale_error_pct",
+    "marker_error_mm",
+    "marker_error_aligned_mm",
+    "angular_error_deg",
+    "mesh_distance_mm",
+    "mesh_distance_aligned_mm",
+)
+
+
 def frame_metrics(
     result: Instantiation,
     gt_markers: np.ndarray,
@@ -394,37 +405,20 @@ def _solve_frame(
         try:
             result = solver.solve(uv, known=known, scores=scores)
         except StentInstantiationError:
+            result = None
+        if result is not None:
+            metrics = frame_metrics(
+                result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride, gt_scale
+            )
+            correct, total, unflagged, counts = _classification_counts(result, truth)
+            times = dict(result.timings_ms)
+        else:
             # No segment could be posed: a frame the pipeline reports and skips. Its
             # errors are NaN (left out of the means) and every segment counts as failed.
+            metrics = dict.fromkeys(_FRAME_METRICS, math.nan)
             n = len(case.design.segments)
-            out.append(
-                FrameResult(
-                    design=case.design.name,
-                    setup=case.setup,
-                    frame=case.frame_no,
-                    view_deg=case.view.primary_angle_deg,
-                    motion=case.motion,
-                    mode=mode,
-                    marker_error_mm=math.nan,
-                    marker_error_aligned_mm=math.nan,
-                    angular_error_deg=math.nan,
-                    mesh_distance_mm=math.nan,
-                    mesh_distance_aligned_mm=math.nan,
-                    segments_correct=0,
-                    segments_total=n,
-                    wrong_unflagged=0,
-                    status_counts={
-                        s.value: (n if s == SegmentStatus.FAILED else 0) for s in SegmentStatus
-                    },
-                    instantiated=False,
-                )
-            )
-            continue
-        metrics = frame_metrics(
-            result, markers_cam, gt_R, gt_t, gt_mesh, preset.mesh_stride, gt_scale
-        )
-        correct, total, unflagged, counts = _classification_counts(result, truth)
-        times = dict(result.timings_ms)
+            correct, total, unflagged, times = 0, n, 0, {}
+            counts = {s.value: (n if s == SegmentStatus.FAILED else 0) for s in SegmentStatus}
         if detect_ms is not None:
             times["detect"] = detect_ms
         out.append(
@@ -441,6 +435,7 @@ def _solve_frame(
                 status_counts=counts,
                 time_ms=times,
                 angular_error_floor_deg=floor,
+                instantiated=result is not None,
                 **metrics,
             )
         )
