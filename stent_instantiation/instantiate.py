@@ -26,7 +26,7 @@ from stent_instantiation.design import Design
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.mesh import StentGraftMesh, build_mesh, export_mesh
 from stent_instantiation.neighbour_prior import NeighbourPriorConfig, check_weak_segments
-from stent_instantiation.radial_scale import RadialScaleConfig, refine_with_detections
+from stent_instantiation.radial_scale import RadialScaleConfig, estimate_radial_scale
 from stent_instantiation.segment_status import SegmentStatus
 from stent_instantiation.shape import Shape, ShapeBuilder, ShapeConfig
 
@@ -301,7 +301,9 @@ def refine_segment_poses(
         xy = pixels_to_normalized(uv, carm)[np.maximum(det, 0)]
     scale = np.ones(n)
     if cfg.radial_scale.enabled:
-        res = refine_with_detections(R, t, markers_local, uv, det, usable, carm, cfg.radial_scale)
+        res = estimate_radial_scale(
+            R, t, markers_local, xy, seen, carm.f_px, usable, cfg.radial_scale
+        )
         R, t, scale = res.R, res.t, res.scale
         rms = np.where(res.refined, res.rms_px, rms)
     # Weak segments last: the radial-scale fit has no prior that would keep a four-marker

@@ -33,7 +33,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from stent_instantiation.carm import CArm, pixels_to_normalized
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.pose.rpnp import rotations_from_vectors
 
@@ -338,41 +337,3 @@ def _solve(
             break
 
     return Rb, tb, ls, g, r, H
-
-
-def refine_with_detections(
-    R: np.ndarray,
-    t: np.ndarray,
-    markers_local: np.ndarray,
-    uv_px: np.ndarray,
-    detections: np.ndarray,
-    usable: np.ndarray,
-    carm: CArm,
-    config: RadialScaleConfig | None = None,
-) -> RadialScaleResult:
-    """:func:`estimate_radial_scale` from a classification's marker assignment.
-
-    Args:
-        R, t: ``(n, 3, 3)``, ``(n, 3)`` the segments' RPnP poses (camera frame, mm).
-        markers_local: ``(n, m, 3)`` the design's markers in each segment's frame.
-        uv_px: ``(N, 2)`` the frame's marker centres (px).
-        detections: ``(n, m)`` int, the centre index of each (segment, type), -1 if none.
-        usable: ``(n,)`` bool, segments with a pose (ok or ambiguous).
-        carm: the C-arm (intrinsics).
-        config: :class:`RadialScaleConfig`.
-    """
-    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
-    det = np.asarray(detections, dtype=np.int64)
-    if det.shape != np.shape(markers_local)[:2]:
-        raise RadialScaleError(
-            f"detections must be {np.shape(markers_local)[:2]} (segments, marker types), "
-            f"got {det.shape}"
-        )
-    if det.size and det.max() >= len(uv):
-        raise RadialScaleError(f"detection index {int(det.max())} for {len(uv)} centres")
-    seen = det >= 0
-    xy = np.zeros((*det.shape, 2))
-    if len(uv):
-        xy = pixels_to_normalized(uv, carm)[np.maximum(det, 0)]
-    usable = np.asarray(usable, dtype=bool) & np.all(np.isfinite(R), axis=(1, 2))
-    return estimate_radial_scale(R, t, markers_local, xy, seen, carm.f_px, usable, config)
