@@ -22,7 +22,9 @@ Pipeline of :class:`MarkerDetector` (numpy, OpenCV and onnxruntime only; no torc
 4. :func:`extract_markers`: 8-connected components; the markers in each are counted
    (from the density head, or from the background-subtracted intensity integral and the
    area relative to the frame's median component: overlapping markers add their
-   attenuation) and a component holding several is split by a weighted k-means; each
+   attenuation; and from the separate maxima of the smoothed weights,
+   :func:`weight_peaks`, the larger count wins) and a component holding several is split
+   by a weighted k-means; each
    marker's centre is the centroid weighted by its background-subtracted intensity times
    its probability (:func:`component_weights`), its score the mean probability, its area
    the pixel count.
@@ -247,6 +249,17 @@ class ExtractOptions:
             over the component grown by this many pixels.
         density_round: the count is ``floor(sum + density_round)``.
         max_split_area_px: larger components (not marker-like) are never split.
+        peak_split: also count the separate maxima of the smoothed centroid weights in a
+            component (:func:`weight_peaks`); a component's count is the larger of the
+            two rules. Two markers 1.5-3 mm apart in projection merge into one component
+            whose integral can still look like one marker's, but they keep two maxima.
+        peak_sigma_px: Gaussian smoothing of the weights before the maxima are taken.
+        peak_min_distance_px: maxima closer than this to a stronger one are dropped.
+        peak_min_relative: maxima weaker than this fraction of the component's strongest
+            are dropped.
+        peak_min_dip: two maxima count as two markers only when the smoothed weights dip
+            between them (along the straight line) below ``1 - peak_min_dip`` of the
+            weaker one; a flat-topped or noisy single marker has no such dip.
     """
 
     min_area_px: int = 3
@@ -258,32 +271,49 @@ class ExtractOptions:
     density_margin_px: int = 2
     density_round: float = 0.5
     max_split_area_px: int = 400
+    peak_split: bool = True
+    peak_sigma_px: float = 1.0
+    peak_min_distance_px: float = 2.0
+    peak_min_relative: float = 0.3
+    peak_min_dip: float = 0.1
 
     def scaled(self, factor: float) -> ExtractOptions:
-        """Options for a pixel ``factor`` times smaller (areas scale with ``factor**2``)."""
+        """Options for a pixel ``factor`` times smaller (areas scale with ``factor**2``,
+        lengths with ``factor``)."""
         if factor == 1.0:
             return self
         return replace(
             self,
             min_area_px=max(1, round(self.min_area_px * factor**2)),
             max_split_area_px=max(1, round(self.max_split_area_px * factor**2)),
+            peak_sigma_px=self.peak_sigma_px * factor,
+            peak_min_distance_px=self.peak_min_distance_px * factor,
         )
 
 
-def _weighted_kmeans(rc: np.ndarray, wt: np.ndarray, k: int, iterations: int) -> np.ndarray:
+def _weighted_kmeans(
+    rc: np.ndarray,
+    wt: np.ndarray,
+    k: int,
+    iterations: int,
+    init: np.ndarray | None = None,
+) -> np.ndarray:
     """Owner ``(n,)`` in ``0..k-1`` of points ``rc (n, 2)`` with weights ``wt (n,)``.
 
-    Initialised along the weighted principal axis (centroid ± spread), then Lloyd
-    iterations with weighted means.
+    Initialised at ``init (k, 2)`` (row, column) when given, else along the weighted
+    principal axis (centroid ± spread); then Lloyd iterations with weighted means.
     """
     w = np.maximum(wt, 1e-12)
-    mean = (rc * w[:, None]).sum(0) / w.sum()
-    d = rc - mean
-    cov = (d * w[:, None]).T @ d / w.sum()
-    evals, evecs = np.linalg.eigh(cov)
-    axis = evecs[:, -1] * math.sqrt(max(evals[-1], 1e-6))
-    offsets = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
-    centres = mean + offsets[:, None] * axis[None, :]
+    if init is not None and len(init) == k:
+        centres = np.array(init, dtype=np.float64)
+    else:
+        mean = (rc * w[:, None]).sum(0) / w.sum()
+        d = rc - mean
+        cov = (d * w[:, None]).T @ d / w.sum()
+        evals, evecs = np.linalg.eigh(cov)
+        axis = evecs[:, -1] * math.sqrt(max(evals[-1], 1e-6))
+        offsets = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
+        centres = mean + offsets[:, None] * axis[None, :]
     owner = np.zeros(len(rc), dtype=np.int64)
     for _ in range(iterations):
         d2 = ((rc[:, None, :] - centres[None, :, :]) ** 2).sum(-1)
@@ -298,6 +328,72 @@ def _weighted_kmeans(rc: np.ndarray, wt: np.ndarray, k: int, iterations: int) ->
     return owner
 
 
+def _dips(image: np.ndarray, a: np.ndarray, b: np.ndarray, level: float) -> bool:
+    """True when ``image`` falls below ``level`` somewhere on the segment from ``a`` to
+    ``b`` (``(row, column)``; sampled every half pixel, nearest pixel)."""
+    n = max(3, math.ceil(2.0 * math.hypot(*(b - a))) + 1)
+    t = np.linspace(0.0, 1.0, n)[1:-1, None]
+    rc = np.rint(a + t * (b - a)).astype(np.int64)
+    return bool((image[rc[:, 0], rc[:, 1]] < level).any())
+
+
+def weight_peaks(
+    labels: np.ndarray,
+    weights: np.ndarray,
+    opts: ExtractOptions,
+    pixels: np.ndarray | None = None,
+) -> dict[int, np.ndarray]:
+    """Separate maxima of the smoothed centroid weights in each component.
+
+    The weights are smoothed by a Gaussian of ``opts.peak_sigma_px``; a pixel is a maximum
+    when it is the largest of its 3 x 3 neighbourhood inside a component. Per component
+    (strongest first) a maximum is kept when it reaches ``opts.peak_min_relative`` of the
+    component's strongest and lies at least ``opts.peak_min_distance_px`` from every kept
+    one (non-maximum suppression) and the weights dip by ``opts.peak_min_dip`` between it
+    and each of them.
+
+    ``pixels``: the flat indices of the labelled pixels, when the caller has them.
+
+    Returns:
+        ``{label: (k, 2) float64 (row, column) of the kept maxima}``, only for the
+        components with ``k >= 2``.
+    """
+    ws = weights
+    if opts.peak_sigma_px > 0:
+        ws = cv2.GaussianBlur(weights, (0, 0), opts.peak_sigma_px)
+    dil = cv2.dilate(ws, np.ones((3, 3), np.uint8))
+    # Only the component pixels are tested (a full-image comparison costs ~1 ms).
+    idx = np.flatnonzero(labels) if pixels is None else pixels
+    wv = ws.ravel()[idx]
+    idx = idx[(wv >= dil.ravel()[idx]) & (wv > 0)]
+    rows, cols = np.divmod(idx, labels.shape[1])
+    lab = labels.ravel()[idx]
+    if len(lab) < 2:
+        return {}
+    per = np.bincount(lab)
+    multi = np.flatnonzero(per >= 2)
+    out: dict[int, np.ndarray] = {}
+    min_d2 = opts.peak_min_distance_px**2
+    for c in multi:
+        sel = np.flatnonzero(lab == c)
+        val = ws[rows[sel], cols[sel]]
+        order = np.argsort(-val, kind="stable")
+        pts = np.column_stack([rows[sel], cols[sel]]).astype(np.float64)[order]
+        val = val[order]
+        kept = [0]
+        for j in range(1, len(pts)):
+            if val[j] < opts.peak_min_relative * val[0]:
+                break
+            d2 = ((pts[kept] - pts[j]) ** 2).sum(1)
+            if (d2 >= min_d2).all() and all(
+                _dips(ws, pts[i], pts[j], (1.0 - opts.peak_min_dip) * val[j]) for i in kept
+            ):
+                kept.append(j)
+        if len(kept) >= 2:
+            out[int(c)] = pts[kept]
+    return out
+
+
 def _marker_counts(
     labels: np.ndarray,
     idx: np.ndarray,
@@ -307,7 +403,8 @@ def _marker_counts(
     density: np.ndarray | None,
     opts: ExtractOptions,
 ) -> np.ndarray:
-    """``(m,)`` markers held by each component (module docstring of :class:`ExtractOptions`)."""
+    """``(m,)`` markers held by each component by the density or the integral and area
+    ratios (:class:`ExtractOptions`); the peak rule is applied by the caller."""
     counts = np.ones(m, dtype=np.int64)
     if not opts.split:
         return counts
@@ -383,6 +480,16 @@ def extract_markers(
     idx = np.flatnonzero(flat)
     lab = flat[idx]
     counts = _marker_counts(labels, idx, lab, m, weights, density, opts)
+    peaks: dict[int, np.ndarray] = {}
+    if opts.split and opts.peak_split:
+        area = np.bincount(lab, minlength=m + 1)[1:]
+        peaks = {
+            c: p[: opts.max_markers_per_component]
+            for c, p in weight_peaks(labels, weights, opts, idx).items()
+            if area[c - 1] <= opts.max_split_area_px
+        }
+        for c, p in peaks.items():
+            counts[c - 1] = max(counts[c - 1], len(p))
     if (counts > 1).any():
         # Split: weighted k-means over each merged component's pixels.
         order = np.argsort(lab, kind="stable")
@@ -395,7 +502,10 @@ def extract_markers(
             if len(sel) < k:
                 continue
             rc = np.column_stack([sel // w, sel % w]).astype(np.float64)
-            owner = _weighted_kmeans(rc, wflat[sel].astype(np.float64), k, opts.kmeans_iterations)
+            init = peaks.get(int(comp) + 1)
+            owner = _weighted_kmeans(
+                rc, wflat[sel].astype(np.float64), k, opts.kmeans_iterations, init
+            )
             new = np.where(owner == 0, comp + 1, next_label + owner - 1).astype(np.int32)
             flat[sel] = new
             next_label += k - 1

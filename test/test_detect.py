@@ -146,6 +146,39 @@ def test_two_touching_markers_are_split_by_integral_ratio():
     assert len(pi) == 6
 
 
+def test_two_markers_with_a_single_markers_integral_are_split_by_their_peaks():
+    # A fainter pair side by side (3.5 px apart across their long axes): integral and area
+    # together look like one marker, so only the two maxima of the weights give it away.
+    shape = (80, 120)
+    singles = [(15.2, 15.7), (60.4, 14.9), (100.1, 16.3), (20.6, 60.2), (100.3, 62.0)]
+    n = np.array([-math.sin(0.3), math.cos(0.3)])
+    mid = np.array([60.3, 60.1])
+    pair = [tuple(mid - 1.75 * n), tuple(mid + 1.75 * n)]
+    cov = sum(box_coverage(shape, c, (6.0, 2.0), 0.3) for c in singles)
+    cov = cov + sum(0.6 * box_coverage(shape, c, (6.0, 2.0), 0.3) for c in pair)
+    weights = (1000.0 * cov).astype(np.float32)
+    no_peaks, *_ = extract_markers(cov > 0, weights, options=ExtractOptions(peak_split=False))
+    assert len(no_peaks) == 6
+    uv, *_ = extract_markers(cov > 0, weights)
+    assert len(uv) == 7
+    pi, _, d = match_markers(uv, np.array(singles + pair), 1.0)
+    assert len(pi) == 7 and d.max() < 0.6
+
+
+def test_single_noisy_markers_are_not_split_by_the_peak_rule():
+    rng = np.random.default_rng(5)
+    shape = (48, 48)
+    counts = []
+    for _ in range(40):
+        centre = (rng.uniform(18, 30), rng.uniform(18, 30))
+        cov = box_coverage(shape, centre, (6.0, 2.0), rng.uniform(0, math.pi))
+        noisy = 5000.0 * cov + rng.normal(0.0, 600.0, shape)
+        weights = np.maximum(noisy, 0).astype(np.float32) * (cov > 0)
+        uv, *_ = extract_markers(cov > 0, weights)
+        counts.append(len(uv))
+    assert counts == [1] * 40
+
+
 def test_tiny_components_are_dropped_and_empty_masks_give_nothing():
     mask = np.zeros((32, 32), bool)
     mask[5, 5] = True
@@ -335,6 +368,59 @@ def test_tiny_training_run_lowers_the_loss_and_exports(tmp_path):
     assert det.threshold == pytest.approx(0.6) and det.stride == 8
     d = det.detect(frames[0].image[:100, :90])
     assert d.probability.shape == (100, 90)
+
+
+def test_threshold_selection_prefers_the_oracle_network_and_counts_its_markers():
+    from stent_instantiation.train.data import FrameSource, render_frames
+    from stent_instantiation.train.thresholds import select_thresholds
+
+    frames = render_frames(FrameSource(), np.random.default_rng(3), 2, log=None)
+    truth = {id(f.inputs): (f.labels == 1).astype(np.float32) for f in frames}
+
+    def oracle(inputs):  # probability 0.85 on the marker pixels, 0 elsewhere
+        for f in frames:
+            if np.array_equal(inputs, f.inputs.transpose(2, 0, 1)):
+                return 0.85 * truth[id(f.inputs)], None
+        raise AssertionError("unknown frame")
+
+    out = select_thresholds(oracle, frames, (0.5, 0.8, 0.9))
+    # Above 0.85 nothing is left; at 0.5 and 0.8 the mask is the truth (IoU 1).
+    assert out["iou_by_threshold"][0.9] == 0.0
+    assert out["iou_by_threshold"][0.5] == pytest.approx(1.0)
+    assert out["mask_threshold"] in (0.5, 0.8) and out["count_by"] == "ratio"
+    best = out["detection"][f"{out['detection_threshold']:g}/ratio"]
+    assert best["recall"] > 0.9 and best["precision"] > 0.9
+    assert out["detection"]["0.9/ratio"]["recall"] == 0.0
+
+
+def test_calibrate_writes_the_chosen_thresholds_into_a_copy_of_the_model(tmp_path, capsys):
+    pytest.importorskip("onnx")
+    import shutil
+
+    from stent_instantiation.detect import model_metadata
+    from stent_instantiation.train.calibrate import main
+
+    model = tmp_path / "m.onnx"
+    shutil.copy(DEFAULT_MODEL_PATH, model)
+    report = tmp_path / "cal.json"
+    assert main(["--model", str(model), "--val-frames", "2", "--write", "--json", str(report)]) == 0
+    result = json.loads(report.read_text())
+    meta = model_metadata(model)
+    assert float(meta["threshold"]) == pytest.approx(result["mask_threshold"])
+    assert float(meta["detection_threshold"]) == pytest.approx(result["detection_threshold"])
+    assert meta["count_by"] == result["count_by"]
+    assert (
+        meta["calibration"]["val_frames"] == 2
+        and "--val-frames 2" in meta["calibration"]["command"]
+    )
+    # Everything else is kept; the model still loads and detects.
+    shipped = model_metadata()
+    assert (
+        meta["network"] == shipped["network"] and meta["normalization"] == shipped["normalization"]
+    )
+    assert isinstance(MarkerDetector.load(model, fallback=False), MarkerDetector)
+    assert "detection threshold" in capsys.readouterr().out
+    assert main(["--model", str(tmp_path / "missing.onnx")]) == 2
 
 
 def test_detect_file_reads_16_bit_png_and_rejects_colour(tmp_path, frames):

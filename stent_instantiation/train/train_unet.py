@@ -49,13 +49,8 @@ import torch
 from torch import nn
 
 from stent_instantiation.detect import (
-    DEFAULT_MM_PER_PX,
     DEFAULT_MODEL_PATH,
-    component_weights,
-    extract_markers,
-    local_background,
 )
-from stent_instantiation.detection_eval import mask_iou, match_markers
 from stent_instantiation.train.data import (
     TRAIN_SEED_TAG,
     VAL_SEED_TAG,
@@ -80,9 +75,12 @@ from stent_instantiation.train.models import (
     ModelSpec,
     count_parameters,
 )
+from stent_instantiation.train.thresholds import (
+    DEFAULT_VAL_FRAMES,
+    THRESHOLDS,
+    select_thresholds,
+)
 
-#: Thresholds tried on the validation set.
-THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.97, 0.98, 0.99)
 #: The package folder the shipped models go to.
 SHIP_DIR = DEFAULT_MODEL_PATH.parent
 
@@ -129,7 +127,7 @@ class TrainConfig:
     distractor_weight: float = 1.0
     density_head: bool = True
     baseline: bool = True
-    val_frames: int = 24
+    val_frames: int = DEFAULT_VAL_FRAMES
     threads: int = 1
     network: FastUNetConfig = field(default_factory=lambda: FastUNetConfig(in_channels=2))
     conditions: FrameConditions = field(default_factory=FrameConditions)
@@ -232,76 +230,13 @@ def predict(net: nn.Module, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray 
     return prob, dens
 
 
-def _f2(d: dict[str, float]) -> float:
-    """F2 score (recall weighted 4 x precision) of a detection summary."""
-    p, r = d["precision"], d["recall"]
-    return 5.0 * p * r / max(4.0 * p + r, 1e-12)
-
-
 def validate(
     net: nn.Module, frames: Sequence[SampleFrame], thresholds: Sequence[float] = THRESHOLDS
 ) -> dict[str, Any]:
-    """Validation over full frames for every threshold and way of counting merged markers.
-
-    The mask threshold is the one with the highest mean IoU; the detection threshold and
-    the counting (``"density"``: the network's density head, ``"ratio"``: integral and
-    area ratios, :class:`stent_instantiation.detect.ExtractOptions`) are those with the
-    highest F2 score (recall weighted four times precision) within 1 mm.
-
-    Returns ``{"iou_by_threshold": {t: iou}, "detection": {"t/mode": {"recall",
-    "precision", "fp_per_frame", "center_err_px_median"}}, "mask_threshold",
-    "detection_threshold", "count_by", "best": {"iou", "recall", "precision",
-    "fp_per_frame", "center_err_px_median"}}``.
-    """
-    gate = 1.0 / DEFAULT_MM_PER_PX
-    modes = ("density", "ratio")
-    ious: dict[float, list[float]] = {t: [] for t in thresholds}
-    det: dict[str, dict[str, list[float]]] = {
-        f"{t}/{m}": {"tp": [], "n_true": [], "n_det": [], "err": []}
-        for t in thresholds
-        for m in modes
-    }
-    for f in frames:
-        prob, dens = predict(net, f.inputs.transpose(2, 0, 1))
-        truth = f.labels == 1
-        weights = component_weights(f.image, local_background(f.image), prob)
-        for t in thresholds:
-            mask = prob > t
-            ious[t].append(mask_iou(mask, truth))
-            for mode in modes:
-                if mode == "density" and dens is None:
-                    continue
-                uv, _, _, _ = extract_markers(
-                    mask, weights, prob, dens if mode == "density" else None
-                )
-                pi, _, dist = match_markers(uv, f.marker_uv, gate)
-                r = det[f"{t}/{mode}"]
-                r["tp"].append(len(pi))
-                r["n_true"].append(len(f.marker_uv))
-                r["n_det"].append(len(uv))
-                r["err"].extend(dist.tolist())
-    out: dict[str, Any] = {
-        "iou_by_threshold": {t: float(np.mean(v)) for t, v in ious.items()},
-        "detection": {},
-    }
-    for key, r in det.items():
-        if not r["n_true"]:
-            continue
-        tp, nt, nd = sum(r["tp"]), sum(r["n_true"]), sum(r["n_det"])
-        out["detection"][key] = {
-            "recall": tp / max(nt, 1),
-            "precision": tp / max(nd, 1),
-            "fp_per_frame": (nd - tp) / len(frames),
-            "center_err_px_median": float(np.median(r["err"])) if r["err"] else math.nan,
-        }
-    t_mask = max(thresholds, key=lambda t: out["iou_by_threshold"][t])
-    key = max(out["detection"], key=lambda k: _f2(out["detection"][k]))
-    t_det, mode = key.split("/")
-    out["mask_threshold"] = t_mask
-    out["detection_threshold"] = float(t_det)
-    out["count_by"] = mode
-    out["best"] = {"iou": out["iou_by_threshold"][t_mask], **out["detection"][key]}
-    return out
+    """Validation of ``net`` over full frames (:func:`~stent_instantiation.train.thresholds.
+    select_thresholds`: the mask threshold with the highest mean IoU, the detection
+    threshold and counting rule with the highest F2 within 1 mm)."""
+    return select_thresholds(lambda x: predict(net, x), frames, thresholds)
 
 
 CSV_FIELDS = [
