@@ -34,6 +34,7 @@ from stent_instantiation.train.data import (
     FrameSource,
     render_frames,
 )
+from stent_instantiation.train.onnx_metadata import set_metadata
 from stent_instantiation.train.thresholds import (
     DEFAULT_VAL_FRAMES,
     THRESHOLDS,
@@ -100,12 +101,7 @@ def write_thresholds(model_path: str | Path, result: dict[str, Any], command: st
             {"command": command, "seed": result["seed"], "val_frames": result["val_frames"]}
         ),
     }
-    props = {p.key: p.value for p in proto.metadata_props}
-    props.update(values)
-    del proto.metadata_props[:]
-    for key, value in props.items():
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = key, value
+    set_metadata(proto, values)
     onnx.checker.check_model(proto)
     path.write_bytes(proto.SerializeToString())
 

@@ -26,6 +26,7 @@ from torch import nn
 
 from stent_instantiation.detect import NORMALIZATION_ID
 from stent_instantiation.train.losses import DENSITY_SCALE
+from stent_instantiation.train.onnx_metadata import set_metadata
 
 #: Version of the exported model's interface (inputs, outputs, metadata keys).
 ONNX_INTERFACE_VERSION = 1
@@ -111,10 +112,7 @@ def export_onnx(
     }
     for key, value in (metadata or {}).items():
         meta[str(key)] = value if isinstance(value, str) else json.dumps(value)
-    del proto.metadata_props[:]
-    for key, value in meta.items():
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = key, value
+    set_metadata(proto, meta, keep=False)
     onnx.checker.check_model(proto)
     path.write_bytes(proto.SerializeToString())
     return path
