@@ -164,7 +164,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     from stent_instantiation.carm import load_carm
     from stent_instantiation.detect import detect_file
 
-    det = detect_file(args.image, load_carm(args.carm), args.detector, args.model, args.threads)
+    det = detect_file(
+        args.image, load_carm(args.carm), args.detector, args.model, args.threads, args.polarity
+    )
     if args.json:
         print(json.dumps(det.to_json()))
     else:
@@ -314,6 +316,13 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     )
     p.add_argument("--model", type=Path, default=None, help="another ONNX model file")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    p.add_argument(
+        "--polarity",
+        choices=["bright", "dark"],
+        default="bright",
+        help="bright: more attenuation is brighter (log image, as the simulator writes it; "
+        "default); dark: markers dark on grey (transmission / fluoroscopy display)",
+    )
     p.add_argument("--json", action="store_true", help='print {"markers": [...]} (DESIGN.md)')
     p.set_defaults(func=_cmd_detect)
 

@@ -134,20 +134,39 @@ def validate_image(image: Any) -> np.ndarray:
     return arr
 
 
-def normalize_image(image: np.ndarray) -> np.ndarray:
-    """``(H, W)`` float32 ``(I - p50) / (p99.5 - p0.5)`` (``NORMALIZATION_ID``).
+#: Image polarities: ``"bright"``: more attenuation is brighter (a log-attenuation image,
+#: as the simulator writes it; radiograph display); ``"dark"``: more attenuation is darker
+#: (a transmission image; the usual fluoroscopy display, markers dark on grey).
+POLARITIES = ("bright", "dark")
 
-    Brighter = more attenuation, as the simulator writes it. The percentiles are taken
-    over ``I[::4, ::4]`` (fast; the markers, < 1 % of pixels, do not move them). A flat
-    image (range 0) is divided by 1.
+
+def check_polarity(polarity: str) -> str:
+    """``polarity`` if it is one of :data:`POLARITIES`, else :class:`DetectionError`."""
+    if polarity not in POLARITIES:
+        raise DetectionError(f"polarity must be one of {POLARITIES}, got {polarity!r}")
+    return polarity
+
+
+def normalize_image(image: np.ndarray, polarity: str = "bright") -> np.ndarray:
+    """``(H, W)`` float32 ``(I - p50) / (p99.5 - p0.5)`` (``NORMALIZATION_ID``), with the
+    sign flipped for a ``"dark"`` image (:data:`POLARITIES`), so that markers are always
+    bright in the result, as the network was trained.
+
+    The percentiles are taken over ``I[::4, ::4]`` (fast; the markers, < 1 % of pixels, do
+    not move them). A flat image (range 0) is divided by 1. A dark image normalised as
+    ``"dark"`` equals its inverse (``c - I``) normalised as ``"bright"``.
+
+    Raises:
+        DetectionError: an unknown ``polarity``.
     """
+    check_polarity(polarity)
     x = np.asarray(image, dtype=np.float32)
     lo, mid, hi = np.percentile(x[::4, ::4], [0.5, 50.0, 99.5])
     scale = float(hi - lo)
     if not scale > 0.0:
         scale = 1.0
     out = x - np.float32(mid)
-    out *= np.float32(1.0 / scale)
+    out *= np.float32((-1.0 if polarity == "dark" else 1.0) / scale)
     return out
 
 
@@ -680,23 +699,28 @@ class MarkerDetector:
             density = np.ascontiguousarray(outs[1][0, 0, :h, :w], dtype=np.float32)
         return prob, density
 
-    def detect(self, image: np.ndarray, carm: Any | None = None) -> Detections:
-        """Markers in ``image`` (``(H, W)`` uint8/uint16/float; brighter = more attenuation).
+    def detect(
+        self, image: np.ndarray, carm: Any | None = None, polarity: str = "bright"
+    ) -> Detections:
+        """Markers in ``image`` (``(H, W)`` uint8/uint16/float).
 
         Args:
             image: the frame, any size (padded internally to a multiple of the stride).
             carm: the C-arm geometry, optional; when given, the image size must match its
                 ``image_size_px`` and its pixel size at the isocentre scales the
                 size-dependent extraction parameters.
+            polarity: ``"bright"`` (more attenuation is brighter, as the simulator writes
+                it) or ``"dark"`` (markers dark: a transmission / fluoroscopy display).
 
         Raises:
-            DetectionError: a bad image (:func:`validate_image`) or a size mismatch.
+            DetectionError: a bad image (:func:`validate_image`), a size mismatch or an
+                unknown polarity.
         """
         timings: dict[str, float] = {}
         t0 = start = time.perf_counter()
         arr = validate_image(image)
         _check_carm(arr, carm)
-        x = normalize_image(arr)
+        x = normalize_image(arr, polarity)
         inputs, background = network_input(x, self.channels)
         t0 = _timed(timings, "normalize", start)
         prob, density = self.predict(inputs)
@@ -779,13 +803,15 @@ class ClassicalDetector:
         good[0] = bad[0] = False
         return good[labels], bad[labels]
 
-    def detect(self, image: np.ndarray, carm: Any | None = None) -> Detections:
+    def detect(
+        self, image: np.ndarray, carm: Any | None = None, polarity: str = "bright"
+    ) -> Detections:
         """Markers in ``image``; arguments, result and errors as :meth:`MarkerDetector.detect`."""
         timings: dict[str, float] = {}
         t0 = start = time.perf_counter()
         arr = validate_image(image)
         _check_carm(arr, carm)
-        x = normalize_image(arr)
+        x = normalize_image(arr, polarity)
         t0 = _timed(timings, "normalize", t0)
         factor = DEFAULT_MM_PER_PX / mm_per_px_at_isocenter(carm)
         size = max(3, round(self.tophat_px * factor) | 1)
@@ -899,10 +925,12 @@ def detect_file(
     detector: str = "onnx",
     model_path: str | Path | None = None,
     intra_op_threads: int = 2,
+    polarity: str = "bright",
 ) -> Detections:
     """Detect markers in an image file (the ``detect`` command): :func:`read_image`, then
     :func:`load_detector` (``"onnx"`` falls back to the classical detector with a warning
-    when the model is missing) and ``detect(image, carm)``."""
+    when the model is missing) and ``detect(image, carm, polarity)``."""
+    check_polarity(polarity)
     image = read_image(image_path)
     det = load_detector(detector, model_path, intra_op_threads)
-    return det.detect(image, carm)
+    return det.detect(image, carm, polarity)

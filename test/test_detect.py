@@ -256,6 +256,21 @@ def test_onnx_model_is_shipped_small_and_finds_markers(frames):
         )
 
 
+@pytest.mark.parametrize("kind", ["onnx", "classical"])
+def test_dark_marker_frames_need_and_get_the_dark_polarity(frames, kind):
+    # A transmission display (markers dark on grey) is the log image inverted.
+    det = MarkerDetector.load() if kind == "onnx" else ClassicalDetector()
+    f = frames[0]
+    inverted = (65535 - f.image.astype(np.int64)).astype(np.uint16)
+    bright = det.detect(f.image, carm=f.carm)
+    dark = det.detect(inverted, carm=f.carm, polarity="dark")
+    assert len(dark) == len(bright)
+    np.testing.assert_allclose(dark.uv, bright.uv, atol=1e-3)
+    assert recall(det.detect(inverted, carm=f.carm), f.marker_uv) < 0.5  # wrong polarity
+    with pytest.raises(DetectionError, match="polarity"):
+        det.detect(f.image, polarity="negative")
+
+
 @pytest.mark.xfail(
     reason="known limitation: the shipped model segments most distractor markers as stent "
     "markers (docs/detection.md); the --distractor-weight 30 variant rejects them",
@@ -473,3 +488,10 @@ def test_detect_cli_json_contract_feeds_solve(tmp_path, frames, capsys):
     bad.write_text("not an image")
     assert main(["detect", str(bad)]) == 2
     assert "cannot read image" in capsys.readouterr().err
+    # The same frame displayed with the markers dark: --polarity dark finds the same markers.
+    dark = tmp_path / "dark.png"
+    cv2.imwrite(str(dark), (65535 - f.image.astype(np.int64)).astype(np.uint16))
+    assert main(["detect", str(dark), "--polarity", "dark", "--json"]) == 0
+    dark_doc = json.loads(capsys.readouterr().out)
+    dark_uv = np.array([[m["u"], m["v"]] for m in dark_doc["markers"]])
+    np.testing.assert_allclose(dark_uv, uv, atol=1e-3)

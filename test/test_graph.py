@@ -187,6 +187,20 @@ def test_parameters_are_declared_and_changes_validated() -> None:
         assert not r.successful and "read-only" in r.reason
         assert mesh.set_parameters([Parameter("design_file", value="thoracic")])[0].successful
         assert mesh._design.name == "thoracic"
+        assert ingest.set_parameters([Parameter("marker_polarity", value="dark")])[0].successful
+        r = ingest.set_parameters([Parameter("marker_polarity", value="inverted")])[0]
+        assert not r.successful and "marker_polarity" in r.reason
+
+
+def test_ingest_turns_a_dark_marker_frame_into_the_bright_one(bag_frames) -> None:
+    from stent_instantiation.nodes.fluoro_ingest import ingest_image
+
+    good = bag_frames[0].image
+    img = np.frombuffer(bytes(good.data), np.uint16).reshape(good.height, good.width)
+    dark = image_to_msg((65535 - img.astype(np.int64)).astype(np.uint16), "mono16", (1, 0))
+    bright = ingest_image(good, None, 1e-6)
+    np.testing.assert_allclose(ingest_image(dark, None, 1e-6, "dark"), bright, atol=1e-6)
+    assert not np.allclose(ingest_image(dark, None, 1e-6), bright)
 
 
 @pytest.mark.slow

@@ -24,7 +24,12 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import Image
 
 from msg_adapters import XRAY_SOURCE_FRAME, image_to_msg, msg_to_image, stamp_to_seconds
-from stent_instantiation.detect import DetectionError, normalize_image, validate_image
+from stent_instantiation.detect import (
+    POLARITIES,
+    DetectionError,
+    normalize_image,
+    validate_image,
+)
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
@@ -62,6 +67,14 @@ PARAMS = (
         0.5,
         "a frame without output after this long no longer counts as in flight (s)",
         bounds=(0.01, 60.0),
+    ),
+    Param(
+        "marker_polarity",
+        "bright",
+        "bright: more attenuation is brighter (log image, as the simulator writes it); "
+        "dark: markers dark on grey (transmission / fluoroscopy display); /stent/image is "
+        "always bright",
+        choices=POLARITIES,
     ),
     Param(
         "min_dynamic_range",
@@ -124,6 +137,7 @@ class FluoroIngestNode(PipelineNode):
             if self.param("check_size")
             else None,
             self.param("min_dynamic_range"),
+            self.param("marker_polarity"),
         )
         out = image_to_msg(normalized, "32FC1", msg.header.stamp, XRAY_SOURCE_FRAME)
         key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
@@ -133,9 +147,13 @@ class FluoroIngestNode(PipelineNode):
 
 
 def ingest_image(
-    msg: Image, expected_size: tuple[int, int] | None, min_dynamic_range: float
+    msg: Image,
+    expected_size: tuple[int, int] | None,
+    min_dynamic_range: float,
+    polarity: str = "bright",
 ) -> np.ndarray:
-    """The normalised ``(H, W)`` float32 frame of an image message.
+    """The normalised ``(H, W)`` float32 frame of an image message (markers bright:
+    ``polarity`` says how the input shows them, :data:`stent_instantiation.detect.POLARITIES`).
 
     Raises:
         FrameRejectedError: an unsupported encoding or bad layout, a size other than
@@ -162,4 +180,4 @@ def ingest_image(
             f"no usable contrast: p0.5..p99.5 = {lo:g}..{hi:g} (all black or constant frame, "
             f"t = {stamp_to_seconds(msg.header.stamp):.6f} s)"
         )
-    return normalize_image(image).astype(np.float32, copy=False)
+    return normalize_image(image, polarity).astype(np.float32, copy=False)
