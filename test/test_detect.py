@@ -101,15 +101,22 @@ def test_centroid_is_subpixel_accurate_on_synthetic_markers():
     assert max(errors) < 0.02
 
 
+def noisy_marker(
+    rng: np.random.Generator, noise: float
+) -> tuple[tuple[float, float], np.ndarray, np.ndarray]:
+    """A 6 x 2 px marker at a random centre and angle in a 48 x 48 frame: ``(centre,
+    coverage, weights)``, the weights 5000 x coverage plus Gaussian noise, on the mask."""
+    centre = (rng.uniform(18, 30), rng.uniform(18, 30))
+    cov = box_coverage((48, 48), centre, (6.0, 2.0), rng.uniform(0, math.pi))
+    noisy = 5000.0 * cov + rng.normal(0.0, noise, cov.shape)
+    return centre, cov, np.maximum(noisy, 0).astype(np.float32) * (cov > 0)
+
+
 def test_centroid_with_noise_is_within_a_tenth_of_a_pixel():
     rng = np.random.default_rng(2)
-    shape = (48, 48)
     errs = []
     for _ in range(20):
-        centre = (rng.uniform(18, 30), rng.uniform(18, 30))
-        cov = box_coverage(shape, centre, (6.0, 2.0), rng.uniform(0, math.pi))
-        noisy = 5000.0 * cov + rng.normal(0.0, 150.0, shape)
-        weights = np.maximum(noisy, 0).astype(np.float32) * (cov > 0)
+        centre, cov, weights = noisy_marker(rng, 150.0)
         uv, *_ = extract_markers(cov > 0, weights)
         errs.append(np.hypot(*(uv[0] - centre)))
     assert np.median(errs) < 0.1
@@ -167,13 +174,9 @@ def test_two_markers_with_a_single_markers_integral_are_split_by_their_peaks():
 
 def test_single_noisy_markers_are_not_split_by_the_peak_rule():
     rng = np.random.default_rng(5)
-    shape = (48, 48)
     counts = []
     for _ in range(40):
-        centre = (rng.uniform(18, 30), rng.uniform(18, 30))
-        cov = box_coverage(shape, centre, (6.0, 2.0), rng.uniform(0, math.pi))
-        noisy = 5000.0 * cov + rng.normal(0.0, 600.0, shape)
-        weights = np.maximum(noisy, 0).astype(np.float32) * (cov > 0)
+        _, cov, weights = noisy_marker(rng, 600.0)
         uv, *_ = extract_markers(cov > 0, weights)
         counts.append(len(uv))
     assert counts == [1] * 40
