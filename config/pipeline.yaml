@@ -27,6 +27,7 @@
     intra_op_threads: 2
     onnx_spinning: false            # idle onnxruntime threads busy-wait (faster alone)
     min_markers: 4
+    max_markers: 200                # more: noise-only frame or wrong polarity, refused (0: no limit)
 
 /**/segment_pose:
   ros__parameters:

@@ -49,6 +49,13 @@ PARAMS = (
         read_only=True,
     ),
     Param("min_markers", 4, "fewer markers than this: no output, a diagnostic", bounds=(0, 1000)),
+    Param(
+        "max_markers",
+        200,
+        "more markers than this: no output, a diagnostic (a noise-only frame or the wrong "
+        "marker_polarity; 0 = no limit)",
+        bounds=(0, 100000),
+    ),
 )
 
 
@@ -129,6 +136,12 @@ class MarkerSegmentationNode(PipelineNode):
         if len(det) < self.param("min_markers"):
             raise FrameRejectedError(
                 f"{len(det)} markers found, fewer than min_markers = {self.param('min_markers')}"
+            )
+        limit = self.param("max_markers")
+        if limit and len(det) > limit:
+            raise FrameRejectedError(
+                f"{len(det)} markers found, more than max_markers = {limit}: not a marker "
+                "image (noise only? the wrong marker_polarity?)"
             )
         cloud = markers_to_cloud(
             MarkerDetections(det.uv, score=det.score), msg.header.stamp, XRAY_SOURCE_FRAME

@@ -29,24 +29,28 @@ from stent_instantiation.train.models import (
     count_parameters,
 )
 
-#: The shipped configuration (two input channels, marker + density outputs).
-SHIPPED = FastUNetConfig(in_channels=2, out_channels=2)
+#: The shipped configuration (two input channels, marker + density outputs, 5 levels).
+SHIPPED = FastUNetConfig(widths=(16, 24, 32, 48, 64), in_channels=2, out_channels=2)
+#: The first shipped configuration (4 levels); the variants below change one thing of it.
+FOUR_LEVELS = FastUNetConfig(in_channels=2, out_channels=2)
 
 #: The candidates measured: name -> configuration (None: the standard U-Net).
 CANDIDATES: dict[str, FastUNetConfig | None] = {
     "standard U-Net 16-32-64-128": None,
-    "fast (shipped): s2d, separable, 16-24-32-48, 1 block": SHIPPED,
-    "fast, 1 output (no density head)": replace(SHIPPED, out_channels=1),
-    "fast, 1 input channel (no contrast channel)": replace(SHIPPED, in_channels=1),
-    "fast, 2 blocks per level": replace(SHIPPED, blocks_per_level=2),
-    "fast, strided-conv stem": replace(SHIPPED, stem="strided"),
-    "fast, plain 3x3 convs": replace(SHIPPED, block="plain"),
-    "fast, additive skips": replace(SHIPPED, merge="add"),
-    "fast, 3 levels 16-24-32": replace(SHIPPED, widths=(16, 24, 32)),
-    "fast, 5 levels 16-24-32-48-64": replace(SHIPPED, widths=(16, 24, 32, 48, 64)),
-    "fast, wider 24-32-48-64": replace(SHIPPED, widths=(24, 32, 48, 64)),
-    "fast, 32-32-48-64, 2 blocks": replace(SHIPPED, widths=(32, 32, 48, 64), blocks_per_level=2),
-    "fast, full-resolution refinement (8 ch)": replace(SHIPPED, refine=8),
+    "fast (shipped): s2d, separable, 16-24-32-48-64 (5 levels), 1 block": SHIPPED,
+    "fast, 4 levels 16-24-32-48 (shipped before)": FOUR_LEVELS,
+    "fast 4 levels, 1 output (no density head)": replace(FOUR_LEVELS, out_channels=1),
+    "fast 4 levels, 1 input channel (no contrast channel)": replace(FOUR_LEVELS, in_channels=1),
+    "fast 4 levels, 2 blocks per level": replace(FOUR_LEVELS, blocks_per_level=2),
+    "fast 4 levels, strided-conv stem": replace(FOUR_LEVELS, stem="strided"),
+    "fast 4 levels, plain 3x3 convs": replace(FOUR_LEVELS, block="plain"),
+    "fast 4 levels, additive skips": replace(FOUR_LEVELS, merge="add"),
+    "fast, 3 levels 16-24-32": replace(FOUR_LEVELS, widths=(16, 24, 32)),
+    "fast, wider 24-32-48-64": replace(FOUR_LEVELS, widths=(24, 32, 48, 64)),
+    "fast, 32-32-48-64, 2 blocks": replace(
+        FOUR_LEVELS, widths=(32, 32, 48, 64), blocks_per_level=2
+    ),
+    "fast 4 levels, full-resolution refinement (8 ch)": replace(FOUR_LEVELS, refine=8),
 }
 
 

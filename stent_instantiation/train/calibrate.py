@@ -5,8 +5,9 @@ on its validation frames (:mod:`stent_instantiation.train.thresholds`) and store
 the ONNX metadata. When the centre extraction changes (e.g. the peak rule of
 :func:`stent_instantiation.detect.extract_markers`), the same choice is made again here
 for an existing model, without retraining: the validation frames are rendered exactly as
-the training drew them (stream ``[VAL_SEED_TAG, seed]`` with the model's seed, default
-:class:`~stent_instantiation.train.data.FrameConditions`), the ONNX model is run by
+the training drew them (stream ``[VAL_SEED_TAG, seed]`` with the model's seed, the
+:class:`~stent_instantiation.train.data.FrameConditions` of its ``conditions`` metadata,
+else the defaults), the ONNX model is run by
 onnxruntime, and with ``--write`` the three values are written back into the model file
 (plus a ``calibration`` entry naming the command). Needs the ``onnx`` package (the
 ``train`` extra) only for ``--write``.
@@ -46,6 +47,16 @@ from stent_instantiation.train.thresholds import (
 CALIBRATED_KEYS = ("threshold", "detection_threshold", "count_by")
 
 
+def model_conditions(metadata: dict[str, str]) -> FrameConditions:
+    """The frame conditions a model was trained under: its ``conditions`` metadata
+    (written by the training since it records them), else the defaults."""
+    raw = metadata.get("conditions")
+    if raw is None:
+        return FrameConditions()
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(raw).items()}
+    return FrameConditions(**fields)
+
+
 def calibrate(
     model_path: str | Path = DEFAULT_MODEL_PATH,
     seed: int | None = None,
@@ -75,7 +86,7 @@ def calibrate(
     meta = det.metadata
     if seed is None:
         seed = int(json.loads(meta.get("seed", "0")))
-    source = FrameSource(FrameConditions(), det.channels)
+    source = FrameSource(model_conditions(meta), det.channels)
     frames = render_frames(
         source, np.random.default_rng([VAL_SEED_TAG, seed]), val_frames, log, "validation"
     )

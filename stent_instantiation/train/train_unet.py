@@ -479,6 +479,7 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
                 "loss": s.name,
                 "seed": cfg.seed,
                 "network": net_cfg.to_dict(),
+                "conditions": asdict(cfg.conditions),
             },
         )
         result[s.name] = {
@@ -530,6 +531,8 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
     cond = cfg["conditions"]
     gw = cond.get("graft_weights")
     grafts = "uniformly" if not gw else "probabilities " + ", ".join(f"{w:g}" for w in gw)
+    stride = 2 ** len(result["network"]["widths"])
+    motion_recall = evals["onnx"]["motion"]["recall_1mm"] if "onnx" in evals else math.nan
     lines = [
         "# marker_unet.onnx — Focal U-Net stent-marker segmentation",
         "",
@@ -541,11 +544,12 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
         f"- File: `marker_unet.onnx`, {f['size_bytes'] / 1e3:.0f} kB, "
         f"{result['parameters']:,} parameters, ONNX opset 17, onnxruntime CPU.",
         f"- Architecture: `FastMarkerUNet` {json.dumps(result['network'])}"
-        " (2×2 space-to-depth stem, depthwise-separable levels at 1/2..1/16 resolution, "
-        "concatenated skips, pixel-shuffle head), output channels: marker logit and "
-        "marker density.",
+        f" (2×2 space-to-depth stem, depthwise-separable levels at 1/2..1/{stride} "
+        "resolution, concatenated skips, pixel-shuffle head), output channels: marker "
+        "logit and marker density.",
         f"- Input `image` (1, {result['network']['in_channels']}, H, W) float32, H and W "
-        "multiples of 16 (`detect.network_input`): channel 0 the normalised frame "
+        f"multiples of {stride} (`detect.network_input`; the detector pads): channel 0 the "
+        "normalised frame "
         "`x = (I - p50) / (p99.5 - p0.5)` (percentiles of `I[::4, ::4]`, brighter = more "
         "attenuation), channel 1 its local contrast `x - opening11(x)` divided by 10 x its "
         "noise level (MAD). Outputs `probability` (1, 1, H, W) = sigmoid(logit) and "
@@ -614,7 +618,7 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
         "- Distractor markers: with distractor pixels weighted as plain background this "
         "model segments most of them as stent markers (the FP on the fenestrated graft); "
         "the hard-negative variant trades that for recall (docs/detection.md).",
-        "- Motion blur (5 px): recall drops to about 80 % on those frames.",
+        f"- Motion blur (5 px): recall {100 * motion_recall:.1f} % on those frames.",
     ]
     return "\n".join(lines) + "\n"
 
