@@ -441,6 +441,21 @@ def test_calibrate_writes_the_chosen_thresholds_into_a_copy_of_the_model(tmp_pat
     assert main(["--model", str(tmp_path / "missing.onnx")]) == 2
 
 
+def test_calibrate_draws_the_validation_frames_under_the_models_training_conditions():
+    from dataclasses import asdict, replace
+
+    from stent_instantiation.detect import model_metadata
+    from stent_instantiation.train.calibrate import model_conditions
+    from stent_instantiation.train.data import FrameConditions
+
+    changed = replace(FrameConditions(), p_motion=0.3, motion_px=(2.0, 5.0))
+    assert model_conditions({"conditions": json.dumps(asdict(changed))}) == changed
+    assert model_conditions({}) == FrameConditions()
+    # The shipped model records its own (motion on 30 % of the frames).
+    shipped = model_metadata()
+    assert model_conditions({"conditions": json.dumps(shipped["conditions"])}).p_motion == 0.3
+
+
 def test_detect_file_reads_16_bit_png_and_rejects_colour(tmp_path, frames):
     import cv2
 
