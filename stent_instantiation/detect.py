@@ -418,17 +418,18 @@ def _marker_counts(
     idx: np.ndarray,
     lab: np.ndarray,
     m: int,
+    area: np.ndarray,
     weights: np.ndarray,
     density: np.ndarray | None,
     opts: ExtractOptions,
 ) -> np.ndarray:
-    """``(m,)`` markers held by each component by the density or the integral and area
-    ratios (:class:`ExtractOptions`); the peak rule is applied by the caller."""
+    """``(m,)`` markers held by each component (``area (m,)`` its pixels) by the density
+    or the integral and area ratios (:class:`ExtractOptions`); the peak rule is applied by
+    the caller."""
     counts = np.ones(m, dtype=np.int64)
     if not opts.split:
         return counts
     kmax = opts.max_markers_per_component
-    area = np.bincount(lab, minlength=m + 1)[1:].astype(np.float64)
     splittable = area <= opts.max_split_area_px
     if density is not None:
         # The density's Gaussian tails reach past the mask: count over the component
@@ -498,10 +499,10 @@ def extract_markers(
     flat = labels.ravel()
     idx = np.flatnonzero(flat)
     lab = flat[idx]
-    counts = _marker_counts(labels, idx, lab, m, weights, density, opts)
+    area = areas[keep].astype(np.float64)  # per label 1..m, from the component stats
+    counts = _marker_counts(labels, idx, lab, m, area, weights, density, opts)
     peaks: dict[int, np.ndarray] = {}
     if opts.split and opts.peak_split:
-        area = np.bincount(lab, minlength=m + 1)[1:]
         peaks = {
             c: p[: opts.max_markers_per_component]
             for c, p in weight_peaks(labels, weights, opts, idx).items()
