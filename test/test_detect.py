@@ -513,3 +513,23 @@ def test_detect_cli_json_contract_feeds_solve(tmp_path, frames, capsys):
     dark_doc = json.loads(capsys.readouterr().out)
     dark_uv = np.array([[m["u"], m["v"]] for m in dark_doc["markers"]])
     np.testing.assert_allclose(dark_uv, uv, atol=1e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["marker_unet.onnx", "marker_unet_weighted.onnx"])
+def test_shipped_thresholds_are_the_validation_choice_of_the_current_code(name):
+    """The metadata thresholds of a shipped model are what its own validation frames choose
+    with today's threshold grid and centre extraction (stale after either changes: run
+    ``python -m stent_instantiation.train.calibrate --write``)."""
+    from stent_instantiation.detect import model_metadata
+    from stent_instantiation.train.calibrate import calibrate
+
+    path = DEFAULT_MODEL_PATH.with_name(name)
+    result = calibrate(path, log=None)
+    meta = model_metadata(path)
+    assert float(meta["threshold"]) == pytest.approx(result["mask_threshold"])
+    assert float(meta["detection_threshold"]) == pytest.approx(result["detection_threshold"])
+    assert meta["count_by"] == result["count_by"]
+    # The mask threshold is the grid's IoU maximum on those frames.
+    ious = result["iou_by_threshold"]
+    assert ious[result["mask_threshold"]] == max(ious.values())

@@ -34,8 +34,10 @@ from stent_instantiation.train.data import SampleFrame
 
 #: Validation frames of a training run (``TrainConfig.val_frames``) and of a calibration.
 DEFAULT_VAL_FRAMES = 24
-#: Thresholds tried on the validation set.
-THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.97, 0.98, 0.99)
+#: Thresholds tried on the validation set: 0.05 apart from 0.3 to 0.95 (a focal model's
+#: mask IoU peaks sharply, e.g. 0.737 at 0.7, 0.746 at 0.75 and 0.704 at 0.8 for the
+#: shipped one), then the steps a weighted model's over-confident scores need.
+THRESHOLDS = (*(round(0.3 + 0.05 * k, 2) for k in range(14)), 0.97, 0.98, 0.99)
 
 #: ``predict(inputs (C, H, W) float32) -> (probability (H, W), density (H, W) or None)``.
 Predictor = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]
