@@ -388,6 +388,46 @@ def test_tiny_training_run_lowers_the_loss_and_exports(tmp_path):
     assert d.probability.shape == (100, 90)
 
 
+@pytest.mark.slow
+def test_training_is_reproducible_from_its_seed(tmp_path):
+    """Two runs of ``train()`` with one seed give the same losses, validation and weights
+    (what lets the documented command reproduce the shipped model)."""
+    pytest.importorskip("torch")
+    onnx = pytest.importorskip("onnx")
+    from onnx import numpy_helper
+
+    from stent_instantiation.train.models import FastUNetConfig
+    from stent_instantiation.train.train_unet import TrainConfig, train
+
+    def run(name: str, seed: int) -> tuple[list[list[str]], dict[str, np.ndarray]]:
+        cfg = TrainConfig(
+            out=str(tmp_path / name),
+            seed=seed,
+            epochs_weighted=1,
+            epochs_focal=1,
+            frames_per_epoch=2,
+            steps_per_epoch=3,
+            batch=2,
+            val_frames=1,
+            network=FastUNetConfig(widths=(8, 12), in_channels=2),
+        )
+        result = train(cfg, log=None)
+        rows = [r.split(",") for r in (tmp_path / name / "log.csv").read_text().splitlines()]
+        wall = rows[0].index("wall_s")
+        rows = [r[:wall] + r[wall + 1 :] for r in rows]
+        model = onnx.load(result["focal"]["onnx"])
+        weights = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+        return rows, weights
+
+    rows_a, w_a = run("a", 0)
+    rows_b, w_b = run("b", 0)
+    assert len(rows_a) == 4 and rows_a == rows_b  # header + 1 weighted + 2 (focal, baseline)
+    assert w_a.keys() == w_b.keys()
+    assert all(np.array_equal(w_a[k], w_b[k]) for k in w_a)
+    _, w_c = run("c", 1)
+    assert any(not np.array_equal(w_a[k], w_c[k]) for k in w_a if w_a[k].size > 1)
+
+
 def test_threshold_selection_prefers_the_oracle_network_and_counts_its_markers():
     from stent_instantiation.train.data import FrameSource, render_frames
     from stent_instantiation.train.thresholds import select_thresholds
