@@ -24,6 +24,7 @@
     detector: onnx                  # onnx (shipped Focal U-Net) | classical
     model_path: ""                  # "" = the shipped model
     threshold: 0.0                  # 0 = the model's own detection threshold
+    resample: true                  # detect at the detector's pixel size (C-arm off by > 1.2 x)
     intra_op_threads: 2
     onnx_spinning: false            # idle onnxruntime threads busy-wait (faster alone)
     min_markers: 4

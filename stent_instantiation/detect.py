@@ -56,6 +56,9 @@ DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "marker_unet.o
 #: Pixel size at the isocentre of the default C-arm (flat_panel_512), mm/px; used when
 #: no C-arm is given to scale the size-dependent parameters.
 DEFAULT_MM_PER_PX = 0.7734375 * 785.0 / 1195.0
+#: A frame whose pixel size at the isocentre differs from the network's by more than this
+#: factor is resampled to the network's pixel size (:meth:`MarkerDetector.detect`).
+RESAMPLE_TOLERANCE = 1.2
 
 
 class DetectionError(StentInstantiationError):
@@ -219,6 +222,65 @@ def _check_carm(image: np.ndarray, carm: Any | None) -> None:
             f"image is {image.shape[1]} x {image.shape[0]} px (width x height) but the C-arm "
             f"{getattr(carm, 'name', '') or ''} has image_size_px [{w}, {h}]"
         )
+
+
+def working_size(shape: tuple[int, int], carm: Any | None, mm_per_px: float) -> tuple[int, int]:
+    """``(H, W)`` at which a frame of ``shape`` seen by ``carm`` is detected by a detector
+    made for pixels of ``mm_per_px`` at the isocentre: the frame's own size, or, when its
+    pixel width or height at the isocentre is off ``mm_per_px`` by more than
+    :data:`RESAMPLE_TOLERANCE`, the size at which its pixels are ``mm_per_px``, square
+    (at least 8 px per side). ``carm`` None: the frame's size (no scale known)."""
+    h, w = shape
+    if carm is None:
+        return h, w
+    to_iso = float(carm.source_to_isocenter_mm) / float(carm.source_to_detector_mm)
+    # Frame pixels per detector pixel along u (columns) and v (rows).
+    fu, fv = (mm_per_px / (float(s) * to_iso) for s in carm.pixel_spacing_mm)
+    lo, hi = 1.0 / RESAMPLE_TOLERANCE, RESAMPLE_TOLERANCE
+    if lo <= fu <= hi and lo <= fv <= hi:
+        return h, w
+    return max(8, round(h / fv)), max(8, round(w / fu))
+
+
+def _resample(
+    x: np.ndarray, size: tuple[int, int], carm: Any | None, timings: dict[str, float]
+) -> tuple[np.ndarray, float]:
+    """``x`` at ``size`` ``(H, W)`` and its pixel size at the isocentre (mm/px). Area
+    averaging when shrinking (which averages the noise as a coarser read-out would),
+    bilinear when enlarging; ``timings["resample"]`` when it resamples."""
+    mm_per_px = mm_per_px_at_isocenter(carm)
+    h, w = x.shape
+    if size == (h, w):
+        return x, mm_per_px
+    t0 = time.perf_counter()
+    shrink = size[0] * size[1] < h * w
+    out = cv2.resize(
+        x, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    )
+    _timed(timings, "resample", t0)
+    return out, mm_per_px * 0.5 * (w / size[1] + h / size[0])
+
+
+def _to_frame(
+    uv: np.ndarray, area: np.ndarray, size: tuple[int, int], shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centres ``(N, 2)`` and areas ``(N,)`` found at ``size`` in the pixels of the frame
+    of ``shape`` (pixel centres at integer coordinates in both)."""
+    if size == shape:
+        return uv, area
+    sx, sy = shape[1] / size[1], shape[0] / size[0]
+    uv = (uv + 0.5) * np.array([sx, sy]) - 0.5
+    return uv, np.round(area * (sx * sy)).astype(np.int64)
+
+
+def _upsample(a: np.ndarray, shape: tuple[int, int], nearest: bool = False) -> np.ndarray:
+    """A per-pixel map back at the frame's ``shape`` (bilinear, or nearest)."""
+    if a.shape == shape:
+        return a
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    src = a.astype(np.uint8) if a.dtype == bool else a
+    out = cv2.resize(src, (shape[1], shape[0]), interpolation=interp)
+    return out.astype(bool) if a.dtype == bool else out
 
 
 # ---------------------------------------------------------------------- centres
@@ -602,6 +664,12 @@ class MarkerDetector:
         detection_threshold: probability threshold of the components that become
             markers (default: metadata ``detection_threshold``, chosen on validation
             frames for recall; else ``threshold``).
+        resample: run the network at its training pixel size (metadata
+            ``mm_per_px_at_isocenter``, else :data:`DEFAULT_MM_PER_PX`) when a C-arm is
+            given whose pixel size at the isocentre differs by more than
+            :data:`RESAMPLE_TOLERANCE` (a 1024 x 1024 frame of the same field of view is
+            run at 512 x 512; centres, areas, probability and mask are returned at the
+            frame's own size).
 
     The model metadata ``count_by`` (``"density"`` or ``"ratio"``, chosen on validation
     frames) says how merged markers are counted (:func:`extract_markers`).
@@ -616,6 +684,7 @@ class MarkerDetector:
         options: ExtractOptions | None = None,
         model_path: str | Path | None = None,
         detection_threshold: float | None = None,
+        resample: bool = True,
     ) -> None:
         self.session = session
         meta = dict(session.get_modelmeta().custom_metadata_map)
@@ -638,6 +707,13 @@ class MarkerDetector:
             )
         self.options = options or ExtractOptions()
         self.model_path = Path(model_path) if model_path is not None else None
+        self.resample = resample
+        self.mm_per_px = float(meta.get("mm_per_px_at_isocenter", DEFAULT_MM_PER_PX))
+        if not (math.isfinite(self.mm_per_px) and self.mm_per_px > 0):
+            raise DetectionError(
+                f"model {model_path} metadata mm_per_px_at_isocenter must be > 0, got "
+                f"{meta.get('mm_per_px_at_isocenter')!r}"
+            )
         self._input = session.get_inputs()[0].name
         self.channels = int(meta.get("input_channels", "1"))
         names = [o.name for o in session.get_outputs()]
@@ -651,10 +727,12 @@ class MarkerDetector:
         threshold: float | None = None,
         fallback: bool = True,
         allow_spinning: bool = True,
+        resample: bool = True,
     ) -> MarkerDetector | ClassicalDetector:
         """The detector of ``model_path`` (default: the shipped ``models/marker_unet.onnx``).
 
-        ``intra_op_threads`` and ``allow_spinning`` go to :func:`make_session`.
+        ``intra_op_threads`` and ``allow_spinning`` go to :func:`make_session`;
+        ``resample``: see the class.
 
         If the model file is missing (or onnxruntime is not installed) and ``fallback``
         is true, warns (``RuntimeWarning``) and returns a :class:`ClassicalDetector`;
@@ -680,7 +758,7 @@ class MarkerDetector:
             )
             return ClassicalDetector()
         session = make_session(path, intra_op_threads, allow_spinning)
-        return cls(session, threshold=threshold, model_path=path)
+        return cls(session, threshold=threshold, model_path=path, resample=resample)
 
     def predict(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Network outputs for its input ``(C, H, W)`` (:func:`network_input`):
@@ -700,6 +778,12 @@ class MarkerDetector:
             density = np.ascontiguousarray(outs[1][0, 0, :h, :w], dtype=np.float32)
         return prob, density
 
+    def detection_size(self, shape: tuple[int, int], carm: Any | None) -> tuple[int, int]:
+        """``(H, W)`` the network runs at for a frame of ``shape`` seen by ``carm``
+        (:func:`working_size` at the model's pixel size; the frame's size when
+        ``resample`` is off)."""
+        return working_size(shape, carm, self.mm_per_px) if self.resample else shape
+
     def detect(
         self, image: np.ndarray, carm: Any | None = None, polarity: str = "bright"
     ) -> Detections:
@@ -708,8 +792,11 @@ class MarkerDetector:
         Args:
             image: the frame, any size (padded internally to a multiple of the stride).
             carm: the C-arm geometry, optional; when given, the image size must match its
-                ``image_size_px`` and its pixel size at the isocentre scales the
-                size-dependent extraction parameters.
+                ``image_size_px``, and its pixel size at the isocentre scales the
+                size-dependent extraction parameters and decides whether the frame is
+                resampled to the network's pixel size (:meth:`detection_size`; the
+                ``timings_ms`` then have a ``resample`` entry, inside ``normalize``).
+                Without one the frame is taken to have the network's pixel size.
             polarity: ``"bright"`` (more attenuation is brighter, as the simulator writes
                 it) or ``"dark"`` (markers dark: a transmission / fluoroscopy display).
 
@@ -718,22 +805,24 @@ class MarkerDetector:
                 unknown polarity.
         """
         timings: dict[str, float] = {}
-        t0 = start = time.perf_counter()
+        start = time.perf_counter()
         arr = validate_image(image)
         _check_carm(arr, carm)
         x = normalize_image(arr, polarity)
+        size = self.detection_size(x.shape, carm)
+        x, mm_per_px = _resample(x, size, carm, timings)
         inputs, background = network_input(x, self.channels)
         t0 = _timed(timings, "normalize", start)
         prob, density = self.predict(inputs)
         t0 = _timed(timings, "network", t0)
-        mask = prob > self.threshold
-        seeds = (
-            mask if self.detection_threshold == self.threshold else prob > self.detection_threshold
-        )
+        seeds = prob > self.detection_threshold
         weights = component_weights(x, background, prob)
-        opts = self.options.scaled(DEFAULT_MM_PER_PX / mm_per_px_at_isocenter(carm))
+        opts = self.options.scaled(DEFAULT_MM_PER_PX / mm_per_px)
         dens = density if self.count_by == "density" else None
         uv, score, area, _ = extract_markers(seeds, weights, prob, dens, opts)
+        uv, area = _to_frame(uv, area, size, arr.shape)
+        prob = _upsample(prob, arr.shape)
+        mask = prob > self.threshold
         _timed(timings, "extract", t0)
         timings["total"] = (time.perf_counter() - start) * 1e3
         return Detections(uv, score, area, prob, mask, timings, detector=self.kind)
@@ -755,9 +844,15 @@ class ClassicalDetector:
     ``relative_retry`` (a marker sitting on a wire), keeping pieces of at least
     ``retry_min_area_px``. Its centre is the contrast-weighted centroid
     (:func:`extract_markers`, same splitting as the network detector).
+
+    The pixel sizes are those of the default C-arm (:data:`DEFAULT_MM_PER_PX`); they are
+    scaled to a C-arm's pixel size within :data:`RESAMPLE_TOLERANCE` of it, and a frame
+    beyond is resampled to it (``resample``, as :class:`MarkerDetector`).
     """
 
     kind = "classical"
+    #: Pixel size at the isocentre the parameters are given at (mm/px).
+    mm_per_px = DEFAULT_MM_PER_PX
 
     def __init__(
         self,
@@ -772,7 +867,9 @@ class ClassicalDetector:
         retry_min_area_px: float = 6.0,
         peak_window_px: int = 7,
         options: ExtractOptions | None = None,
+        resample: bool = True,
     ) -> None:
+        self.resample = resample
         self.relative = relative
         self.relative_retry = relative_retry
         self.retry_min_area_px = retry_min_area_px
@@ -804,6 +901,10 @@ class ClassicalDetector:
         good[0] = bad[0] = False
         return good[labels], bad[labels]
 
+    def detection_size(self, shape: tuple[int, int], carm: Any | None) -> tuple[int, int]:
+        """``(H, W)`` the filters run at (as :meth:`MarkerDetector.detection_size`)."""
+        return working_size(shape, carm, self.mm_per_px) if self.resample else shape
+
     def detect(
         self, image: np.ndarray, carm: Any | None = None, polarity: str = "bright"
     ) -> Detections:
@@ -813,8 +914,10 @@ class ClassicalDetector:
         arr = validate_image(image)
         _check_carm(arr, carm)
         x = normalize_image(arr, polarity)
+        work = self.detection_size(x.shape, carm)
+        x, mm_per_px = _resample(x, work, carm, timings)
         t0 = _timed(timings, "normalize", t0)
-        factor = DEFAULT_MM_PER_PX / mm_per_px_at_isocenter(carm)
+        factor = self.mm_per_px / mm_per_px
         size = max(3, round(self.tophat_px * factor) | 1)
         background = local_background(x, size)
         contrast = x - background
@@ -849,6 +952,8 @@ class ClassicalDetector:
         peaks = np.zeros(len(uv) + 1)
         np.maximum.at(peaks, labels_m.ravel()[sel], snr.ravel()[sel])
         score = peaks[1:] / (peaks[1:] + 6.0)
+        uv, area_px = _to_frame(uv, area_px, work, arr.shape)
+        prob, mask = _upsample(prob, arr.shape), _upsample(mask, arr.shape, nearest=True)
         _timed(timings, "extract", t0)
         timings["total"] = (time.perf_counter() - start) * 1e3
         return Detections(uv, score, area_px, prob, mask, timings, detector=self.kind)

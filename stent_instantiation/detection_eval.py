@@ -22,7 +22,12 @@ Measures, per frame then aggregated:
   own ``timings_ms["total"]``, wall time).
 
 Command: ``.venv/bin/python -m stent_instantiation.detection_eval --out runs/eval --seed 0``
-(all three detectors, one JSON + Markdown each and a combined ``summary.md``).
+(all three detectors, one JSON + Markdown each and a combined ``summary.md``). With
+``--carm`` the same protocol is rendered through another C-arm (e.g. the shipped
+``flat_panel_1024``, the same detector read out at 1024 x 1024), at the same dose per mm²
+unless ``--quanta`` says otherwise; ``--no-resample`` runs the networks at the frame's
+own pixel size instead of resampling to theirs (:class:`~stent_instantiation.detect.
+MarkerDetector`).
 """
 
 from __future__ import annotations
@@ -73,12 +78,14 @@ class HeldOutFrame:
         design: graft name.
         distractors: whether the scene has distractor markers.
         motion_px: motion blur length (px), 0 for none.
+        quanta: quanta per pixel behind the patient it was rendered with.
     """
 
     frame: Frame
     design: str
     distractors: bool
     motion_px: float
+    quanta: float = 400.0
 
 
 def heldout_frames(
@@ -106,7 +113,7 @@ def heldout_frames(
             bank=bank,
         )
         for _, frame in sims[name].frames(rng, n_scenes, views):
-            yield HeldOutFrame(frame, name, distractors, 0.0)
+            yield HeldOutFrame(frame, name, distractors, 0.0, quanta)
     for k in range(n_motion):
         name, distractors = TEST_GRAFTS[k % len(TEST_GRAFTS)]
         base = sims[name]
@@ -120,7 +127,7 @@ def heldout_frames(
         scene = sim.scene(rng)
         view = views[int(rng.integers(len(views)))]
         yield HeldOutFrame(
-            sim.render(scene, view, rng, scene_index=k), name, distractors, motion_px
+            sim.render(scene, view, rng, scene_index=k), name, distractors, motion_px, quanta
         )
 
 
@@ -228,16 +235,22 @@ def _summary(rows: Sequence[dict], mm_per_px: float) -> dict:
 
 
 def make_detector(
-    kind: str, model_path: str | Path | None = None, intra_op_threads: int = 2
+    kind: str,
+    model_path: str | Path | None = None,
+    intra_op_threads: int = 2,
+    resample: bool = True,
 ) -> MarkerDetector | ClassicalDetector:
     """The detector of ``kind`` (``"onnx"``: focal model, ``"weighted"``: the weighted
-    baseline model, ``"classical"``); ``model_path`` overrides the model file."""
+    baseline model, ``"classical"``); ``model_path`` overrides the model file;
+    ``resample``: :class:`~stent_instantiation.detect.MarkerDetector`'s."""
     if kind == "classical":
-        return ClassicalDetector()
+        return ClassicalDetector(resample=resample)
     if kind not in ("onnx", "weighted"):
         raise ValueError(f"detector must be one of {DETECTOR_KINDS}, got {kind!r}")
     path = model_path or (DEFAULT_MODEL_PATH if kind == "onnx" else WEIGHTED_MODEL_PATH)
-    return MarkerDetector.load(path, intra_op_threads=intra_op_threads, fallback=False)
+    return MarkerDetector.load(
+        path, intra_op_threads=intra_op_threads, fallback=False, resample=resample
+    )
 
 
 def evaluate_detector(
@@ -250,6 +263,7 @@ def evaluate_detector(
     intra_op_threads: int = 2,
     frames: Sequence[HeldOutFrame] | None = None,
     log: Any = sys.stderr,
+    resample: bool = True,
 ) -> dict:
     """Evaluate one detector on the held-out set; write ``DIR/detection_KIND.{json,md}``.
 
@@ -264,15 +278,17 @@ def evaluate_detector(
         intra_op_threads: onnxruntime threads.
         frames: a pre-generated test set (to evaluate several detectors on the same one).
         log: progress stream (None: quiet).
+        resample: run the networks at their own pixel size (:func:`make_detector`).
 
     Returns:
         ``{"detector", "model", "seed", "protocol", "mm_per_px", "overall", "by_graft",
         "motion", "frames": [...]}``.
     """
-    detector = make_detector(kind, model_path, intra_op_threads)
+    detector = make_detector(kind, model_path, intra_op_threads, resample)
     if frames is None:
         frames = list(heldout_frames(seed, n_scenes, n_motion))
-    mm_px = mm_per_px_at_isocenter(frames[0].frame.carm)
+    carm = frames[0].frame.carm
+    mm_px = mm_per_px_at_isocenter(carm)
     # Warm-up (first onnxruntime run allocates), not timed in the results.
     detector.detect(frames[0].frame.image, frames[0].frame.carm)
     rows = []
@@ -304,8 +320,11 @@ def evaluate_detector(
             "distractors_on": [g for g, d in TEST_GRAFTS if d],
             "scenes_per_graft": n_scenes,
             "views_deg": [float(v) for v in sorted({r["primary_angle_deg"] for r in still})],
-            "motion_frames": n_motion,
-            "quanta_behind_patient": 400.0,
+            "motion_frames": sum(1 for r in rows if r["motion_px"] > 0),
+            "quanta_behind_patient": float(frames[0].quanta),
+            "carm": carm.name,
+            "image_size_px": [int(v) for v in carm.image_size_px],
+            "resample": bool(getattr(detector, "resample", False)),
             "background": "bank",
             "deployment": "paper",
         },
@@ -332,7 +351,9 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
     if results:
         p = results[0]["protocol"]
         lines += [
-            f"Seed {results[0]['seed']}: grafts {', '.join(p['grafts'])} x "
+            f"Seed {results[0]['seed']}, C-arm {p.get('carm', '?')} "
+            f"({' x '.join(str(v) for v in p.get('image_size_px', []))} px): "
+            f"grafts {', '.join(p['grafts'])} x "
             f"{p['scenes_per_graft']} '{p['deployment']}' deployments x "
             f"{len(p['views_deg'])} views ({p['views_deg'][0]:g}..{p['views_deg'][-1]:g} deg), "
             f"distractors on {', '.join(p['distractors_on'])}, {p['quanta_behind_patient']:g} "
@@ -396,13 +417,44 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenes", type=int, default=2, help="deployments per graft")
     parser.add_argument("--motion", type=int, default=3, help="motion-blurred frames")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument("--carm", default=DEFAULT_CARM, help="C-arm file or name")
+    parser.add_argument(
+        "--quanta",
+        type=float,
+        default=None,
+        help="quanta per pixel behind the patient (default: 400 on the shipped C-arm's "
+        "pixels, the same dose per mm² on others)",
+    )
+    parser.add_argument(
+        "--no-resample",
+        action="store_true",
+        help="run the networks at the frame's pixel size, not their own",
+    )
     args = parser.parse_args(argv)
+    try:
+        carm = load_carm(resolve_carm(args.carm))
+    except (OSError, ValueError) as exc:
+        parser.error(f"--carm {args.carm!r}: {exc}")
+    quanta = args.quanta
+    if quanta is None:
+        ref = load_carm(resolve_carm(DEFAULT_CARM))
+        quanta = 400.0 * float(np.prod(carm.pixel_spacing_mm) / np.prod(ref.pixel_spacing_mm))
+    if not (math.isfinite(quanta) and quanta > 0):
+        parser.error(f"--quanta must be > 0, got {quanta}")
     t0 = time.perf_counter()
-    frames = list(heldout_frames(args.seed, args.scenes, args.motion))
+    frames = list(heldout_frames(args.seed, args.scenes, args.motion, carm=carm, quanta=quanta))
     print(f"test set: {len(frames)} frames ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     results = [
         evaluate_detector(
-            k, args.out, args.seed, None, args.scenes, args.motion, args.threads, frames
+            k,
+            args.out,
+            args.seed,
+            None,
+            args.scenes,
+            args.motion,
+            args.threads,
+            frames,
+            resample=not args.no_resample,
         )
         for k in args.detectors
     ]

@@ -14,7 +14,7 @@ from itertools import islice
 import numpy as np
 import pytest
 
-from stent_instantiation.carm import load_carm
+from stent_instantiation.carm import CArm, load_carm
 from stent_instantiation.design import load_design
 from stent_instantiation.detect import (
     DEFAULT_MODEL_PATH,
@@ -305,6 +305,89 @@ def test_other_image_sizes_and_dtypes_work(frames, kind):
         d = det.detect(img)
         assert d.probability.shape == (rows, cols) and d.mask.shape == (rows, cols)
         assert recall(d, true_uv) >= (0.9 if img.dtype == np.uint8 else 0.95)
+
+
+def carm_at(width: int, height: int | None = None, aspect: float = 1.0) -> CArm:
+    """The shipped C-arm's detector with pixels ``512 / width`` times the shipped ones
+    (``aspect`` x as high), ``width x height`` of them."""
+    height = width if height is None else height
+    d = CARM.to_dict()
+    d.update(
+        name=f"flat_panel_{width}x{height}",
+        pixel_spacing_mm=[396.0 / width, aspect * 396.0 / width],
+        image_size_px=[width, height],
+        principal_point_px=[(width - 1) / 2, (height - 1) / 2],
+    )
+    return CArm.from_dict(d)
+
+
+def test_detection_size_is_the_models_pixel_size_outside_the_tolerance():
+    det = MarkerDetector.load(fallback=False)
+    assert det.mm_per_px == pytest.approx(mm_per_px_at_isocenter(CARM))
+    assert det.detection_size((512, 512), CARM) == (512, 512)
+    assert det.detection_size((1024, 1024), carm_at(1024)) == (512, 512)
+    shipped_1024 = load_carm(resolve_carm("flat_panel_1024"))
+    assert shipped_1024.K == pytest.approx(carm_at(1024).K)
+    assert det.detection_size((1024, 1024), shipped_1024) == (512, 512)
+    assert det.detection_size((768, 1024), carm_at(1024, 768)) == (384, 512)
+    assert det.detection_size((384, 1024), carm_at(1024, 384, aspect=2.0)) == (384, 512)
+    assert det.detection_size((512, 512), carm_at(512, aspect=1.5)) == (768, 512)
+    assert det.detection_size((384, 384), carm_at(384)) == (512, 512)  # enlarged
+    assert det.detection_size((600, 600), carm_at(600)) == (600, 600)  # within 1.2 x
+    assert det.detection_size((1024, 1024), None) == (1024, 1024)  # no C-arm, no scale
+    native = MarkerDetector.load(fallback=False, resample=False)
+    assert native.detection_size((1024, 1024), carm_at(1024)) == (1024, 1024)
+
+
+@pytest.mark.parametrize("value", ["0", "-0.5", "nan"])
+def test_a_model_with_a_bad_pixel_size_is_refused(tmp_path, value):
+    onnx = pytest.importorskip("onnx")
+    from stent_instantiation.train.onnx_metadata import set_metadata
+
+    proto = onnx.load(str(DEFAULT_MODEL_PATH))
+    set_metadata(proto, {"mm_per_px_at_isocenter": value})
+    path = tmp_path / "bad.onnx"
+    path.write_bytes(proto.SerializeToString())
+    with pytest.raises(DetectionError, match="mm_per_px_at_isocenter"):
+        MarkerDetector.load(path, fallback=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["onnx", "classical"])
+def test_a_fine_pixel_frame_is_detected_at_the_detectors_pixel_size(kind):
+    """A 1536 x 1536 read-out of the same detector (pixels 3 x smaller, the same dose per
+    mm²): resampled to 512 x 512 it is detected as well as a native frame; at its own
+    size the network, trained on 512 x 512 frames, misses many markers (so does the
+    classical detector, its filters scaled)."""
+    carm = carm_at(1536)
+    sim = Simulator(
+        load_design(resolve_design("thoracic")),
+        carm,
+        SceneOptions("paper"),
+        RenderOptions(quanta_behind_patient=400.0 / 9),
+    )
+    rng = np.random.default_rng(21)
+    f = sim.render(sim.scene(rng), carm.with_angles(-30.0, 0.0), rng)
+    gate = 1.0 / mm_per_px_at_isocenter(carm)
+
+    def found(d: Detections) -> float:
+        return len(match_markers(d.uv, f.marker_uv, gate)[0]) / len(f.marker_uv)
+
+    def make(resample: bool) -> MarkerDetector | ClassicalDetector:
+        if kind == "classical":
+            return ClassicalDetector(resample=resample)
+        return MarkerDetector.load(fallback=False, resample=resample)
+
+    d = make(True).detect(f.image, carm)
+    assert found(d) >= (0.97 if kind == "onnx" else 0.93) and "resample" in d.timings_ms
+    assert d.probability.shape == d.mask.shape == f.image.shape
+    dist = match_markers(d.uv, f.marker_uv, gate)[2]
+    assert np.median(dist) * mm_per_px_at_isocenter(carm) < 0.15  # mm
+    # Areas are in the frame's pixels: about 9 x those of the same markers at 512 px.
+    ref = make(True).detect(sim_frame(21, "thoracic", -30.0).image, CARM)
+    assert 5 < np.median(d.area) / np.median(ref.area) < 13
+    native = make(False).detect(f.image, carm)
+    assert "resample" not in native.timings_ms and found(native) < found(d) - 0.1
 
 
 def test_missing_model_falls_back_to_classical_with_a_warning(tmp_path):

@@ -190,6 +190,10 @@ def test_parameters_are_declared_and_changes_validated() -> None:
         assert ingest.set_parameters([Parameter("marker_polarity", value="dark")])[0].successful
         r = ingest.set_parameters([Parameter("marker_polarity", value="inverted")])[0]
         assert not r.successful and "marker_polarity" in r.reason
+        assert seg._detector.resample
+        assert seg.set_parameters([Parameter("resample", value=False)])[0].successful
+        assert not seg._detector.resample
+        assert seg._detector.detection_threshold == pytest.approx(0.6)  # the other values kept
 
 
 def test_ingest_turns_a_dark_marker_frame_into_the_bright_one(bag_frames) -> None:

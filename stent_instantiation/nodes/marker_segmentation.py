@@ -41,6 +41,12 @@ PARAMS = (
         "probability threshold of the components that become markers (0 = the model's own)",
         bounds=(0.0, 1.0),
     ),
+    Param(
+        "resample",
+        True,
+        "detect at the detector's own pixel size when the C-arm's differs by more than 1.2 x "
+        "(a 1024 x 1024 frame of the shipped panel runs at 512 x 512)",
+    ),
     Param("intra_op_threads", 2, "onnxruntime intra-op threads", bounds=(1, 64), read_only=True),
     Param(
         "onnx_spinning",
@@ -69,7 +75,11 @@ class MarkerSegmentationNode(PipelineNode):
         # At start-up a missing model falls back to the classical detector, loudly (log
         # and a WARN diagnostic); a run-time change to a missing model is refused instead.
         self._detector = self._make_detector(
-            self.param("detector"), self.param("model_path"), self.param("threshold"), True
+            self.param("detector"),
+            self.param("model_path"),
+            self.param("threshold"),
+            self.param("resample"),
+            True,
         )
         self._fallback = self.param("detector") == "onnx" and isinstance(
             self._detector, ClassicalDetector
@@ -83,10 +93,10 @@ class MarkerSegmentationNode(PipelineNode):
         self._last_count = 0
 
     def _make_detector(
-        self, kind: str, model_path: str, threshold: float, fallback: bool = False
+        self, kind: str, model_path: str, threshold: float, resample: bool, fallback: bool = False
     ) -> MarkerDetector | ClassicalDetector:
         if kind == "classical":
-            return ClassicalDetector()
+            return ClassicalDetector(resample=resample)
         import warnings
 
         with warnings.catch_warnings():
@@ -96,6 +106,7 @@ class MarkerSegmentationNode(PipelineNode):
                 intra_op_threads=self.param("intra_op_threads"),
                 fallback=fallback,
                 allow_spinning=self.param("onnx_spinning"),
+                resample=resample,
             )
         if threshold > 0 and isinstance(det, MarkerDetector):
             det.detection_threshold = float(threshold)
@@ -104,12 +115,12 @@ class MarkerSegmentationNode(PipelineNode):
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         if "carm_file" in values:
             self._carm_source.set_file(values["carm_file"])
-        keys = ("detector", "model_path", "threshold")
+        keys = ("detector", "model_path", "threshold", "resample")
         if any(k in values for k in keys):
             new = {k: values.get(k, self.param(k)) for k in keys}
             # Loading first: a bad model path is refused and the running detector stays.
             self._detector = self._make_detector(
-                new["detector"], new["model_path"], new["threshold"]
+                new["detector"], new["model_path"], new["threshold"], new["resample"]
             )
             self._fallback = False
 

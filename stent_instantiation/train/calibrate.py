@@ -28,7 +28,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from stent_instantiation.detect import DEFAULT_MODEL_PATH, MarkerDetector
+from stent_instantiation.detect import DEFAULT_MODEL_PATH, MarkerDetector, mm_per_px_at_isocenter
 from stent_instantiation.train.data import (
     VAL_SEED_TAG,
     FrameConditions,
@@ -43,8 +43,10 @@ from stent_instantiation.train.thresholds import (
     select_thresholds,
 )
 
-#: The metadata keys this command rewrites.
-CALIBRATED_KEYS = ("threshold", "detection_threshold", "count_by")
+#: The metadata keys this command rewrites (the last: the validation frames' pixel size
+#: at the isocentre, the scale :class:`~stent_instantiation.detect.MarkerDetector`
+#: resamples other frames to).
+CALIBRATED_KEYS = ("threshold", "detection_threshold", "count_by", "mm_per_px_at_isocenter")
 
 
 def model_conditions(metadata: dict[str, str]) -> FrameConditions:
@@ -73,7 +75,8 @@ def calibrate(
 
     Returns:
         :func:`~stent_instantiation.train.thresholds.select_thresholds`' result plus
-        ``"seed"``, ``"val_frames"`` and ``"previous"`` (the metadata values before).
+        ``"seed"``, ``"val_frames"``, ``"mm_per_px_at_isocenter"`` (of the validation
+        frames' C-arm) and ``"previous"`` (the metadata values before).
 
     Raises:
         FileNotFoundError: no model file.
@@ -93,13 +96,14 @@ def calibrate(
     out = select_thresholds(det.predict, frames, THRESHOLDS)
     out["seed"] = seed
     out["val_frames"] = val_frames
+    out["mm_per_px_at_isocenter"] = mm_per_px_at_isocenter(source.carm)
     out["previous"] = {k: meta.get(k) for k in CALIBRATED_KEYS}
     return out
 
 
 def write_thresholds(model_path: str | Path, result: dict[str, Any], command: str) -> None:
-    """Write ``result``'s mask threshold, detection threshold and counting rule (and a
-    ``calibration`` entry with ``command``) into the metadata of ``model_path``."""
+    """Write ``result``'s mask threshold, detection threshold, counting rule and pixel size
+    (and a ``calibration`` entry with ``command``) into the metadata of ``model_path``."""
     import onnx
 
     path = Path(model_path)
@@ -108,6 +112,7 @@ def write_thresholds(model_path: str | Path, result: dict[str, Any], command: st
         "threshold": f"{float(result['mask_threshold']):.6g}",
         "detection_threshold": f"{float(result['detection_threshold']):g}",
         "count_by": str(result["count_by"]),
+        "mm_per_px_at_isocenter": f"{float(result['mm_per_px_at_isocenter']):.9g}",
         "calibration": json.dumps(
             {"command": command, "seed": result["seed"], "val_frames": result["val_frames"]}
         ),

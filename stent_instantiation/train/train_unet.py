@@ -49,7 +49,9 @@ import torch
 from torch import nn
 
 from stent_instantiation.detect import (
+    DEFAULT_MM_PER_PX,
     DEFAULT_MODEL_PATH,
+    mm_per_px_at_isocenter,
 )
 from stent_instantiation.train.data import (
     TRAIN_SEED_TAG,
@@ -462,6 +464,7 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
         "config": cfg.to_dict(),
         "network": net_cfg.to_dict(),
         "parameters": count_parameters(net),
+        "mm_per_px_at_isocenter": mm_per_px_at_isocenter(source.carm),
     }
     names = {"focal": "marker_unet.onnx", "weighted": "marker_unet_weighted.onnx"}
     for s in states:
@@ -480,6 +483,7 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
                 "seed": cfg.seed,
                 "network": net_cfg.to_dict(),
                 "conditions": asdict(cfg.conditions),
+                "mm_per_px_at_isocenter": f"{mm_per_px_at_isocenter(source.carm):.9g}",
             },
         )
         result[s.name] = {
@@ -554,6 +558,9 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
         "attenuation), channel 1 its local contrast `x - opening11(x)` divided by 10 x its "
         "noise level (MAD). Outputs `probability` (1, 1, H, W) = sigmoid(logit) and "
         "`density` (1, 1, H, W), markers per pixel.",
+        f"- Pixel size {result.get('mm_per_px_at_isocenter', DEFAULT_MM_PER_PX):.3f} mm at "
+        "the isocentre (metadata `mm_per_px_at_isocenter`, the training frames'); frames "
+        "whose pixels differ by more than 1.2 x are resampled to it by the detector.",
         f"- Detection threshold {f['detection_threshold']:.2f}, merged markers counted by "
         f"`{f['count_by']}` (chosen on the validation frames for the highest F2).",
         f"- Mask threshold (chosen on the validation frames for the highest IoU): "
