@@ -258,7 +258,11 @@ def _resample(
         x, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
     )
     _timed(timings, "resample", t0)
-    return out, mm_per_px * 0.5 * (w / size[1] + h / size[0])
+    if carm is None:
+        return out, mm_per_px * 0.5 * (w / size[1] + h / size[0])
+    to_iso = float(carm.source_to_isocenter_mm) / float(carm.source_to_detector_mm)
+    su, sv = (float(v) * to_iso for v in carm.pixel_spacing_mm)
+    return out, 0.5 * (su * w / size[1] + sv * h / size[0])
 
 
 def _to_frame(

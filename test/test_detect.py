@@ -352,6 +352,29 @@ def test_a_model_with_a_bad_pixel_size_is_refused(tmp_path, value):
         MarkerDetector.load(path, fallback=False)
 
 
+def test_non_square_pixels_are_detected_square_and_mapped_back():
+    """Pixels twice as tall as wide (a 512 x 256 frame of the shipped field of view): the
+    network runs on the 512 x 512 square-pixel frame; the centres come back in the frame's
+    pixels, as accurate in mm as on a square-pixel frame."""
+    carm = carm_at(512, 256, aspect=2.0)
+    sim = Simulator(
+        load_design(resolve_design("fenestrated")),
+        carm,
+        SceneOptions("paper"),
+        RenderOptions(quanta_behind_patient=800.0),
+    )
+    rng = np.random.default_rng(4)
+    f = sim.render(sim.scene(rng), carm.with_angles(20.0, 0.0), rng)
+    det = MarkerDetector.load(fallback=False)
+    assert det.detection_size(f.image.shape, carm) == (512, 512)
+    d = det.detect(f.image, carm)
+    assert d.mask.shape == f.image.shape == (256, 512)
+    # In units of the shipped (square) pixels: v counts twice.
+    pi, _, dist = match_markers(d.uv * [1, 2], f.marker_uv * [1, 2], GATE_PX)
+    assert len(pi) >= 0.95 * len(f.marker_uv)
+    assert np.median(dist) * mm_per_px_at_isocenter(CARM) < 0.15  # mm
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["onnx", "classical"])
 def test_a_fine_pixel_frame_is_detected_at_the_detectors_pixel_size(kind):
