@@ -79,7 +79,8 @@ class Detections:
             pseudo-probability from the SNR).
         mask: ``(H, W)`` bool marker mask (what the IoU is measured on).
         timings_ms: wall time of the stages (``normalize``, ``network`` or ``filter``,
-            ``extract``, ``total``), ms.
+            ``extract``, ``total``; ``resample``, inside ``normalize``, when the frame was
+            resampled; the maps' way back is in ``extract``), ms.
         detector: ``"onnx"`` or ``"classical"``.
     """
 
@@ -224,67 +225,103 @@ def _check_carm(image: np.ndarray, carm: Any | None) -> None:
         )
 
 
+#: Largest ratio between a C-arm's pixel size and the detector's that is resampled; beyond
+#: it the C-arm's pixel size is taken to be wrong (e.g. µm or m where mm are meant).
+MAX_RESAMPLE_FACTOR = 64.0
+
+
+def _iso_pixel_mm(carm: Any) -> tuple[float, float]:
+    """``(su, sv)`` a C-arm's pixel width and height at the isocentre, mm."""
+    to_iso = float(carm.source_to_isocenter_mm) / float(carm.source_to_detector_mm)
+    su, sv = (float(v) * to_iso for v in carm.pixel_spacing_mm)
+    return su, sv
+
+
 def working_size(shape: tuple[int, int], carm: Any | None, mm_per_px: float) -> tuple[int, int]:
     """``(H, W)`` at which a frame of ``shape`` seen by ``carm`` is detected by a detector
     made for pixels of ``mm_per_px`` at the isocentre: the frame's own size, or, when its
     pixel width or height at the isocentre is off ``mm_per_px`` by more than
     :data:`RESAMPLE_TOLERANCE`, the size at which its pixels are ``mm_per_px``, square
-    (at least 8 px per side). ``carm`` None: the frame's size (no scale known)."""
+    (at least 8 px per side). ``carm`` None: the frame's size (no scale known).
+
+    Raises:
+        DetectionError: a pixel size more than :data:`MAX_RESAMPLE_FACTOR` times off.
+    """
     h, w = shape
     if carm is None:
         return h, w
-    to_iso = float(carm.source_to_isocenter_mm) / float(carm.source_to_detector_mm)
     # Frame pixels per detector pixel along u (columns) and v (rows).
-    fu, fv = (mm_per_px / (float(s) * to_iso) for s in carm.pixel_spacing_mm)
+    fu, fv = (mm_per_px / s for s in _iso_pixel_mm(carm))
     lo, hi = 1.0 / RESAMPLE_TOLERANCE, RESAMPLE_TOLERANCE
     if lo <= fu <= hi and lo <= fv <= hi:
         return h, w
+    worst = max(fu, fv, 1.0 / fu, 1.0 / fv)
+    if worst > MAX_RESAMPLE_FACTOR:
+        raise DetectionError(
+            f"C-arm {getattr(carm, 'name', '') or ''} pixel_spacing_mm "
+            f"{list(carm.pixel_spacing_mm)} gives pixels of {_iso_pixel_mm(carm)[0]:.3g} mm "
+            f"at the isocentre, {worst:.0f} x off the detector's {mm_per_px:.3g} mm: check "
+            "the units"
+        )
     return max(8, round(h / fv)), max(8, round(w / fu))
 
 
-def _resample(
-    x: np.ndarray, size: tuple[int, int], carm: Any | None, timings: dict[str, float]
-) -> tuple[np.ndarray, float]:
-    """``x`` at ``size`` ``(H, W)`` and its pixel size at the isocentre (mm/px). Area
-    averaging when shrinking (which averages the noise as a coarser read-out would),
-    bilinear when enlarging; ``timings["resample"]`` when it resamples."""
-    mm_per_px = mm_per_px_at_isocenter(carm)
+def _resize(x: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``x (H, W)`` float at ``size`` ``(H', W')``, each axis by area averaging when it
+    shrinks (which averages the noise as a coarser read-out would) and bilinearly when it
+    grows (one axis shrinking and the other growing: two passes, as OpenCV's area mode is
+    off-centre for a growing axis)."""
     h, w = x.shape
-    if size == (h, w):
-        return x, mm_per_px
-    t0 = time.perf_counter()
-    shrink = size[0] * size[1] < h * w
-    out = cv2.resize(
-        x, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    )
-    _timed(timings, "resample", t0)
+    (hn, wn) = size
+    if (hn <= h) == (wn <= w):
+        interp = cv2.INTER_AREA if hn <= h else cv2.INTER_LINEAR
+        return cv2.resize(x, (wn, hn), interpolation=interp)
+    rows = cv2.resize(x, (w, hn), interpolation=cv2.INTER_AREA if hn < h else cv2.INTER_LINEAR)
+    return cv2.resize(rows, (wn, hn), interpolation=cv2.INTER_AREA if wn < w else cv2.INTER_LINEAR)
+
+
+def _resample(
+    x: np.ndarray,
+    size: tuple[int, int],
+    carm: Any | None,
+    mm_per_px: float,
+    timings: dict[str, float],
+) -> tuple[np.ndarray, float]:
+    """``x`` at ``size`` ``(H, W)`` (:func:`_resize`) and its pixel size at the isocentre
+    (mm/px, the mean of width and height; ``mm_per_px`` without a C-arm);
+    ``timings["resample"]`` when it resamples."""
+    h, w = x.shape
     if carm is None:
-        return out, mm_per_px * 0.5 * (w / size[1] + h / size[0])
-    to_iso = float(carm.source_to_isocenter_mm) / float(carm.source_to_detector_mm)
-    su, sv = (float(v) * to_iso for v in carm.pixel_spacing_mm)
+        return x, mm_per_px
+    su, sv = _iso_pixel_mm(carm)
+    if size == (h, w):
+        return x, 0.5 * (su + sv)
+    t0 = time.perf_counter()
+    out = _resize(x, size)
+    _timed(timings, "resample", t0)
     return out, 0.5 * (su * w / size[1] + sv * h / size[0])
 
 
 def _to_frame(
     uv: np.ndarray, area: np.ndarray, size: tuple[int, int], shape: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Centres ``(N, 2)`` and areas ``(N,)`` found at ``size`` in the pixels of the frame
-    of ``shape`` (pixel centres at integer coordinates in both)."""
+    """Centres ``(N, 2)`` and areas ``(N,)`` (at least 1 px) found at ``size`` in the
+    pixels of the frame of ``shape`` (pixel centres at integer coordinates in both)."""
     if size == shape:
         return uv, area
     sx, sy = shape[1] / size[1], shape[0] / size[0]
     uv = (uv + 0.5) * np.array([sx, sy]) - 0.5
-    return uv, np.round(area * (sx * sy)).astype(np.int64)
+    return uv, np.maximum(np.round(area * (sx * sy)), 1).astype(np.int64)
 
 
-def _upsample(a: np.ndarray, shape: tuple[int, int], nearest: bool = False) -> np.ndarray:
-    """A per-pixel map back at the frame's ``shape`` (bilinear, or nearest)."""
+def _upsample(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A per-pixel map back at the frame's ``shape``: bilinear; a bool mask through its
+    bilinear 0/1 map at 0.5 (pixel-centred, unlike OpenCV's nearest neighbour)."""
     if a.shape == shape:
         return a
-    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    src = a.astype(np.uint8) if a.dtype == bool else a
-    out = cv2.resize(src, (shape[1], shape[0]), interpolation=interp)
-    return out.astype(bool) if a.dtype == bool else out
+    src = a.astype(np.float32) if a.dtype == bool else a
+    out = cv2.resize(src, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    return out >= 0.5 if a.dtype == bool else out
 
 
 # ---------------------------------------------------------------------- centres
@@ -712,11 +749,15 @@ class MarkerDetector:
         self.options = options or ExtractOptions()
         self.model_path = Path(model_path) if model_path is not None else None
         self.resample = resample
-        self.mm_per_px = float(meta.get("mm_per_px_at_isocenter", DEFAULT_MM_PER_PX))
+        raw = meta.get("mm_per_px_at_isocenter", str(DEFAULT_MM_PER_PX))
+        try:
+            self.mm_per_px = float(raw)
+        except ValueError:
+            self.mm_per_px = math.nan
         if not (math.isfinite(self.mm_per_px) and self.mm_per_px > 0):
             raise DetectionError(
-                f"model {model_path} metadata mm_per_px_at_isocenter must be > 0, got "
-                f"{meta.get('mm_per_px_at_isocenter')!r}"
+                f"model {model_path} metadata mm_per_px_at_isocenter must be a number > 0, "
+                f"got {raw!r}"
             )
         self._input = session.get_inputs()[0].name
         self.channels = int(meta.get("input_channels", "1"))
@@ -814,7 +855,7 @@ class MarkerDetector:
         _check_carm(arr, carm)
         x = normalize_image(arr, polarity)
         size = self.detection_size(x.shape, carm)
-        x, mm_per_px = _resample(x, size, carm, timings)
+        x, mm_per_px = _resample(x, size, carm, self.mm_per_px, timings)
         inputs, background = network_input(x, self.channels)
         t0 = _timed(timings, "normalize", start)
         prob, density = self.predict(inputs)
@@ -919,7 +960,7 @@ class ClassicalDetector:
         _check_carm(arr, carm)
         x = normalize_image(arr, polarity)
         work = self.detection_size(x.shape, carm)
-        x, mm_per_px = _resample(x, work, carm, timings)
+        x, mm_per_px = _resample(x, work, carm, self.mm_per_px, timings)
         t0 = _timed(timings, "normalize", t0)
         factor = self.mm_per_px / mm_per_px
         size = max(3, round(self.tophat_px * factor) | 1)
@@ -957,7 +998,7 @@ class ClassicalDetector:
         np.maximum.at(peaks, labels_m.ravel()[sel], snr.ravel()[sel])
         score = peaks[1:] / (peaks[1:] + 6.0)
         uv, area_px = _to_frame(uv, area_px, work, arr.shape)
-        prob, mask = _upsample(prob, arr.shape), _upsample(mask, arr.shape, nearest=True)
+        prob, mask = _upsample(prob, arr.shape), _upsample(mask, arr.shape)
         _timed(timings, "extract", t0)
         timings["total"] = (time.perf_counter() - start) * 1e3
         return Detections(uv, score, area_px, prob, mask, timings, detector=self.kind)

@@ -24,10 +24,10 @@ Measures, per frame then aggregated:
 Command: ``.venv/bin/python -m stent_instantiation.detection_eval --out runs/eval --seed 0``
 (all three detectors, one JSON + Markdown each and a combined ``summary.md``). With
 ``--carm`` the same protocol is rendered through another C-arm (e.g. the shipped
-``flat_panel_1024``, the same detector read out at 1024 x 1024), at the same dose per mm²
-unless ``--quanta`` says otherwise; ``--no-resample`` runs the networks at the frame's
-own pixel size instead of resampling to theirs (:class:`~stent_instantiation.detect.
-MarkerDetector`).
+``flat_panel_1024``, the same detector read out at 1024 x 1024), at the same dose and
+motion blur per mm (at the isocentre) unless ``--quanta`` says otherwise;
+``--no-resample`` runs the detectors at the frame's own pixel size instead of resampling
+it to theirs (:class:`~stent_instantiation.detect.MarkerDetector`).
 """
 
 from __future__ import annotations
@@ -321,6 +321,7 @@ def evaluate_detector(
             "scenes_per_graft": n_scenes,
             "views_deg": [float(v) for v in sorted({r["primary_angle_deg"] for r in still})],
             "motion_frames": sum(1 for r in rows if r["motion_px"] > 0),
+            "motion_px": max((float(r["motion_px"]) for r in rows), default=0.0),
             "quanta_behind_patient": float(frames[0].quanta),
             "carm": carm.name,
             "image_size_px": [int(v) for v in carm.image_size_px],
@@ -357,8 +358,11 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
             f"{p['scenes_per_graft']} '{p['deployment']}' deployments x "
             f"{len(p['views_deg'])} views ({p['views_deg'][0]:g}..{p['views_deg'][-1]:g} deg), "
             f"distractors on {', '.join(p['distractors_on'])}, {p['quanta_behind_patient']:g} "
-            f"quanta/px, {p['background']} background, + {p['motion_frames']} motion frames; "
-            f"1 mm = {1 / results[0]['mm_per_px']:.3f} px at the isocentre.",
+            f"quanta/px, {p['background']} background, + {p['motion_frames']} motion frames "
+            f"({p.get('motion_px', 5.0):g} px); 1 mm = {1 / results[0]['mm_per_px']:.3f} px "
+            f"at the isocentre; "
+            f"{'resampled to' if p.get('resample', True) else 'not resampled to'} the "
+            "detector's pixel size where it differs.",
             "",
         ]
     if command:
@@ -428,21 +432,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--no-resample",
         action="store_true",
-        help="run the networks at the frame's pixel size, not their own",
+        help="run the detectors at the frame's pixel size, not their own",
     )
     args = parser.parse_args(argv)
     try:
         carm = load_carm(resolve_carm(args.carm))
     except (OSError, ValueError) as exc:
         parser.error(f"--carm {args.carm!r}: {exc}")
+    # The protocol's dose (400 quanta per pixel) and motion blur (5 px) are given on the
+    # shipped C-arm's pixels; another C-arm gets the same per mm² and per mm.
+    ref = load_carm(resolve_carm(DEFAULT_CARM))
     quanta = args.quanta
     if quanta is None:
-        ref = load_carm(resolve_carm(DEFAULT_CARM))
         quanta = 400.0 * float(np.prod(carm.pixel_spacing_mm) / np.prod(ref.pixel_spacing_mm))
     if not (math.isfinite(quanta) and quanta > 0):
         parser.error(f"--quanta must be > 0, got {quanta}")
+    motion_px = 5.0 * mm_per_px_at_isocenter(ref) / mm_per_px_at_isocenter(carm)
     t0 = time.perf_counter()
-    frames = list(heldout_frames(args.seed, args.scenes, args.motion, carm=carm, quanta=quanta))
+    frames = list(
+        heldout_frames(
+            args.seed, args.scenes, args.motion, carm=carm, quanta=quanta, motion_px=motion_px
+        )
+    )
     print(f"test set: {len(frames)} frames ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     results = [
         evaluate_detector(

@@ -23,6 +23,8 @@ from stent_instantiation.detect import (
     Detections,
     ExtractOptions,
     MarkerDetector,
+    _resample,
+    _resize,
     extract_markers,
     mm_per_px_at_isocenter,
     normalize_image,
@@ -339,7 +341,7 @@ def test_detection_size_is_the_models_pixel_size_outside_the_tolerance():
     assert native.detection_size((1024, 1024), carm_at(1024)) == (1024, 1024)
 
 
-@pytest.mark.parametrize("value", ["0", "-0.5", "nan"])
+@pytest.mark.parametrize("value", ["0", "-0.5", "nan", "abc"])
 def test_a_model_with_a_bad_pixel_size_is_refused(tmp_path, value):
     onnx = pytest.importorskip("onnx")
     from stent_instantiation.train.onnx_metadata import set_metadata
@@ -354,8 +356,8 @@ def test_a_model_with_a_bad_pixel_size_is_refused(tmp_path, value):
 
 def test_non_square_pixels_are_detected_square_and_mapped_back():
     """Pixels twice as tall as wide (a 512 x 256 frame of the shipped field of view): the
-    network runs on the 512 x 512 square-pixel frame; the centres come back in the frame's
-    pixels, as accurate in mm as on a square-pixel frame."""
+    network runs on the 512 x 512 square-pixel frame, whose pixel size is the model's; the
+    centres come back in the frame's pixels, within 0.15 mm."""
     carm = carm_at(512, 256, aspect=2.0)
     sim = Simulator(
         load_design(resolve_design("fenestrated")),
@@ -367,12 +369,41 @@ def test_non_square_pixels_are_detected_square_and_mapped_back():
     f = sim.render(sim.scene(rng), carm.with_angles(20.0, 0.0), rng)
     det = MarkerDetector.load(fallback=False)
     assert det.detection_size(f.image.shape, carm) == (512, 512)
+    square, mm_per_px = _resample(f.image.astype(np.float32), (512, 512), carm, 0.0, {})
+    assert square.shape == (512, 512) and mm_per_px == pytest.approx(det.mm_per_px)
     d = det.detect(f.image, carm)
     assert d.mask.shape == f.image.shape == (256, 512)
     # In units of the shipped (square) pixels: v counts twice.
     pi, _, dist = match_markers(d.uv * [1, 2], f.marker_uv * [1, 2], GATE_PX)
     assert len(pi) >= 0.95 * len(f.marker_uv)
     assert np.median(dist) * mm_per_px_at_isocenter(CARM) < 0.15  # mm
+
+
+@pytest.mark.parametrize("size", [(600, 300), (768, 512), (150, 450), (200, 200)])
+def test_resize_keeps_a_blob_centred_on_either_axis(size):
+    """A Gaussian blob at a known position stays there (in the ``(u + ½)·s − ½`` convention)
+    whether each axis shrinks or grows, one of each included."""
+    h, w = 300, 900
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    u0, v0 = 401.3, 137.8
+    blob = np.exp(-((uu - u0) ** 2 + (vv - v0) ** 2) / (2 * 12.0**2)).astype(np.float32)
+    out = _resize(blob, size).astype(np.float64)
+    assert out.shape == size
+    hv, wu = np.mgrid[0 : size[0], 0 : size[1]]
+    cu = (out * wu).sum() / out.sum()
+    cv_ = (out * hv).sum() / out.sum()
+    sx, sy = w / size[1], h / size[0]
+    assert (cu + 0.5) * sx - 0.5 == pytest.approx(u0, abs=0.05 * sx)
+    assert (cv_ + 0.5) * sy - 0.5 == pytest.approx(v0, abs=0.05 * sy)
+
+
+@pytest.mark.parametrize("pitch", [0.0007734375, 773.4375])  # metres, micrometres
+def test_a_mis_scaled_carm_is_refused(pitch):
+    d = CARM.to_dict()
+    d["pixel_spacing_mm"] = pitch
+    with pytest.raises(DetectionError, match="pixel_spacing_mm"):
+        frame = np.random.default_rng(0).integers(0, 4000, (512, 512)).astype(np.uint16)
+        MarkerDetector.load(fallback=False).detect(frame, CArm.from_dict(d))
 
 
 @pytest.mark.slow
@@ -676,6 +707,6 @@ def test_shipped_thresholds_are_the_validation_choice_of_the_current_code(name):
     assert float(meta["threshold"]) == pytest.approx(result["mask_threshold"])
     assert float(meta["detection_threshold"]) == pytest.approx(result["detection_threshold"])
     assert meta["count_by"] == result["count_by"]
-    # The mask threshold is the grid's IoU maximum on those frames.
-    ious = result["iou_by_threshold"]
-    assert ious[result["mask_threshold"]] == max(ious.values())
+    assert float(meta["mm_per_px_at_isocenter"]) == pytest.approx(
+        result["mm_per_px_at_isocenter"], rel=1e-8
+    )

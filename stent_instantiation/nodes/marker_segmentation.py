@@ -115,14 +115,19 @@ class MarkerSegmentationNode(PipelineNode):
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         if "carm_file" in values:
             self._carm_source.set_file(values["carm_file"])
-        keys = ("detector", "model_path", "threshold", "resample")
+        keys = ("detector", "model_path", "threshold")
         if any(k in values for k in keys):
             new = {k: values.get(k, self.param(k)) for k in keys}
             # Loading first: a bad model path is refused and the running detector stays.
             self._detector = self._make_detector(
-                new["detector"], new["model_path"], new["threshold"], new["resample"]
+                new["detector"],
+                new["model_path"],
+                new["threshold"],
+                values.get("resample", self.param("resample")),
             )
             self._fallback = False
+        elif "resample" in values:
+            self._detector.resample = bool(values["resample"])
 
     def diagnostic_values(self) -> dict[str, Any]:
         return {

@@ -8,8 +8,10 @@ for an existing model, without retraining: the validation frames are rendered ex
 the training drew them (stream ``[VAL_SEED_TAG, seed]`` with the model's seed, the
 :class:`~stent_instantiation.train.data.FrameConditions` of its ``conditions`` metadata,
 else the defaults), the ONNX model is run by
-onnxruntime, and with ``--write`` the three values are written back into the model file
-(plus a ``calibration`` entry naming the command). Needs the ``onnx`` package (the
+onnxruntime, and with ``--write`` the three values are written back into the model file,
+with the validation frames' pixel size at the isocentre (``mm_per_px_at_isocenter``, the
+scale the detector resamples other frames to) and a ``calibration`` entry naming the
+command. Needs the ``onnx`` package (the
 ``train`` extra) only for ``--write``.
 
 Usage (the shipped model)::
