@@ -17,7 +17,7 @@
     max_in_flight: 3                # frames in the graph before new ones are dropped
     in_flight_timeout_s: 0.5
     min_dynamic_range: 0.000001     # below: all-black / constant frame, refused
-    marker_polarity: bright         # bright: log image (markers bright) | dark: markers dark
+    marker_polarity: bright         # bright: log image | dark: markers dark | transmission: raw counts
 
 /**/marker_segmentation:
   ros__parameters:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from stent_instantiation import __version__
 from stent_instantiation.design import Design, load_design
+from stent_instantiation.detect import POLARITIES
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.resources import (
     DEFAULT_CARM,
@@ -318,10 +319,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     p.add_argument(
         "--polarity",
-        choices=["bright", "dark"],
+        choices=list(POLARITIES),
         default="bright",
         help="bright: more attenuation is brighter (log image, as the simulator writes it; "
-        "default); dark: markers dark on grey (transmission / fluoroscopy display)",
+        "default); dark: markers dark on grey (a fluoroscopy display); transmission: linear "
+        "in the transmitted intensity (raw detector counts), converted by -log",
     )
     p.add_argument("--json", action="store_true", help='print {"markers": [...]} (DESIGN.md)')
     p.set_defaults(func=_cmd_detect)

@@ -138,10 +138,13 @@ def validate_image(image: Any) -> np.ndarray:
     return arr
 
 
-#: Image polarities: ``"bright"``: more attenuation is brighter (a log-attenuation image,
-#: as the simulator writes it; radiograph display); ``"dark"``: more attenuation is darker
-#: (a transmission image; the usual fluoroscopy display, markers dark on grey).
-POLARITIES = ("bright", "dark")
+#: How a frame's intensity shows attenuation: ``"bright"``: more attenuation is brighter (a
+#: log-attenuation image, as the simulator writes it; radiograph display); ``"dark"``:
+#: more attenuation is darker (a display with the markers dark on grey, its grey levels
+#: roughly logarithmic); ``"transmission"``: proportional to the transmitted intensity
+#: (raw, offset-corrected detector counts; markers dark), turned into log attenuation by
+#: ``-log`` before the normalisation.
+POLARITIES = ("bright", "dark", "transmission")
 
 
 def check_polarity(polarity: str) -> str:
@@ -153,18 +156,35 @@ def check_polarity(polarity: str) -> str:
 
 def normalize_image(image: np.ndarray, polarity: str = "bright") -> np.ndarray:
     """``(H, W)`` float32 ``(I - p50) / (p99.5 - p0.5)`` (``NORMALIZATION_ID``), with the
-    sign flipped for a ``"dark"`` image (:data:`POLARITIES`), so that markers are always
-    bright in the result, as the network was trained.
+    sign flipped for a ``"dark"`` image and ``I`` replaced by ``-log(max(I, floor))`` for a
+    ``"transmission"`` one (:data:`POLARITIES`), so that markers are always bright in the
+    result, as the network was trained.
 
     The percentiles are taken over ``I[::4, ::4]`` (fast; the markers, < 1 % of pixels, do
     not move them). A flat image (range 0) is divided by 1. A dark image normalised as
-    ``"dark"`` equals its inverse (``c - I``) normalised as ``"bright"``.
+    ``"dark"`` equals its inverse (``c - I``) normalised as ``"bright"``; a transmission
+    image ``c * exp(-a)`` normalised as ``"transmission"`` equals the log image ``a``
+    normalised as ``"bright"``. The floor of a transmission image is half its smallest
+    positive value in the sample (half a grey level of an integer image): zero and
+    negative counts (offset-corrected noise) are taken as that.
 
     Raises:
-        DetectionError: an unknown ``polarity``.
+        DetectionError: an unknown ``polarity``; a transmission image without a positive
+            value.
     """
     check_polarity(polarity)
     x = np.asarray(image, dtype=np.float32)
+    if polarity == "transmission":
+        sample = x[::4, ::4]
+        positive = sample[sample > 0]
+        if positive.size == 0:
+            raise DetectionError(
+                "a transmission image needs positive values (transmitted intensity), got "
+                f"none in {x.shape[1]} x {x.shape[0]} px (range {float(x.min()):g}.."
+                f"{float(x.max()):g})"
+            )
+        x = np.log(np.maximum(x, np.float32(0.5 * float(positive.min()))))
+        np.negative(x, out=x)
     lo, mid, hi = np.percentile(x[::4, ::4], [0.5, 50.0, 99.5])
     scale = float(hi - lo)
     if not scale > 0.0:

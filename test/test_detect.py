@@ -276,6 +276,31 @@ def test_dark_marker_frames_need_and_get_the_dark_polarity(frames, kind):
         det.detect(f.image, polarity="negative")
 
 
+@pytest.mark.parametrize("kind", ["onnx", "classical"])
+def test_transmission_frames_are_detected_through_their_log(frames, kind):
+    """A raw transmission frame (``c * exp(-k * a)`` of the log image ``a``, 16 bit, the
+    markers dark and the contrast compressed where the body is thick) with
+    ``polarity="transmission"`` gives the log frame's markers; read as a ``"dark"``
+    display, the exponential leaves the thick parts' markers faint."""
+    det = MarkerDetector.load() if kind == "onnx" else ClassicalDetector()
+    f = frames[0]
+    a = f.image.astype(np.float64)
+    lo, hi = np.percentile(a, [0.5, 99.9])
+    t = np.exp(-4.0 * (a - lo) / (hi - lo))
+    raw = np.round(60000.0 * t / t.max()).astype(np.uint16)
+    ref = det.detect(f.image, carm=f.carm)
+    got = det.detect(raw, carm=f.carm, polarity="transmission")
+    pi, _, dist = match_markers(got.uv, ref.uv, 0.5)
+    assert len(pi) >= 0.97 * len(ref) and len(got) <= len(ref) + 2
+    assert np.median(dist) < 0.05
+    dark = det.detect(raw, carm=f.carm, polarity="dark")
+    found = len(match_markers(got.uv, f.marker_uv, GATE_PX)[0])
+    found_dark = len(match_markers(dark.uv, f.marker_uv, GATE_PX)[0])
+    assert found_dark / len(dark) < found / len(got) - 0.05 or found_dark < found
+    with pytest.raises(DetectionError, match="positive"):
+        det.detect(np.zeros_like(raw), polarity="transmission")
+
+
 @pytest.mark.xfail(
     reason="known limitation: the shipped model segments most distractor markers as stent "
     "markers (docs/detection.md); the --distractor-weight 30 variant rejects them",

@@ -205,6 +205,11 @@ def test_ingest_turns_a_dark_marker_frame_into_the_bright_one(bag_frames) -> Non
     bright = ingest_image(good, None, 1e-6)
     np.testing.assert_allclose(ingest_image(dark, None, 1e-6, "dark"), bright, atol=1e-6)
     assert not np.allclose(ingest_image(dark, None, 1e-6), bright)
+    # Raw transmitted intensity (32-bit float, c * exp(-a)): its -log is the log frame.
+    raw = (1e4 * np.exp(-img.astype(np.float64) / 8000.0)).astype(np.float32)
+    trans = image_to_msg(raw, "32FC1", (1, 0))
+    got = ingest_image(trans, None, 1e-9, "transmission")
+    np.testing.assert_allclose(got, bright, atol=1e-3)
 
 
 @pytest.mark.slow

@@ -72,7 +72,8 @@ PARAMS = (
         "marker_polarity",
         "bright",
         "bright: more attenuation is brighter (log image, as the simulator writes it); "
-        "dark: markers dark on grey (transmission / fluoroscopy display); /stent/image is "
+        "dark: markers dark on grey (a fluoroscopy display); transmission: linear in the "
+        "transmitted intensity (raw detector counts), converted by -log; /stent/image is "
         "always bright",
         choices=POLARITIES,
     ),
