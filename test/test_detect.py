@@ -550,6 +550,19 @@ def test_tiny_training_run_lowers_the_loss_and_exports(tmp_path):
     assert d.probability.shape == (100, 90)
 
 
+def test_training_command_line_takes_a_dose_range(capsys):
+    pytest.importorskip("torch")
+    from stent_instantiation.train.train_unet import _parse
+
+    cfg, _ = _parse(["--out", "x", "--quanta", "30,800"])
+    assert cfg.conditions.quanta == (30.0, 800.0)
+    assert _parse(["--out", "x"])[0].conditions.quanta == (150.0, 800.0)
+    for bad in ("800,30", "0,100", "100", "a,b"):
+        with pytest.raises(SystemExit):
+            _parse(["--out", "x", "--quanta", bad])
+        assert "--quanta" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_training_is_reproducible_from_its_seed(tmp_path):
     """Two runs of ``train()`` with one seed give the same losses, validation and weights

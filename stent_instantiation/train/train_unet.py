@@ -586,7 +586,8 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
         f"{cfg['frames_per_epoch']} new simulated frames per epoch "
         f"({(cfg['epochs_weighted'] + cfg['epochs_focal']) * cfg['frames_per_epoch']} in all): "
         f"iliac / fenestrated / thoracic grafts ({grafts}), primary -90..90°, secondary "
-        f"±25°, 'paper' or 'mild' deployments, 150-800 quanta/px, distractors on "
+        f"±25°, 'paper' or 'mild' deployments, {cond['quanta'][0]:g}-{cond['quanta'][1]:g} "
+        "quanta/px (log-uniform), distractors on "
         f"{100 * cond['p_distractors']:.0f} % of the scenes (the fenestrated graft's), "
         f"motion 1-6 px on {100 * cond['p_motion']:.0f} %, procedural background on "
         f"{100 * cond['p_procedural']:.0f} % (else real anatomy), contrast on "
@@ -653,6 +654,11 @@ def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]
     )
     p.add_argument("--p-distractors", type=float, default=dc.p_distractors)
     p.add_argument("--p-motion", type=float, default=dc.p_motion)
+    p.add_argument(
+        "--quanta",
+        default=",".join(f"{q:g}" for q in dc.quanta),
+        help="dose range LO,HI (quanta per pixel behind the patient, drawn log-uniformly)",
+    )
     p.add_argument("--no-density", action="store_true", help="no density head")
     p.add_argument("--no-baseline", action="store_true", help="skip the weighted baseline")
     p.add_argument("--widths", default=",".join(map(str, d.network.widths)))
@@ -670,6 +676,12 @@ def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]
         "--ship", action="store_true", help="copy the models into the package, evaluate, card"
     )
     a = p.parse_args(argv)
+    try:
+        quanta = tuple(float(q) for q in a.quanta.split(","))
+    except ValueError:
+        quanta = ()
+    if len(quanta) != 2 or not 0 < quanta[0] <= quanta[1] or not math.isfinite(quanta[1]):
+        p.error(f"--quanta must be LO,HI with 0 < LO <= HI, got {a.quanta!r}")
     cfg = TrainConfig(
         out=a.out,
         seed=a.seed,
@@ -699,6 +711,7 @@ def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]
             else tuple(float(w) for w in a.graft_weights.split(",")),
             p_distractors=a.p_distractors,
             p_motion=a.p_motion,
+            quanta=quanta,
         ),
     )
     return cfg, a
