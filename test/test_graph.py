@@ -242,7 +242,8 @@ def test_nodes_in_separate_processes(bag_frames, tmp_path: Path, monkeypatch) ->
     }
     bindir = Path(sys.executable).parent
     procs = []
-    for node in ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh"):
+    names = ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh")
+    for node in names:
         log = (tmp_path / f"{node}.log").open("w")
         procs.append(
             subprocess.Popen(
@@ -272,8 +273,15 @@ def test_nodes_in_separate_processes(bag_frames, tmp_path: Path, monkeypatch) ->
     finally:
         for p in procs:
             p.terminate()
-        for p in procs:
-            p.wait(timeout=10)
+        hung = []
+        for node, p in zip(names, procs, strict=True):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+                hung.append(f"{node}: {(tmp_path / f'{node}.log').read_text()[-2000:]}")
+    assert not hung, f"nodes still running 30 s after SIGTERM: {hung}"
     assert play.returncode == 0, play.stderr
     assert "40 frames" in play.stderr, play.stderr
     check_against_truth(frames, bag_frames, "xray_source")
