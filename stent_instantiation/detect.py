@@ -924,7 +924,7 @@ class ClassicalDetector:
         tophat_px: int = 11,
         sigma_px: float = 0.8,
         low_snr: float = 3.0,
-        high_snr: float = 14.0,
+        high_snr: float = 7.0,
         max_area_px: int = 80,
         max_elongation: float = 4.0,
         relative: float = 0.45,
@@ -933,8 +933,10 @@ class ClassicalDetector:
         peak_window_px: int = 7,
         options: ExtractOptions | None = None,
         resample: bool = True,
+        min_contrast: float = 0.04,
     ) -> None:
         self.resample = resample
+        self.min_contrast = min_contrast
         self.relative = relative
         self.relative_retry = relative_retry
         self.retry_min_area_px = retry_min_area_px
@@ -948,9 +950,15 @@ class ClassicalDetector:
         self.options = options or ExtractOptions()
 
     def _marker_components(
-        self, low: np.ndarray, snr: np.ndarray, factor: float, min_area_px: float = 0.0
+        self,
+        low: np.ndarray,
+        snr: np.ndarray,
+        factor: float,
+        min_area_px: float = 0.0,
+        high_snr: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels of the marker-like components of ``low`` and of the rejected ones."""
+        """Pixels of the marker-like components of ``low`` and of the rejected ones
+        (``high_snr``: the peak threshold, default the attribute)."""
         n, labels, stats, _ = cv2.connectedComponentsWithStats(low.astype(np.uint8), connectivity=8)
         sel = np.flatnonzero(low)
         peak = np.zeros(n)
@@ -958,7 +966,7 @@ class ClassicalDetector:
         area = stats[:, cv2.CC_STAT_AREA].astype(float)
         extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]).astype(float)
         elongation = extent**2 / np.maximum(area, 1.0)
-        bright = peak > self.high_snr
+        bright = peak > (self.high_snr if high_snr is None else high_snr)
         shaped = (area <= self.max_area_px * factor**2) & (elongation <= self.max_elongation)
         shaped &= area >= min_area_px
         good = bright & shaped
@@ -992,6 +1000,8 @@ class ClassicalDetector:
         sigma = 1.4826 * float(np.median(np.abs(sample - med)))
         sigma = sigma if sigma > 0 else 1e-6
         snr = (smooth - med) / sigma
+        # The peak must pass the SNR and (in the normalised image's units) the contrast.
+        high_snr = max(self.high_snr, (self.min_contrast - med) / sigma)
         # Relative to the local peak: a marker's own pixels, not the wire it sits on.
         window = max(3, round(self.peak_window_px * factor) | 1)
         local_peak = cv2.dilate(smooth, np.ones((window, window), np.uint8))
@@ -1002,7 +1012,7 @@ class ClassicalDetector:
         for k, relative in enumerate((self.relative, self.relative_retry)):
             low = candidates & (smooth > relative * local_peak)
             min_area = 0.0 if k == 0 else self.retry_min_area_px * factor**2
-            good_pixels, rejected = self._marker_components(low, snr, factor, min_area)
+            good_pixels, rejected = self._marker_components(low, snr, factor, min_area, high_snr)
             mask |= good_pixels
             candidates = rejected
             if not candidates.any():

@@ -296,7 +296,8 @@ def test_transmission_frames_are_detected_through_their_log(frames, kind):
     dark = det.detect(raw, carm=f.carm, polarity="dark")
     found = len(match_markers(got.uv, f.marker_uv, GATE_PX)[0])
     found_dark = len(match_markers(dark.uv, f.marker_uv, GATE_PX)[0])
-    assert found_dark / len(dark) < found / len(got) - 0.05 or found_dark < found
+    precision, precision_dark = found / max(len(got), 1), found_dark / max(len(dark), 1)
+    assert found_dark < found or precision_dark < precision - 0.05
     with pytest.raises(DetectionError, match="positive"):
         det.detect(np.zeros_like(raw), polarity="transmission")
 
@@ -436,8 +437,8 @@ def test_a_mis_scaled_carm_is_refused(pitch):
 def test_a_fine_pixel_frame_is_detected_at_the_detectors_pixel_size(kind):
     """A 1536 x 1536 read-out of the same detector (pixels 3 x smaller, the same dose per
     mm²): resampled to 512 x 512 it is detected as well as a native frame; at its own
-    size the network, trained on 512 x 512 frames, misses many markers (so does the
-    classical detector, its filters scaled)."""
+    size the network, trained on 512 x 512 frames, misses many markers (the classical
+    detector, its filters scaled, copes there too, 3 x slower)."""
     carm = carm_at(1536)
     sim = Simulator(
         load_design(resolve_design("thoracic")),
@@ -466,7 +467,9 @@ def test_a_fine_pixel_frame_is_detected_at_the_detectors_pixel_size(kind):
     ref = make(True).detect(sim_frame(21, "thoracic", -30.0).image, CARM)
     assert 5 < np.median(d.area) / np.median(ref.area) < 13
     native = make(False).detect(f.image, carm)
-    assert "resample" not in native.timings_ms and found(native) < found(d) - 0.1
+    assert "resample" not in native.timings_ms
+    if kind == "onnx":
+        assert found(native) < found(d) - 0.1
 
 
 def test_missing_model_falls_back_to_classical_with_a_warning(tmp_path):
