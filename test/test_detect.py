@@ -245,6 +245,31 @@ def test_classical_detector_finds_simulated_markers(frames):
         assert set(d.timings_ms) >= {"normalize", "filter", "extract", "total"}
 
 
+def test_classical_detector_keeps_low_dose_markers_and_rejects_anatomy():
+    """At 50 quanta per pixel a marker's SNR is a third of that at 400: a noise multiple
+    alone (the former 14 sigma peak test) loses most markers; the contrast floor keeps the
+    low 7 sigma test from passing anatomy at high dose."""
+    sim = Simulator(
+        load_design(resolve_design("thoracic")),
+        CARM,
+        SceneOptions("paper"),
+        RenderOptions(quanta_behind_patient=50.0, background="bank"),
+    )
+    rng = np.random.default_rng(31)
+    f = sim.render(sim.scene(rng), CARM.with_angles(15.0, 0.0), rng)
+    assert recall(ClassicalDetector().detect(f.image, CARM), f.marker_uv) >= 0.85
+    assert (
+        recall(
+            ClassicalDetector(high_snr=14.0, min_contrast=0.0).detect(f.image, CARM), f.marker_uv
+        )
+        < 0.7
+    )
+    bright = sim_frame(31, "thoracic", 15.0)
+    no_floor = ClassicalDetector(min_contrast=0.0).detect(bright.image, CARM)
+    floor = ClassicalDetector().detect(bright.image, CARM)
+    assert len(floor) < len(no_floor) and recall(floor, bright.marker_uv) >= 0.95
+
+
 def test_onnx_model_is_shipped_small_and_finds_markers(frames):
     assert DEFAULT_MODEL_PATH.is_file(), "the shipped model is missing"
     assert DEFAULT_MODEL_PATH.stat().st_size <= 10 * 1024 * 1024
