@@ -423,6 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     parser.add_argument("--carm", default=DEFAULT_CARM, help="C-arm file or name")
     parser.add_argument(
+        "--model", default=None, help="another ONNX model for the onnx detector (default: shipped)"
+    )
+    parser.add_argument(
         "--quanta",
         type=float,
         default=None,
@@ -435,6 +438,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="run the detectors at the frame's pixel size, not their own",
     )
     args = parser.parse_args(argv)
+    if args.model is not None and not Path(args.model).is_file():
+        parser.error(f"--model {args.model!r}: no such file")
     try:
         carm = load_carm(resolve_carm(args.carm))
     except (OSError, ValueError) as exc:
@@ -460,7 +465,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             k,
             args.out,
             args.seed,
-            None,
+            args.model if k == "onnx" else None,
             args.scenes,
             args.motion,
             args.threads,

@@ -519,6 +519,22 @@ def test_match_markers_is_one_to_one_within_the_gate():
     assert len(match_markers(np.zeros((0, 2)), true, 2.0)[0]) == 0
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--model", "/nonexistent.onnx"], "--model"),
+        (["--carm", "no_such_carm"], "--carm"),
+        (["--quanta", "-5"], "--quanta"),
+    ],
+)
+def test_detection_eval_refuses_bad_options(tmp_path, capsys, args, message):
+    from stent_instantiation.detection_eval import main
+
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path), *args])
+    assert message in capsys.readouterr().err
+
+
 def test_evaluate_detector_writes_json_and_markdown(tmp_path):
     frames = list(islice(heldout_frames(5, n_scenes=1, n_motion=1), 3))
     res = evaluate_detector("classical", tmp_path, seed=5, frames=frames, log=None)
