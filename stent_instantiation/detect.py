@@ -886,8 +886,11 @@ class MarkerDetector:
         dens = density if self.count_by == "density" else None
         uv, score, area, _ = extract_markers(seeds, weights, prob, dens, opts)
         uv, area = _to_frame(uv, area, size, arr.shape)
-        prob = _upsample(prob, arr.shape)
-        mask = prob > self.threshold
+        if size == arr.shape and self.threshold == self.detection_threshold:
+            mask = seeds  # the same threshold on the same map: no second pass
+        else:
+            prob = _upsample(prob, arr.shape)
+            mask = prob > self.threshold
         _timed(timings, "extract", t0)
         timings["total"] = (time.perf_counter() - start) * 1e3
         return Detections(uv, score, area, prob, mask, timings, detector=self.kind)
