@@ -1,4 +1,4 @@
-"""Benchmark: automatic marker classification (stent_instantiation.classify).
+"""Benchmark: automatic marker classification (stent_instantiation.classify.classifier).
 
 The paper-conditions protocol of the classification issue: for each of the grafts
 iliac, fenestrated and thoracic, ``--scenes`` deployments (preset "paper": bending up
@@ -33,11 +33,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stent_instantiation.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm
-from stent_instantiation.classify import Classification, classify_markers
-from stent_instantiation.design import Design, load_design
-from stent_instantiation.resources import config_dir
-from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.classify.classifier import Classification, classify_markers
+from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm
+from stent_instantiation.geometry.design import Design, load_design
+from stent_instantiation.io.resources import config_dir
+from stent_instantiation.pose.status import SegmentStatus
 from stent_instantiation.sim.detections import segments_correct, synthetic_detections
 from stent_instantiation.sim.scene import SceneOptions, make_scene
 

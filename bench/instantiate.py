@@ -17,10 +17,10 @@ import os
 
 import numpy as np
 
-from stent_instantiation.carm import load_carm, paper_views, project_points
-from stent_instantiation.design import load_design
-from stent_instantiation.instantiate import Instantiator
-from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.geometry.carm import load_carm, paper_views, project_points
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.pipeline import Instantiator
 from stent_instantiation.sim.deployment import DeploymentParams, deploy
 
 

@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from stent_instantiation.design import load_design
-from stent_instantiation.mesh import build_graft_surface, build_mesh
-from stent_instantiation.resources import shipped_designs
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.geometry.mesh import build_graft_surface, build_mesh
+from stent_instantiation.io.resources import shipped_designs
 
 
 def _times_ms(fn, repeats: int) -> np.ndarray:

@@ -23,11 +23,11 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 import numpy as np
 
 from msg_adapters import image_to_msg
-from stent_instantiation.carm import load_carm
-from stent_instantiation.design import load_design
-from stent_instantiation.nodes.bag_record import frame_stamp_ns
-from stent_instantiation.nodes.graph_run import GraphHarness, stamp_key
-from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.geometry.carm import load_carm
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.nodes.tools.bag_record import frame_stamp_ns
+from stent_instantiation.nodes.tools.graph_run import GraphHarness, stamp_key
 from stent_instantiation.sim.stream import FluoroStream
 
 

@@ -21,8 +21,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from stent_instantiation.carm import load_carm
-from stent_instantiation.resources import resolve_carm
+from stent_instantiation.geometry.carm import load_carm
+from stent_instantiation.io.resources import resolve_carm
 from stent_instantiation.sim.xray import (
     Boxes,
     Tubes,

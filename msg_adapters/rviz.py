@@ -24,7 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from msg_adapters.errors import MeshConversionError
 from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
 from msg_adapters.units import mm_to_m
-from stent_instantiation.targets import Target
+from stent_instantiation.shape.targets import Target
 
 #: Length of the drawn normals (mm).
 NORMAL_LENGTH_MM = 10.0

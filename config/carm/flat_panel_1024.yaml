@@ -1,7 +1,7 @@
 # The flat panel of flat_panel_512.yaml read out at 1024 x 1024 (2 x 2 binning instead of
 # 4 x 4): the same geometry and field of view with pixels half as wide. Frames of this
 # C-arm are resampled to the marker network's pixel size (docs/detection.md). Keys and
-# units: DESIGN.md ("Contracts") and stent_instantiation/carm.py.
+# units: DESIGN.md ("Contracts") and stent_instantiation/geometry/carm.py.
 name: flat_panel_1024
 # Focal spot to detector distance along the central ray (SID), mm.
 source_to_detector_mm: 1195.0

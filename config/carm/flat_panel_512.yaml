@@ -1,6 +1,6 @@
 # A flat-panel angiography C-arm (typical of a floor- or ceiling-mounted interventional
 # system), detector read out binned to 512 x 512 as the paper's 512 x 512 fluoroscopy
-# frames. Keys and units: DESIGN.md ("Contracts") and stent_instantiation/carm.py.
+# frames. Keys and units: DESIGN.md ("Contracts") and stent_instantiation/geometry/carm.py.
 name: flat_panel_512
 # Focal spot to detector distance along the central ray (SID), mm.
 source_to_detector_mm: 1195.0

@@ -29,12 +29,12 @@ from rclpy.executors import (
     SingleThreadedExecutor,
 )
 
+from stent_instantiation.io.resources import config_dir
 from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
 from stent_instantiation.nodes.graft_mesh import GraftMeshNode
 from stent_instantiation.nodes.marker_segmentation import MarkerSegmentationNode
 from stent_instantiation.nodes.pipeline_node import PipelineNode
 from stent_instantiation.nodes.segment_pose import SegmentPoseNode
-from stent_instantiation.resources import config_dir
 
 #: The graph's nodes, upstream first.
 NODE_CLASSES: dict[str, type[PipelineNode]] = {

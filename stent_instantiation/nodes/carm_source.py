@@ -15,9 +15,9 @@ from collections.abc import Callable
 from std_msgs.msg import String
 
 from msg_adapters import DiagnosticLevel
-from stent_instantiation.carm import CArm, load_carm
+from stent_instantiation.geometry.carm import CArm, load_carm
+from stent_instantiation.io.resources import resolve_carm
 from stent_instantiation.nodes.pipeline_node import LATCHED_QOS, PipelineNode
-from stent_instantiation.resources import resolve_carm
 
 CARM_TOPIC = "/fluoro/carm"
 

@@ -3,7 +3,7 @@
 Subscribes ``/fluoro/image_raw`` (sensor_msgs/Image mono8, mono16, 16UC1 or 32FC1),
 checks encoding, size (against the C-arm file), finite values and a usable dynamic range
 (not all black, not constant), normalises the frame exactly as the detector was trained
-(:func:`stent_instantiation.detect.normalize_image`) and publishes it as 32FC1 on
+(:func:`stent_instantiation.detect.detector.normalize_image`) and publishes it as 32FC1 on
 ``/stent/image`` with the input's stamp and frame id ``xray_source``.
 
 Back-pressure: a frame is in flight from its publication here until an output with its
@@ -24,7 +24,7 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import Image
 
 from msg_adapters import XRAY_SOURCE_FRAME, image_to_msg, msg_to_image, stamp_to_seconds
-from stent_instantiation.detect import (
+from stent_instantiation.detect.detector import (
     POLARITIES,
     DetectionError,
     normalize_image,
@@ -154,7 +154,7 @@ def ingest_image(
     polarity: str = "bright",
 ) -> np.ndarray:
     """The normalised ``(H, W)`` float32 frame of an image message (markers bright:
-    ``polarity`` says how the input shows them, :data:`stent_instantiation.detect.POLARITIES`).
+    ``polarity`` says how the input shows them, ``detect.detector.POLARITIES``).
 
     Raises:
         FrameRejectedError: an unsupported encoding or bad layout, a size other than

@@ -4,7 +4,7 @@ Subscribes ``/stent/segment_poses`` (PoseArray, index = segment, failed = NaN/ze
 ``/stent/segment_status`` (per-segment statuses and radial scales from ``segment_pose``,
 matched by stamp; without one, a valid pose counts as ``ok`` with radial scale 1), builds
 the shape
-(:class:`stent_instantiation.shape.ShapeBuilder`: failed segments interpolated,
+(:class:`stent_instantiation.shape.builder.ShapeBuilder`: failed segments interpolated,
 continuity constraints, graft-gap interpolation) and publishes, stamped with the image's
 stamp and in the poses' frame:
 
@@ -46,8 +46,9 @@ from msg_adapters import (
     polylines_to_marker_array,
     targets_to_marker_array,
 )
-from stent_instantiation.design import Design, load_design
-from stent_instantiation.mesh import build_mesh
+from stent_instantiation.geometry.design import Design, load_design
+from stent_instantiation.geometry.mesh import build_mesh
+from stent_instantiation.io.resources import resolve_design
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     LATCHED_QOS,
@@ -58,10 +59,9 @@ from stent_instantiation.nodes.pipeline_node import (
     carm_file_param,
     design_file_param,
 )
-from stent_instantiation.resources import resolve_design
-from stent_instantiation.segment_status import SegmentStatus
-from stent_instantiation.shape import Shape, ShapeBuilder
-from stent_instantiation.targets import Target
+from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.shape.builder import Shape, ShapeBuilder
+from stent_instantiation.shape.targets import Target
 
 PARAMS = (
     design_file_param(),

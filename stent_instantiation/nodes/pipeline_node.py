@@ -36,7 +36,7 @@ from rclpy.qos import (
 )
 
 from msg_adapters import DiagnosticLevel, diagnostic_array, diagnostic_status, stamp_to_seconds
-from stent_instantiation.resources import DEFAULT_CARM
+from stent_instantiation.io.resources import DEFAULT_CARM
 
 #: Name prefix of every diagnostic status of this package.
 DIAGNOSTIC_PREFIX = "stent_instantiation"

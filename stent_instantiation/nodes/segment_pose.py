@@ -1,12 +1,12 @@
 """``segment_pose``: classify the markers and pose every stent segment (RPnP).
 
 Subscribes ``/stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
--1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
+-1 = classify automatically), runs :func:`stent_instantiation.classify.classifier.classify_markers`
 (warm-started from the previous frame's solution when ``warm_start``), refines the poses
-(:func:`stent_instantiation.instantiate.refine_segment_poses`: four-marker segments
+(:func:`stent_instantiation.pipeline.refine_segment_poses`: four-marker segments
 checked against their neighbours, each pose with its segment's radial scale when
 ``radial_scale``), optionally smooths
-the poses over a short window and flags jumps (:mod:`stent_instantiation.pose_smoothing`),
+the poses over a short window and flags jumps (:mod:`stent_instantiation.pose.smoothing`),
 and publishes, all stamped with the image's stamp:
 
 - ``/stent/segment_status`` (diagnostic_msgs/DiagnosticArray): one status per segment,
@@ -45,13 +45,9 @@ from msg_adapters import (
     markers_to_cloud,
     poses_to_msg,
 )
-from stent_instantiation.classify import Classification, classify_markers
-from stent_instantiation.design import load_design
-from stent_instantiation.instantiate import (
-    InstantiatorConfig,
-    RefinedPoses,
-    refine_segment_poses,
-)
+from stent_instantiation.classify.classifier import Classification, classify_markers
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.io.resources import resolve_design
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
@@ -61,10 +57,14 @@ from stent_instantiation.nodes.pipeline_node import (
     carm_file_param,
     design_file_param,
 )
-from stent_instantiation.pose_smoothing import PoseSmoother
-from stent_instantiation.radial_scale import RadialScaleConfig
-from stent_instantiation.resources import resolve_design
-from stent_instantiation.segment_status import SegmentStatus
+from stent_instantiation.pipeline import (
+    InstantiatorConfig,
+    RefinedPoses,
+    refine_segment_poses,
+)
+from stent_instantiation.pose.radial_scale import RadialScaleConfig
+from stent_instantiation.pose.smoothing import PoseSmoother
+from stent_instantiation.pose.status import SegmentStatus
 
 PARAMS = (
     design_file_param(),

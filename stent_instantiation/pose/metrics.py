@@ -13,7 +13,7 @@ import numpy as np
 from stent_instantiation.errors import PoseError
 
 if TYPE_CHECKING:
-    from stent_instantiation.carm import CArm
+    from stent_instantiation.geometry.carm import CArm
 
 __all__ = [
     "reprojection_error_px",

@@ -69,7 +69,7 @@ derivation is Li et al. 2012 §3 with the P3P of Li & Xu 2011):
 
 Implementation notes: the pair search of step 2 tests all pairs (O(n²) distances,
 deterministic; negligible for the n <= 20 of marker sets); ``rpnp`` runs the same
-steps on Python floats (:mod:`~stent_instantiation.pose._rpnp_scalar`) for
+steps on Python floats (:mod:`~stent_instantiation.pose.rpnp_scalar`) for
 ``n <= 12``, several times faster than NumPy for one small problem, and the vectorised
 :func:`rpnp_batch` path above that; the tests check that the two agree.
 
@@ -85,8 +85,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from stent_instantiation.errors import PoseError
-from stent_instantiation.pose import _rpnp_scalar
-from stent_instantiation.pose._status import PnPStatus
+from stent_instantiation.pose import rpnp_scalar as _rpnp_scalar
+from stent_instantiation.pose.solver_status import PnPStatus
 
 __all__ = [
     "DEGENERACY_RTOL",

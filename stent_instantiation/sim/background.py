@@ -24,7 +24,7 @@ Two sources of backgrounds:
   thickness, a vertebral column, optional ribs, pelvis rims, bowel gas and straight
   phantom holders, placed in 3D and projected with the C-arm's geometry.
 
-Frames and pixels follow :mod:`stent_instantiation.carm`: pixel ``(u, v)`` is (column,
+Frames and pixels follow :mod:`stent_instantiation.geometry.carm`: pixel ``(u, v)`` is (column,
 row), the image is the raw image as seen from the X-ray source (in the AP view a point on
 the patient's left is at smaller ``u``), patient frame DICOM LPS with origin at the
 isocenter. Nothing here mirrors images: anatomy has a side.
@@ -42,7 +42,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from stent_instantiation.carm import CArm
+from stent_instantiation.geometry.carm import CArm
 
 __all__ = [
     "BANK_FORMAT_VERSION",

@@ -94,7 +94,7 @@ import numpy as np
 import scipy
 from scipy import ndimage
 
-from stent_instantiation.carm import CArm, load_carm, paper_views
+from stent_instantiation.geometry.carm import CArm, load_carm, paper_views
 from stent_instantiation.sim.background import (
     DEFAULT_BANK_PATH,
     BackgroundBank,
@@ -825,7 +825,7 @@ def _resolve_carm_path(carm_path: str | Path) -> Path:
     if p.is_file() or p.is_absolute():
         return p
     try:
-        from stent_instantiation.resources import config_dir
+        from stent_instantiation.io.resources import config_dir
 
         shipped = config_dir() / "carm" / p.name
         if shipped.is_file():

@@ -43,9 +43,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from stent_instantiation.design import Design
-from stent_instantiation.graft_gap import rotation_between
-from stent_instantiation.mesh import MarkerSolid, StentGraftMesh, StentWire, marker_boxes
+from stent_instantiation.geometry.design import Design
+from stent_instantiation.geometry.mesh import MarkerSolid, StentGraftMesh, StentWire, marker_boxes
+from stent_instantiation.shape.graft_gap import rotation_between
 
 #: Largest total bending accepted (deg): "up to about 60 degrees in total" plus margin.
 MAX_BEND_DEG = 90.0

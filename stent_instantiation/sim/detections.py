@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stent_instantiation.carm import CArm, project_points
+from stent_instantiation.geometry.carm import CArm, project_points
 
 #: Detections closer than this (px) merge into one by default.
 DEFAULT_MERGE_PX = 2.0

@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stent_instantiation.carm import load_carm
-from stent_instantiation.design import load_design
-from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.geometry.carm import load_carm
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import RenderOptions, Simulator, preview_image
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stent_instantiation.design import Design
-from stent_instantiation.mesh import StentGraftMesh, build_mesh
+from stent_instantiation.geometry.design import Design
+from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh
 from stent_instantiation.sim.deployment import Deployment, DeploymentParams, deploy
 
 #: Size of a commercial distractor marker (axial, circumferential, radial), mm.

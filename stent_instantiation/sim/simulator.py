@@ -25,9 +25,9 @@ from typing import Any, TextIO
 import cv2
 import numpy as np
 
-from stent_instantiation.carm import CArm, project_points
-from stent_instantiation.design import Design
-from stent_instantiation.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.geometry.carm import CArm, project_points
+from stent_instantiation.geometry.design import Design
+from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh, export_mesh
 from stent_instantiation.sim import xray
 from stent_instantiation.sim.background import Background, BackgroundBank, procedural_background
 from stent_instantiation.sim.scene import (

@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from stent_instantiation.carm import CArm
-from stent_instantiation.design import Design
-from stent_instantiation.mesh import MarkerSolid, StentGraftMesh, StentWire
+from stent_instantiation.geometry.carm import CArm
+from stent_instantiation.geometry.design import Design
+from stent_instantiation.geometry.mesh import MarkerSolid, StentGraftMesh, StentWire
 from stent_instantiation.sim.background import Background, BackgroundBank
 from stent_instantiation.sim.scene import Scene, SceneOptions
 from stent_instantiation.sim.simulator import Frame, RenderOptions, Simulator

@@ -15,7 +15,7 @@ mean over the pixel's supersample rays (and over the sub-exposure shifts under m
 ``L_m`` the analytic chord length of each ray through the solids of material ``m``
 (marker boxes, wire and catheter tubes), ``μ_m(E)`` from :mod:`.materials`.
 
-Geometry is in the X-ray source (camera) frame of :mod:`stent_instantiation.carm`, mm:
+Geometry is in the X-ray source (camera) frame of :mod:`stent_instantiation.geometry.carm`, mm:
 origin at the focal spot, z toward the detector, pixel ``(u, v)`` = (column, row) with
 ``(0, 0)`` the centre of the top-left pixel. A ray through image point ``(u, v)`` has the
 direction ``((u − cu) / fx, (v − cv) / fy, 1)``.
@@ -42,8 +42,8 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from stent_instantiation.carm import CArm
 from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.sim.materials import Spectrum, get_material, mu_per_mm
 
 __all__ = [

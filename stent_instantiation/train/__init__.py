@@ -4,7 +4,7 @@
 - :mod:`.data`: simulated training frames, rendered on the fly into a per-epoch cache,
   with the paper's augmentation;
 - :mod:`.losses`: the paper's weighted cross-entropy and focal loss;
-- :mod:`.export`: ONNX export of a trained network for :mod:`stent_instantiation.detect`;
+- :mod:`.export`: ONNX export of a trained network for :mod:`stent_instantiation.detect.detector`;
 - :mod:`.train_unet`: the two-step training command;
 - :mod:`.arch_bench`: onnxruntime latency of the architecture choices.
 

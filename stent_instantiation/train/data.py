@@ -25,11 +25,11 @@ Targets per crop:
 - ``density (C, C)`` float32: markers per pixel, a unit-mass Gaussian (σ =
   ``DENSITY_SIGMA_PX``) at every stent marker's exact projected centre, rendered from the
   transformed centres (exact under every augmentation). Summed over a marker component
-  it counts the markers in it (:func:`stent_instantiation.detect.extract_markers`).
+  it counts the markers in it (:func:`stent_instantiation.detect.detector.extract_markers`).
 
 The network input is computed on the full frame with
-:func:`stent_instantiation.detect.normalize_image` and
-:func:`stent_instantiation.detect.network_input` before cropping, exactly as at
+:func:`stent_instantiation.detect.detector.normalize_image` and
+:func:`stent_instantiation.detect.detector.network_input` before cropping, exactly as at
 inference.
 """
 
@@ -45,16 +45,16 @@ from typing import TextIO
 import cv2
 import numpy as np
 
-from stent_instantiation.carm import CArm, load_carm
-from stent_instantiation.design import Design, load_design
-from stent_instantiation.detect import network_input, normalize_image
-from stent_instantiation.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.detect.detector import network_input, normalize_image
+from stent_instantiation.geometry.carm import CArm, load_carm
+from stent_instantiation.geometry.design import Design, load_design
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.sim.background import BackgroundBank, load_bank
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import DISTRACTOR_LABEL_BASE, RenderOptions, Simulator
 
 #: Seed-sequence tags of the training and validation streams (the held-out test set of
-#: :mod:`stent_instantiation.detection_eval` uses another).
+#: :mod:`stent_instantiation.evaluation.detection` uses another).
 TRAIN_SEED_TAG = 7_001
 VAL_SEED_TAG = 7_002
 #: Standard deviation of the density target's Gaussian, px.
@@ -104,7 +104,7 @@ class SampleFrame:
     Attributes:
         image: ``(H, W)`` float32 normalised image.
         inputs: ``(H, W, C)`` float32 network input (channels last, for warping):
-            :func:`stent_instantiation.detect.network_input` of ``image``.
+            :func:`stent_instantiation.detect.detector.network_input` of ``image``.
         labels: ``(H, W)`` uint8: 0 background, 1 stent marker, 2 distractor.
         marker_uv: ``(N, 2)`` exact stent-marker centres, px.
         design: graft name.

@@ -1,7 +1,7 @@
-"""ONNX export of a marker network for :class:`stent_instantiation.detect.MarkerDetector`.
+"""ONNX export of a marker network for :class:`stent_instantiation.detect.detector.MarkerDetector`.
 
 The exported graph takes ``image``: ``(1, C, H, W)`` float32, the network input
-(:func:`stent_instantiation.detect.network_input`; ``C`` is the metadata
+(:func:`stent_instantiation.detect.detector.network_input`; ``C`` is the metadata
 ``input_channels``), ``H, W`` any multiples of the network stride, and returns
 ``probability``: ``(1, 1, H, W)`` float32, the per-pixel marker probability (the sigmoid
 is inside the graph), and, for a network with the second head, ``density``:
@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from stent_instantiation.detect import NORMALIZATION_ID
+from stent_instantiation.detect.detector import NORMALIZATION_ID
 from stent_instantiation.train.losses import DENSITY_SCALE
 from stent_instantiation.train.onnx_metadata import set_metadata
 

@@ -26,7 +26,7 @@ threshold that maximises the validation IoU is chosen per network and stored in 
 exported ONNX models ``OUT/marker_unet.onnx`` and ``OUT/marker_unet_weighted.onnx``;
 with ``--ship`` they are copied into ``stent_instantiation/models/`` with the model
 card, after an evaluation on the held-out test set
-(:func:`stent_instantiation.detection_eval.evaluate_detector`).
+(:func:`stent_instantiation.evaluation.detection.evaluate_detector`).
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from stent_instantiation.detect import (
+from stent_instantiation.detect.detector import (
     DEFAULT_MM_PER_PX,
     DEFAULT_MODEL_PATH,
     mm_per_px_at_isocenter,
@@ -502,7 +502,7 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
 def ship(result: dict[str, Any], command: str, dest: Path = SHIP_DIR, eval_seed: int = 0) -> dict:
     """Copy the exported models into the package, evaluate them on the held-out set and
     write the model card ``marker_unet.md``; returns the evaluation results."""
-    from stent_instantiation.detection_eval import evaluate_detector, heldout_frames
+    from stent_instantiation.evaluation.detection import evaluate_detector, heldout_frames
 
     dest.mkdir(parents=True, exist_ok=True)
     out = Path(result["config"]["out"])
@@ -528,7 +528,7 @@ def ship(result: dict[str, Any], command: str, dest: Path = SHIP_DIR, eval_seed:
 
 def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> str:
     """The Markdown model card of a training result and its held-out evaluation."""
-    from stent_instantiation.detection_eval import report_markdown
+    from stent_instantiation.evaluation.detection import report_markdown
 
     cfg = result["config"]
     f = result["focal"]
@@ -612,7 +612,7 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
     lines += ["", "## Held-out test set (the paper's 13-view protocol)", ""]
     ordered = [evals[k] for k in ("onnx", "weighted", "classical") if k in evals]
     body = report_markdown(
-        ordered, "python -m stent_instantiation.detection_eval --out runs/eval --seed 0"
+        ordered, "python -m stent_instantiation.evaluation.detection --out runs/eval --seed 0"
     )
     lines += body.splitlines()[2:]
     lines += [

@@ -1,4 +1,4 @@
-# test/test_graph.py: the graph publishing poses in the isocenter frame.
+# test/nodes/test_graph.py: the graph publishing poses in the isocenter frame.
 /**:
   ros__parameters:
     design_file: fenestrated

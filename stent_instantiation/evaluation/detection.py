@@ -1,0 +1,487 @@
+"""Evaluation of the marker detectors on a held-out simulated test set (the paper's protocol).
+
+The test set follows the paper's §III-A: every deployment is seen from 13 views, primary
+angle -90° .. +90° in 15° steps (:func:`stent_instantiation.geometry.carm.paper_views`). Here:
+the three shipped experimental grafts (iliac, fenestrated, thoracic) x ``n_scenes``
+"paper" deployments x 13 views, commercial distractor markers on the fenestrated graft
+(as on the paper's S2), the real-anatomy background, a low-dose frame (400 quanta per
+pixel behind the patient); plus ``n_motion`` frames with table motion blur (as the
+paper's three motion images). Its random streams are seeded with
+``[EVAL_SEED_TAG, seed]``, disjoint from the training streams
+(:mod:`stent_instantiation.train.data` uses other tags).
+
+Measures, per frame then aggregated:
+
+- **IoU** (the paper's measure): predicted marker mask vs the ground-truth stent-marker
+  mask (label 1..999; distractor pixels are background);
+- **recall / precision within 1 mm**: ground-truth markers and detections matched one to
+  one (Hungarian, on pixel distance) within 1 mm at the isocentre, i.e.
+  ``1 / (pixel_spacing_mm * SOD / SID)`` px (1.96 px on the default C-arm);
+- **centre error** of the matched pairs, px and mm at the isocentre;
+- **false positives per frame** (unmatched detections) and **latency** (the detector's
+  own ``timings_ms["total"]``, wall time).
+
+Command: ``.venv/bin/python -m stent_instantiation.evaluation.detection --out runs/eval --seed 0``
+(all three detectors, one JSON + Markdown each and a combined ``summary.md``). With
+``--carm`` the same protocol is rendered through another C-arm (e.g. the shipped
+``flat_panel_1024``, the same detector read out at 1024 x 1024), at the same dose and
+motion blur per mm (at the isocentre) unless ``--quanta`` says otherwise;
+``--no-resample`` runs the detectors at the frame's own pixel size instead of resampling
+it to theirs (:class:`~stent_instantiation.detect.detector.MarkerDetector`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from stent_instantiation.detect.detector import (
+    DEFAULT_MODEL_PATH,
+    ClassicalDetector,
+    Detections,
+    MarkerDetector,
+    mm_per_px_at_isocenter,
+)
+from stent_instantiation.geometry.carm import CArm, load_carm, paper_views
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.sim.background import BackgroundBank, load_bank
+from stent_instantiation.sim.scene import SceneOptions
+from stent_instantiation.sim.simulator import DISTRACTOR_LABEL_BASE, Frame, RenderOptions, Simulator
+
+#: First entry of the test set's seed sequence (training uses other tags).
+EVAL_SEED_TAG = 60_613
+#: The weighted-loss (Weighted U-Net) baseline shipped beside the focal model.
+WEIGHTED_MODEL_PATH = DEFAULT_MODEL_PATH.with_name("marker_unet_weighted.onnx")
+#: Detector kinds :func:`evaluate_detector` knows.
+DETECTOR_KINDS = ("onnx", "weighted", "classical")
+#: The grafts of the test set and whether they carry distractors.
+TEST_GRAFTS = (("iliac", False), ("fenestrated", True), ("thoracic", False))
+
+
+@dataclass(frozen=True)
+class HeldOutFrame:
+    """One frame of the held-out set with what it is.
+
+    Attributes:
+        frame: the simulated frame and its ground truth.
+        design: graft name.
+        distractors: whether the scene has distractor markers.
+        motion_px: motion blur length (px), 0 for none.
+        quanta: quanta per pixel behind the patient it was rendered with.
+    """
+
+    frame: Frame
+    design: str
+    distractors: bool
+    motion_px: float
+    quanta: float = 400.0
+
+
+def heldout_frames(
+    seed: int = 0,
+    n_scenes: int = 2,
+    n_motion: int = 3,
+    carm: CArm | None = None,
+    bank: BackgroundBank | None = None,
+    quanta: float = 400.0,
+    motion_px: float = 5.0,
+) -> Iterator[HeldOutFrame]:
+    """The held-out test set (module docstring): ``3 * n_scenes * 13 + n_motion`` frames."""
+    carm = carm or load_carm(resolve_carm(DEFAULT_CARM))
+    bank = bank or load_bank()
+    views = paper_views(carm)
+    rng = np.random.default_rng([EVAL_SEED_TAG, int(seed)])
+    sims = {}
+    for name, distractors in TEST_GRAFTS:
+        design = load_design(resolve_design(name))
+        sims[name] = Simulator(
+            design,
+            carm,
+            SceneOptions("paper", distractors=distractors),
+            RenderOptions(quanta_behind_patient=quanta, background="bank"),
+            bank=bank,
+        )
+        for _, frame in sims[name].frames(rng, n_scenes, views):
+            yield HeldOutFrame(frame, name, distractors, 0.0, quanta)
+    for k in range(n_motion):
+        name, distractors = TEST_GRAFTS[k % len(TEST_GRAFTS)]
+        base = sims[name]
+        sim = Simulator(
+            base.design,
+            carm,
+            base.scene_options,
+            RenderOptions(quanta_behind_patient=quanta, background="bank", motion_px=motion_px),
+            bank=bank,
+        )
+        scene = sim.scene(rng)
+        view = views[int(rng.integers(len(views)))]
+        yield HeldOutFrame(
+            sim.render(scene, view, rng, scene_index=k), name, distractors, motion_px, quanta
+        )
+
+
+def stent_marker_mask(label_mask: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool ground-truth stent-marker mask (labels 1 .. 999; distractors excluded)."""
+    return (label_mask > 0) & (label_mask < DISTRACTOR_LABEL_BASE)
+
+
+def mask_iou(pred: np.ndarray, truth: np.ndarray) -> float:
+    """Intersection over union of two bool masks (1.0 when both are empty)."""
+    union = np.count_nonzero(pred | truth)
+    if union == 0:
+        return 1.0
+    return float(np.count_nonzero(pred & truth)) / union
+
+
+def match_markers(
+    pred_uv: np.ndarray, true_uv: np.ndarray, max_distance_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One-to-one matching of detections to ground truth within ``max_distance_px``.
+
+    Hungarian assignment on the pixel distances (pairs farther than the gate cannot be
+    matched). Returns ``(pred_index (m,), true_index (m,), distance_px (m,))``.
+    """
+    pred_uv = np.asarray(pred_uv, dtype=float).reshape(-1, 2)
+    true_uv = np.asarray(true_uv, dtype=float).reshape(-1, 2)
+    empty = np.zeros(0, dtype=np.int64)
+    if len(pred_uv) == 0 or len(true_uv) == 0:
+        return empty, empty, np.zeros(0)
+    d = np.linalg.norm(pred_uv[:, None, :] - true_uv[None, :, :], axis=2)
+    big = 1e6
+    cost = np.where(d <= max_distance_px, d, big)
+    rows, cols = linear_sum_assignment(cost)
+    ok = cost[rows, cols] < big
+    return rows[ok].astype(np.int64), cols[ok].astype(np.int64), d[rows[ok], cols[ok]]
+
+
+def frame_metrics(det: Detections, frame: Frame, mm_per_px: float, gate_mm: float = 1.0) -> dict:
+    """Per-frame measures (module docstring) of detections ``det`` on ``frame``."""
+    truth = stent_marker_mask(frame.label_mask)
+    h, w = truth.shape
+    uv = frame.marker_uv
+    inside = (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
+    true_uv = uv[inside]
+    gate_px = gate_mm / mm_per_px
+    pi, ti, dist = match_markers(det.uv, true_uv, gate_px)
+    # Ground-truth markers with another marker within 1 mm (unresolvable by any detector).
+    if len(true_uv) > 1:
+        dd = np.linalg.norm(true_uv[:, None] - true_uv[None], axis=2)
+        np.fill_diagonal(dd, np.inf)
+        crowded = int(np.count_nonzero(dd.min(axis=1) < gate_px))
+    else:
+        crowded = 0
+    missed = np.setdiff1d(np.arange(len(true_uv)), ti)
+    out = {
+        "iou": mask_iou(det.mask, truth),
+        "n_true": len(true_uv),
+        "n_detected": len(det.uv),
+        "n_matched": len(pi),
+        "n_false_positive": len(det.uv) - len(pi),
+        "n_crowded_true": crowded,
+        "missed_uv": true_uv[missed].round(2).tolist(),
+        "errors_px": dist.tolist(),
+        "latency_ms": float(det.timings_ms.get("total", math.nan)),
+    }
+    if det.detector == "onnx":
+        out["iou_at_0.5"] = mask_iou(det.probability > 0.5, truth)
+    return out
+
+
+def _summary(rows: Sequence[dict], mm_per_px: float) -> dict:
+    """Aggregate per-frame rows."""
+    if not rows:
+        return {}
+    errs = np.concatenate([np.asarray(r["errors_px"], dtype=float) for r in rows])
+    n_true = sum(r["n_true"] for r in rows)
+    n_det = sum(r["n_detected"] for r in rows)
+    n_match = sum(r["n_matched"] for r in rows)
+    iou = np.array([r["iou"] for r in rows])
+    lat = np.array([r["latency_ms"] for r in rows])
+    out = {
+        "frames": len(rows),
+        "iou_mean": float(iou.mean()),
+        "iou_median": float(np.median(iou)),
+        "iou_min": float(iou.min()),
+        "recall_1mm": n_match / n_true if n_true else math.nan,
+        "precision_1mm": n_match / n_det if n_det else math.nan,
+        "markers": n_true,
+        "missed": n_true - n_match,
+        "false_positives_per_frame": (n_det - n_match) / len(rows),
+        "center_error_px_median": float(np.median(errs)) if len(errs) else math.nan,
+        "center_error_px_mean": float(errs.mean()) if len(errs) else math.nan,
+        "center_error_px_p95": float(np.percentile(errs, 95)) if len(errs) else math.nan,
+        "center_error_mm_median": float(np.median(errs)) * mm_per_px if len(errs) else math.nan,
+        "center_error_mm_mean": float(errs.mean()) * mm_per_px if len(errs) else math.nan,
+        "center_error_mm_p95": float(np.percentile(errs, 95)) * mm_per_px
+        if len(errs)
+        else math.nan,
+        "latency_ms_median": float(np.median(lat)),
+        "latency_ms_p90": float(np.percentile(lat, 90)),
+    }
+    if all("iou_at_0.5" in r for r in rows):
+        out["iou_at_0.5_mean"] = float(np.mean([r["iou_at_0.5"] for r in rows]))
+    return out
+
+
+def make_detector(
+    kind: str,
+    model_path: str | Path | None = None,
+    intra_op_threads: int = 2,
+    resample: bool = True,
+) -> MarkerDetector | ClassicalDetector:
+    """The detector of ``kind`` (``"onnx"``: focal model, ``"weighted"``: the weighted
+    baseline model, ``"classical"``); ``model_path`` overrides the model file;
+    ``resample``: :class:`~stent_instantiation.detect.detector.MarkerDetector`'s."""
+    if kind == "classical":
+        return ClassicalDetector(resample=resample)
+    if kind not in ("onnx", "weighted"):
+        raise ValueError(f"detector must be one of {DETECTOR_KINDS}, got {kind!r}")
+    path = model_path or (DEFAULT_MODEL_PATH if kind == "onnx" else WEIGHTED_MODEL_PATH)
+    return MarkerDetector.load(
+        path, intra_op_threads=intra_op_threads, fallback=False, resample=resample
+    )
+
+
+def evaluate_detector(
+    kind: str,
+    out_dir: str | Path | None,
+    seed: int = 0,
+    model_path: str | Path | None = None,
+    n_scenes: int = 2,
+    n_motion: int = 3,
+    intra_op_threads: int = 2,
+    frames: Sequence[HeldOutFrame] | None = None,
+    log: Any = sys.stderr,
+    resample: bool = True,
+) -> dict:
+    """Evaluate one detector on the held-out set; write ``DIR/detection_KIND.{json,md}``.
+
+    Args:
+        kind: ``"onnx"`` (the shipped focal model), ``"weighted"`` (the shipped weighted
+            baseline) or ``"classical"``.
+        out_dir: where to write (None: write nothing).
+        seed: test-set seed (streams ``[EVAL_SEED_TAG, seed]``).
+        model_path: another ONNX model for ``"onnx"`` / ``"weighted"``.
+        n_scenes: deployments per graft (13 views each).
+        n_motion: extra motion-blurred frames.
+        intra_op_threads: onnxruntime threads.
+        frames: a pre-generated test set (to evaluate several detectors on the same one).
+        log: progress stream (None: quiet).
+        resample: run the networks at their own pixel size (:func:`make_detector`).
+
+    Returns:
+        ``{"detector", "model", "seed", "protocol", "mm_per_px", "overall", "by_graft",
+        "motion", "frames": [...]}``.
+    """
+    detector = make_detector(kind, model_path, intra_op_threads, resample)
+    if frames is None:
+        frames = list(heldout_frames(seed, n_scenes, n_motion))
+    carm = frames[0].frame.carm
+    mm_px = mm_per_px_at_isocenter(carm)
+    # Warm-up (first onnxruntime run allocates), not timed in the results.
+    detector.detect(frames[0].frame.image, frames[0].frame.carm)
+    rows = []
+    t_start = time.perf_counter()
+    for k, tf in enumerate(frames):
+        det = detector.detect(tf.frame.image, tf.frame.carm)
+        row = frame_metrics(det, tf.frame, mm_px)
+        row.update(
+            design=tf.design,
+            distractors=tf.distractors,
+            motion_px=tf.motion_px,
+            primary_angle_deg=tf.frame.carm.primary_angle_deg,
+            scene=tf.frame.scene_index,
+        )
+        rows.append(row)
+        if log is not None:
+            bar = "#" * (30 * (k + 1) // len(frames))
+            print(f"\revaluate {kind} [{bar:<30}] {k + 1}/{len(frames)}", end="", file=log)
+    if log is not None:
+        print(f"  ({time.perf_counter() - t_start:.1f} s)", file=log)
+    still = [r for r in rows if r["motion_px"] == 0]
+    result = {
+        "detector": kind,
+        "model": str(getattr(detector, "model_path", None) or ""),
+        "threshold": getattr(detector, "threshold", None),
+        "seed": seed,
+        "protocol": {
+            "grafts": [g for g, _ in TEST_GRAFTS],
+            "distractors_on": [g for g, d in TEST_GRAFTS if d],
+            "scenes_per_graft": n_scenes,
+            "views_deg": [float(v) for v in sorted({r["primary_angle_deg"] for r in still})],
+            "motion_frames": sum(1 for r in rows if r["motion_px"] > 0),
+            "motion_px": max((float(r["motion_px"]) for r in rows), default=0.0),
+            "quanta_behind_patient": float(frames[0].quanta),
+            "carm": carm.name,
+            "image_size_px": [int(v) for v in carm.image_size_px],
+            "resample": bool(getattr(detector, "resample", False)),
+            "background": "bank",
+            "deployment": "paper",
+        },
+        "mm_per_px": mm_px,
+        "overall": _summary(rows, mm_px),
+        "still": _summary(still, mm_px),
+        "by_graft": {
+            g: _summary([r for r in still if r["design"] == g], mm_px) for g, _ in TEST_GRAFTS
+        },
+        "motion": _summary([r for r in rows if r["motion_px"] > 0], mm_px),
+        "frames": rows,
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"detection_{kind}.json").write_text(json.dumps(result, indent=1) + "\n", "utf-8")
+        (out / f"detection_{kind}.md").write_text(report_markdown([result]), "utf-8")
+    return result
+
+
+def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
+    """A Markdown report of one or more :func:`evaluate_detector` results."""
+    lines = ["# Marker detection on the held-out simulated set", ""]
+    if results:
+        p = results[0]["protocol"]
+        lines += [
+            f"Seed {results[0]['seed']}, C-arm {p.get('carm', '?')} "
+            f"({' x '.join(str(v) for v in p.get('image_size_px', []))} px): "
+            f"grafts {', '.join(p['grafts'])} x "
+            f"{p['scenes_per_graft']} '{p['deployment']}' deployments x "
+            f"{len(p['views_deg'])} views ({p['views_deg'][0]:g}..{p['views_deg'][-1]:g} deg), "
+            f"distractors on {', '.join(p['distractors_on'])}, {p['quanta_behind_patient']:g} "
+            f"quanta/px, {p['background']} background, + {p['motion_frames']} motion frames "
+            f"({p.get('motion_px', 5.0):g} px); 1 mm = {1 / results[0]['mm_per_px']:.3f} px "
+            f"at the isocentre; "
+            f"{'resampled to' if p.get('resample', True) else 'not resampled to'} the "
+            "detector's pixel size where it differs.",
+            "",
+        ]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    lines += [
+        "| detector | frames | IoU mean | IoU median | recall ≤1 mm | precision ≤1 mm | "
+        "FP / frame | centre err. median px (mm) | centre err. p95 mm | latency p50 ms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        s = r["overall"]
+        lines.append(
+            f"| {r['detector']} | {s['frames']} | {s['iou_mean']:.3f} | {s['iou_median']:.3f} | "
+            f"{100 * s['recall_1mm']:.2f} % ({s['missed']} missed of {s['markers']}) | "
+            f"{100 * s['precision_1mm']:.2f} % | {s['false_positives_per_frame']:.2f} | "
+            f"{s['center_error_px_median']:.3f} ({s['center_error_mm_median']:.3f}) | "
+            f"{s['center_error_mm_p95']:.3f} | {s['latency_ms_median']:.1f} |"
+        )
+    lines += [
+        "",
+        "Per graft (still frames) and the motion frames, mean IoU / recall / FP per frame:",
+        "",
+    ]
+    groups = [g for g, _ in TEST_GRAFTS] + ["motion"]
+    lines += ["| detector | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+    for r in results:
+        cells = []
+        for g in groups:
+            s = r["motion"] if g == "motion" else r["by_graft"][g]
+            cells.append(
+                f"{s['iou_mean']:.3f} / {100 * s['recall_1mm']:.1f} % / "
+                f"{s['false_positives_per_frame']:.2f}"
+                if s
+                else "-"
+            )
+        lines.append(f"| {r['detector']} | " + " | ".join(cells) + " |")
+    extra = [r for r in results if "iou_at_0.5_mean" in r["overall"]]
+    if extra:
+        lines += ["", "Network mask at the model's threshold vs at p > 0.5 (mean IoU):", ""]
+        for r in extra:
+            lines.append(
+                f"- {r['detector']}: threshold {r['threshold']:.3g}: "
+                f"{r['overall']['iou_mean']:.3f}; p > 0.5: {r['overall']['iou_at_0.5_mean']:.3f}"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Evaluate detectors on the held-out set and write the reports."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--detectors", nargs="+", default=list(DETECTOR_KINDS), choices=DETECTOR_KINDS
+    )
+    parser.add_argument("--scenes", type=int, default=2, help="deployments per graft")
+    parser.add_argument("--motion", type=int, default=3, help="motion-blurred frames")
+    parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument("--carm", default=DEFAULT_CARM, help="C-arm file or name")
+    parser.add_argument(
+        "--model", default=None, help="another ONNX model for the onnx detector (default: shipped)"
+    )
+    parser.add_argument(
+        "--quanta",
+        type=float,
+        default=None,
+        help="quanta per pixel behind the patient (default: 400 on the shipped C-arm's "
+        "pixels, the same dose per mm² on others)",
+    )
+    parser.add_argument(
+        "--no-resample",
+        action="store_true",
+        help="run the detectors at the frame's pixel size, not their own",
+    )
+    args = parser.parse_args(argv)
+    if args.model is not None and not Path(args.model).is_file():
+        parser.error(f"--model {args.model!r}: no such file")
+    try:
+        carm = load_carm(resolve_carm(args.carm))
+    except (OSError, ValueError) as exc:
+        parser.error(f"--carm {args.carm!r}: {exc}")
+    # The protocol's dose (400 quanta per pixel) and motion blur (5 px) are given on the
+    # shipped C-arm's pixels; another C-arm gets the same per mm² and per mm.
+    ref = load_carm(resolve_carm(DEFAULT_CARM))
+    quanta = args.quanta
+    if quanta is None:
+        quanta = 400.0 * float(np.prod(carm.pixel_spacing_mm) / np.prod(ref.pixel_spacing_mm))
+    if not (math.isfinite(quanta) and quanta > 0):
+        parser.error(f"--quanta must be > 0, got {quanta}")
+    motion_px = 5.0 * mm_per_px_at_isocenter(ref) / mm_per_px_at_isocenter(carm)
+    t0 = time.perf_counter()
+    frames = list(
+        heldout_frames(
+            args.seed, args.scenes, args.motion, carm=carm, quanta=quanta, motion_px=motion_px
+        )
+    )
+    print(f"test set: {len(frames)} frames ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    results = [
+        evaluate_detector(
+            k,
+            args.out,
+            args.seed,
+            args.model if k == "onnx" else None,
+            args.scenes,
+            args.motion,
+            args.threads,
+            frames,
+            resample=not args.no_resample,
+        )
+        for k in args.detectors
+    ]
+    command = "python -m stent_instantiation.evaluation.detection " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
+    text = report_markdown(results, command)
+    Path(args.out, "summary.md").write_text(text, "utf-8")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

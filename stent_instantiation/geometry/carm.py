@@ -1,0 +1,436 @@
+"""C-arm geometry: the C-arm file model, intrinsics, extrinsics and projection.
+
+A C-arm file (``config/carm/*.yaml``) describes one X-ray C-arm as a pinhole camera whose
+centre is the focal spot of the X-ray source and whose image plane is the flat detector.
+Every value is validated on load; a :class:`~stent_instantiation.errors.CArmError` names
+the file, the key and the bad value.
+
+Keys (units in the name; DESIGN.md, "Contracts")
+-------------------------------------------------
+``source_to_detector_mm``
+    Focal spot to detector distance along the central ray (SID), mm, > 0.
+``source_to_isocenter_mm``
+    Focal spot to isocenter distance (SOD), mm, 0 < SOD < SID.
+``pixel_spacing_mm``
+    Pixel pitch at the detector, mm: a scalar, or ``[sx, sy]`` (column pitch, row pitch).
+``image_size_px``
+    ``[width, height]`` in pixels (positive integers).
+``principal_point_px`` (optional)
+    ``[u, v]``, where the central ray meets the detector; default the image centre
+    ``((width - 1) / 2, (height - 1) / 2)``. Must lie on the image.
+``primary_angle_deg`` (optional, default 0)
+    LAO positive, RAO negative; within [-180, 180].
+``secondary_angle_deg`` (optional, default 0)
+    CRAN positive, CAUD negative; within [-90, 90].
+``name`` (optional)
+    Free text.
+
+Pixels
+------
+Pixel ``(u, v)`` is (column, row) with ``(0, 0)`` the centre of the top-left pixel.
+Intrinsics ``K = [[fx, 0, cu], [0, fy, cv], [0, 0, 1]]`` with
+``fx = source_to_detector_mm / sx`` and ``fy = source_to_detector_mm / sy`` (pixels).
+Normalised image coordinates are ``x = (u - cu) / fx``, ``y = (v - cv) / fy``: the
+image of a point ``(X, Y, Z)`` of the X-ray source frame is ``(X / Z, Y / Z)``.
+
+Frames
+------
+X-ray source (camera) frame, ROS frame id ``xray_source``
+    Origin at the focal spot; z from the focal spot toward the detector centre (along
+    the central ray), x along image columns (u increasing), y along image rows (v
+    increasing): the OpenCV convention, right-handed.
+Isocenter / patient frame, ``carm_isocenter``
+    DICOM LPS axes: x toward the patient's left, y posterior, z superior (head); origin
+    at the isocenter. The patient lies supine, head toward the C-arm's "head" direction.
+
+Extrinsics. At primary = secondary = 0 (the AP view) the source is posterior and the
+beam runs posterior to anterior. The camera axes expressed in patient coordinates are
+then ``x_c0 = (-1, 0, 0)`` (patient right), ``y_c0 = (0, 0, -1)`` (inferior) and
+``z_c0 = (0, -1, 0)`` (anterior); ``x_c0 × y_c0 = z_c0``. For primary angle α and
+secondary angle β the camera axes (columns) in patient coordinates are::
+
+    C(α, β) = R_z(α) · R_x(-β) · [x_c0  y_c0  z_c0]
+
+so the unit vector from the isocenter toward the detector centre is
+``d = C e_z = (sin α cos β, -cos α cos β, sin β)``: LAO 90° puts the detector on the
+patient's left, CRAN tilts it toward the head. The focal spot sits at
+``S = -source_to_isocenter_mm · d`` and a patient point maps to the camera frame as
+``p_camera = R @ p_iso + t`` with ``R = C^T`` and ``t = -R @ S = (0, 0, SOD)``; the
+isocenter always projects onto the principal point.
+
+Image orientation. The raw image defined here is the image *as seen from the source*
+looking toward the detector. In the AP view its columns increase toward the patient's
+right, so a point on the patient's left appears at smaller ``u``. Radiological display
+convention shows the AP image as if facing the patient (patient's right on the viewer's
+left): that display is this image mirrored left-right (``u -> width - 1 - u``). Nothing in
+this package mirrors images; a display tool that wants the radiological view flips it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stent_instantiation.errors import CArmError, PoseError
+from stent_instantiation.io.yaml_file import read_yaml
+
+__all__ = [
+    "PAPER_PRIMARY_ANGLES_DEG",
+    "CArm",
+    "load_carm",
+    "normalized_to_pixels",
+    "paper_views",
+    "pixels_to_normalized",
+    "project_points",
+]
+
+#: The paper's acquisition protocol: 13 primary angles, -90° to +90° in 15° steps (§II-E).
+PAPER_PRIMARY_ANGLES_DEG: tuple[float, ...] = tuple(float(a) for a in range(-90, 91, 15))
+
+_REQUIRED_KEYS = (
+    "source_to_detector_mm",
+    "source_to_isocenter_mm",
+    "pixel_spacing_mm",
+    "image_size_px",
+)
+_OPTIONAL_KEYS = ("principal_point_px", "primary_angle_deg", "secondary_angle_deg", "name")
+_ALL_KEYS = _REQUIRED_KEYS + _OPTIONAL_KEYS
+
+#: The camera axes (columns) in patient LPS coordinates in the AP view (α = β = 0).
+_C0 = np.array(
+    [
+        [-1.0, 0.0, 0.0],
+        [0.0, 0.0, -1.0],
+        [0.0, -1.0, 0.0],
+    ]
+)
+
+
+def _rot_x(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_z(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+@dataclass(frozen=True)
+class CArm:
+    """A validated C-arm geometry. Build it with :func:`load_carm` or :meth:`from_dict`.
+
+    Attributes:
+        source_to_detector_mm: focal spot to detector distance (SID), mm.
+        source_to_isocenter_mm: focal spot to isocenter distance (SOD), mm.
+        pixel_spacing_mm: (sx, sy) pixel pitch at the detector, mm (column, row).
+        image_size_px: (width, height), pixels.
+        principal_point_px: (cu, cv), pixels.
+        primary_angle_deg: LAO (+) / RAO (-), degrees.
+        secondary_angle_deg: CRAN (+) / CAUD (-), degrees.
+        name: optional free-text name.
+        source: where the geometry came from (file path or ``"<dict>"``), for messages;
+            not part of equality.
+    """
+
+    source_to_detector_mm: float
+    source_to_isocenter_mm: float
+    pixel_spacing_mm: tuple[float, float]
+    image_size_px: tuple[int, int]
+    principal_point_px: tuple[float, float]
+    primary_angle_deg: float = 0.0
+    secondary_angle_deg: float = 0.0
+    name: str | None = None
+    source: str = field(default="<dict>", compare=False)
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<dict>") -> CArm:
+        """Validate a mapping with the C-arm file's keys and build a :class:`CArm`.
+
+        Raises:
+            CArmError: unknown or missing keys, wrong types or list lengths, non-finite
+                values, non-positive distances, ``source_to_isocenter_mm >=
+                source_to_detector_mm``, angles out of range, a principal point off the
+                image. The message names ``source``, the key and the value.
+        """
+
+        def fail(key: str, message: str) -> CArmError:
+            return CArmError(f"{source}: {key}: {message}")
+
+        if not isinstance(d, Mapping):
+            raise CArmError(
+                f"{source}: a C-arm file must be a mapping of keys, got {type(d).__name__}"
+            )
+        unknown = sorted(str(k) for k in d if k not in _ALL_KEYS)
+        if unknown:
+            raise CArmError(
+                f"{source}: unknown key(s) {', '.join(repr(k) for k in unknown)}; "
+                f"allowed keys: {', '.join(_ALL_KEYS)}"
+            )
+        missing = [k for k in _REQUIRED_KEYS if k not in d]
+        if missing:
+            raise CArmError(f"{source}: missing required key(s) {', '.join(missing)}")
+
+        def number(key: str, value: Any) -> float:
+            if not _is_number(value):
+                raise fail(key, f"expected a number, got {value!r}")
+            x = float(value)
+            if not math.isfinite(x):
+                raise fail(key, f"expected a finite number, got {value!r}")
+            return x
+
+        def positive(key: str, value: Any) -> float:
+            x = number(key, value)
+            if x <= 0.0:
+                raise fail(key, f"must be > 0, got {value!r}")
+            return x
+
+        def pair(key: str, value: Any) -> tuple[Any, Any]:
+            if not isinstance(value, (list, tuple)) or len(value) != 2:
+                raise fail(key, f"expected a list of 2 values, got {value!r}")
+            return value[0], value[1]
+
+        sdd = positive("source_to_detector_mm", d["source_to_detector_mm"])
+        sod = positive("source_to_isocenter_mm", d["source_to_isocenter_mm"])
+        if sod >= sdd:
+            raise fail(
+                "source_to_isocenter_mm",
+                f"must be smaller than source_to_detector_mm ({sdd:g}), got "
+                f"{d['source_to_isocenter_mm']!r}",
+            )
+
+        spacing_raw = d["pixel_spacing_mm"]
+        if isinstance(spacing_raw, (list, tuple)):
+            sx_raw, sy_raw = pair("pixel_spacing_mm", spacing_raw)
+            spacing = (
+                positive("pixel_spacing_mm[0]", sx_raw),
+                positive("pixel_spacing_mm[1]", sy_raw),
+            )
+        elif _is_number(spacing_raw):
+            s = positive("pixel_spacing_mm", spacing_raw)
+            spacing = (s, s)
+        else:
+            raise fail(
+                "pixel_spacing_mm",
+                f"expected a positive number or a list [sx, sy], got {spacing_raw!r}",
+            )
+
+        size: list[int] = []
+        for i, v in enumerate(pair("image_size_px", d["image_size_px"])):
+            key = f"image_size_px[{i}]"
+            x = number(key, v)
+            if x != int(x) or x < 1:
+                raise fail(key, f"expected a positive integer number of pixels, got {v!r}")
+            size.append(int(x))
+        width, height = size
+
+        if d.get("principal_point_px") is None:
+            pp = ((width - 1) / 2.0, (height - 1) / 2.0)
+        else:
+            pu, pv = pair("principal_point_px", d["principal_point_px"])
+            pp = (number("principal_point_px[0]", pu), number("principal_point_px[1]", pv))
+            for i, (p, extent) in enumerate(zip(pp, (width, height), strict=True)):
+                if not -0.5 <= p <= extent - 0.5:
+                    raise fail(
+                        f"principal_point_px[{i}]",
+                        f"must lie on the image, within [-0.5, {extent - 0.5:g}], got {p!r}",
+                    )
+
+        primary = number("primary_angle_deg", d.get("primary_angle_deg", 0.0))
+        if not -180.0 <= primary <= 180.0:
+            raise fail("primary_angle_deg", f"must be within [-180, 180], got {primary!r}")
+        secondary = number("secondary_angle_deg", d.get("secondary_angle_deg", 0.0))
+        if not -90.0 <= secondary <= 90.0:
+            raise fail("secondary_angle_deg", f"must be within [-90, 90], got {secondary!r}")
+
+        name = d.get("name")
+        if name is not None and not isinstance(name, str):
+            raise fail("name", f"expected a string, got {name!r}")
+
+        return cls(
+            source_to_detector_mm=sdd,
+            source_to_isocenter_mm=sod,
+            pixel_spacing_mm=spacing,
+            image_size_px=(width, height),
+            principal_point_px=pp,
+            primary_angle_deg=primary,
+            secondary_angle_deg=secondary,
+            name=name,
+            source=source,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The C-arm file's keys as plain Python values; ``from_dict`` of it is equal."""
+        out: dict[str, Any] = {
+            "source_to_detector_mm": self.source_to_detector_mm,
+            "source_to_isocenter_mm": self.source_to_isocenter_mm,
+            "pixel_spacing_mm": [self.pixel_spacing_mm[0], self.pixel_spacing_mm[1]],
+            "image_size_px": [self.image_size_px[0], self.image_size_px[1]],
+            "principal_point_px": [self.principal_point_px[0], self.principal_point_px[1]],
+            "primary_angle_deg": self.primary_angle_deg,
+            "secondary_angle_deg": self.secondary_angle_deg,
+        }
+        if self.name is not None:
+            out["name"] = self.name
+        return out
+
+    def with_angles(self, primary_deg: float, secondary_deg: float | None = None) -> CArm:
+        """The same C-arm at another view (degrees; ``secondary_deg=None`` keeps it)."""
+        d = self.to_dict()
+        d["primary_angle_deg"] = primary_deg
+        if secondary_deg is not None:
+            d["secondary_angle_deg"] = secondary_deg
+        return CArm.from_dict(d, source=self.source)
+
+    # ------------------------------------------------------------------ intrinsics
+
+    @property
+    def width(self) -> int:
+        """Image width in pixels."""
+        return self.image_size_px[0]
+
+    @property
+    def height(self) -> int:
+        """Image height in pixels."""
+        return self.image_size_px[1]
+
+    @property
+    def f_px(self) -> np.ndarray:
+        """``(2,)`` focal lengths ``(fx, fy) = source_to_detector_mm / pixel_spacing_mm``, px."""
+        return np.array(
+            [
+                self.source_to_detector_mm / self.pixel_spacing_mm[0],
+                self.source_to_detector_mm / self.pixel_spacing_mm[1],
+            ]
+        )
+
+    @property
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` intrinsic matrix (pixels)."""
+        fx, fy = self.f_px
+        cu, cv = self.principal_point_px
+        return np.array([[fx, 0.0, cu], [0.0, fy, cv], [0.0, 0.0, 1.0]])
+
+    # ------------------------------------------------------------------ extrinsics
+
+    @property
+    def primary_angle_rad(self) -> float:
+        """Primary (LAO + / RAO -) angle in radians."""
+        return math.radians(self.primary_angle_deg)
+
+    @property
+    def secondary_angle_rad(self) -> float:
+        """Secondary (CRAN + / CAUD -) angle in radians."""
+        return math.radians(self.secondary_angle_deg)
+
+    def camera_axes_in_isocenter(self) -> np.ndarray:
+        """``(3, 3)``: columns are the camera x, y, z axes in patient (LPS) coordinates."""
+        return _rot_z(self.primary_angle_rad) @ _rot_x(-self.secondary_angle_rad) @ _C0
+
+    @property
+    def detector_direction(self) -> np.ndarray:
+        """``(3,)`` unit vector from the isocenter toward the detector centre (patient frame)."""
+        a, b = self.primary_angle_rad, self.secondary_angle_rad
+        return np.array([math.sin(a) * math.cos(b), -math.cos(a) * math.cos(b), math.sin(b)])
+
+    @property
+    def source_position_mm(self) -> np.ndarray:
+        """``(3,)`` focal spot position in the isocenter frame, mm."""
+        return -self.source_to_isocenter_mm * self.detector_direction
+
+    def camera_from_isocenter(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(R (3, 3), t (3,) mm)`` with ``p_camera = R @ p_iso + t``."""
+        R = self.camera_axes_in_isocenter().T
+        t = -R @ self.source_position_mm
+        return R, t
+
+    def isocenter_from_camera(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(R (3, 3), t (3,) mm)`` with ``p_iso = R @ p_camera + t`` (the inverse)."""
+        R, t = self.camera_from_isocenter()
+        return R.T, -R.T @ t
+
+    def projection_matrix(self) -> np.ndarray:
+        """``(3, 4)`` ``K [R | t]``: homogeneous pixels from isocenter-frame mm."""
+        R, t = self.camera_from_isocenter()
+        return self.K @ np.hstack([R, t[:, None]])
+
+    def isocenter_to_camera(self, points_iso_mm: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` camera-frame points (mm) from ``(n, 3)`` isocenter-frame points (mm)."""
+        p = _as_points(points_iso_mm, 3, "points_iso_mm")
+        R, t = self.camera_from_isocenter()
+        return p @ R.T + t
+
+
+def load_carm(path: str | Path) -> CArm:
+    """Load and validate a C-arm YAML file (see the module docstring for the keys).
+
+    Raises:
+        CArmError: the file cannot be read, is not YAML, or fails validation; the
+            message names the file.
+    """
+    data = read_yaml(path, CArmError, "C-arm")
+    return CArm.from_dict(data, source=str(path))
+
+
+def paper_views(carm: CArm) -> list[CArm]:
+    """The paper's 13 views: primary angle -90° .. +90° in 15° steps, secondary unchanged."""
+    return [carm.with_angles(a, carm.secondary_angle_deg) for a in PAPER_PRIMARY_ANGLES_DEG]
+
+
+# ---------------------------------------------------------------------- pixel <-> rays
+
+
+def _as_points(a: Any, dim: int, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim == 0 or arr.shape[-1] != dim:
+        raise PoseError(f"{name} must have shape (n, {dim}), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise PoseError(f"{name} contains non-finite values (NaN or inf)")
+    return arr
+
+
+def pixels_to_normalized(uv: np.ndarray, carm: CArm) -> np.ndarray:
+    """Normalised image coordinates ``(..., 2)`` from pixels ``uv (..., 2)``.
+
+    ``x = (u - cu) / fx``, ``y = (v - cv) / fy`` (focal length 1, principal point 0).
+    """
+    p = _as_points(uv, 2, "uv")
+    return (p - np.asarray(carm.principal_point_px)) / carm.f_px
+
+
+def normalized_to_pixels(xy: np.ndarray, carm: CArm) -> np.ndarray:
+    """Pixels ``(..., 2)`` from normalised image coordinates ``xy (..., 2)``."""
+    p = _as_points(xy, 2, "xy")
+    return p * carm.f_px + np.asarray(carm.principal_point_px)
+
+
+def project_points(points_camera_mm: np.ndarray, carm: CArm) -> np.ndarray:
+    """Pixels ``(n, 2)`` of X-ray-source-frame points ``(n, 3)`` (mm).
+
+    Raises:
+        PoseError: bad shape, non-finite values, or a point with ``z <= 0`` (at or
+            behind the focal spot), naming the first such point.
+    """
+    p = _as_points(points_camera_mm, 3, "points_camera_mm")
+    z = p[..., 2]
+    bad = np.flatnonzero(~(z > 0.0))
+    if bad.size:
+        i = int(bad[0])
+        raise PoseError(
+            f"points_camera_mm: {bad.size} point(s) at or behind the X-ray source "
+            f"(z <= 0), first index {i} with z = {float(z.reshape(-1)[i]):g} mm"
+        )
+    return normalized_to_pixels(p[..., :2] / z[..., None], carm)

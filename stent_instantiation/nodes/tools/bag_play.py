@@ -1,0 +1,579 @@
+"""Play a rosbag2 bag (MCAP file or directory) into a running ROS 2 graph (``play``).
+
+:class:`BagPlayer` reads the bag with ``rosbags`` (:class:`rosbags.rosbag2.Reader`),
+deserialises each message into its rclpy class
+(:func:`rclpy.serialization.deserialize_message`; the class is imported from the type
+name, ``sensor_msgs/msg/Image`` -> ``sensor_msgs.msg.Image``) and publishes it on its
+topic. Publishers are reliable, keep-last 10; ``/sim/design`` and ``/fluoro/carm`` are
+also transient-local, so a node that starts late still gets the design and the C-arm.
+
+Two modes (:class:`PlayOptions`):
+
+- ``rate > 0``: the recorded timing (bag log times) scaled by ``1 / rate`` (``1.0`` is
+  real time, ``2.0`` twice as fast);
+- ``rate == 0`` (fast): as fast as the graph takes it, without dropping a frame. After an
+  image, the player publishes the rest of that frame (the messages with the same log
+  time) and then waits, before the next frame, until a message stamped with that
+  image's stamp arrives on ``wait_topic`` (default ``/stent/target_paths``,
+  visualization_msgs/MarkerArray: any marker's header stamp counts; for other types the
+  message's header stamp), or until ``wait_timeout_s`` (default 1 s) has passed.
+
+Messages keep their recorded header stamps (the player never stamps with the clock), so a
+replay is deterministic; a looped bag repeats its stamps.
+
+Use inside a process (tests): create the node with a context, add it to an executor, call
+:meth:`BagPlayer.start` (a worker thread publishes) and spin until :attr:`BagPlayer.done`
+is set. The command line is :func:`add_play_arguments` / :func:`run_play`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosbags.interfaces import Connection
+from rosbags.rosbag2 import Reader
+
+from stent_instantiation.errors import StentInstantiationError
+
+__all__ = [
+    "DEFAULT_IMAGE_TOPIC",
+    "DEFAULT_LATCHED_TOPICS",
+    "DEFAULT_WAIT_TOPIC",
+    "DEFAULT_WAIT_TYPE",
+    "BagPlayError",
+    "BagPlayer",
+    "PlayOptions",
+    "PlayStats",
+    "add_play_arguments",
+    "message_class",
+    "open_bag",
+    "run_play",
+]
+
+#: The topic whose stamps mark frame boundaries in fast mode.
+DEFAULT_IMAGE_TOPIC = "/fluoro/image_raw"
+#: The graph's output awaited in fast mode, and its type.
+DEFAULT_WAIT_TOPIC = "/stent/target_paths"
+DEFAULT_WAIT_TYPE = "visualization_msgs/msg/MarkerArray"
+#: Topics published transient-local.
+DEFAULT_LATCHED_TOPICS = ("/sim/design", "/fluoro/carm")
+
+Stamp = tuple[int, int]
+
+
+class BagPlayError(StentInstantiationError):
+    """A bag cannot be opened or played (missing, unreadable, unknown types or topics)."""
+
+
+@dataclass(frozen=True)
+class PlayOptions:
+    """How :class:`BagPlayer` plays a bag.
+
+    Attributes:
+        rate: > 0: recorded timing scaled (1.0 = real time); 0: fast mode (module docstring).
+        wait_topic: fast mode: the output topic awaited after each image.
+        wait_type: its message type (``pkg/msg/Name``).
+        wait_timeout_s: fast mode: longest wait for the output of one image, s (> 0).
+        image_topic: the bag topic whose messages start frames (header stamp matched).
+        topics: publish only these bag topics (None: all).
+        loops: times to play the bag (>= 1; 0 = until stopped).
+        prefix: prepended to every published topic name (``"/replay"`` publishes
+            ``/fluoro/image_raw`` as ``/replay/fluoro/image_raw``); "" for none. The
+            wait topic is not prefixed.
+        wait_for_subscribers_s: before the first message, wait up to this long until
+            every publisher has a subscriber (and, in fast mode, the wait topic a
+            publisher), s; 0 to start at once.
+        latched_topics: bag topics published transient-local.
+        qos_depth: keep-last depth of every publisher and of the wait subscription.
+    """
+
+    rate: float = 1.0
+    wait_topic: str = DEFAULT_WAIT_TOPIC
+    wait_type: str = DEFAULT_WAIT_TYPE
+    wait_timeout_s: float = 1.0
+    image_topic: str = DEFAULT_IMAGE_TOPIC
+    topics: tuple[str, ...] | None = None
+    loops: int = 1
+    prefix: str = ""
+    wait_for_subscribers_s: float = 2.0
+    latched_topics: tuple[str, ...] = DEFAULT_LATCHED_TOPICS
+    qos_depth: int = 10
+
+    def __post_init__(self) -> None:
+        if not (self.rate >= 0.0 and self.rate != float("inf")):
+            raise BagPlayError(f"rate must be >= 0 (0 = fast mode), got {self.rate!r}")
+        if not self.wait_timeout_s > 0.0:
+            raise BagPlayError(f"wait_timeout_s must be > 0, got {self.wait_timeout_s!r}")
+        if self.loops < 0:
+            raise BagPlayError(f"loops must be >= 0 (0 = until stopped), got {self.loops!r}")
+        if self.prefix and (not self.prefix.startswith("/") or self.prefix.endswith("/")):
+            raise BagPlayError(
+                f"prefix must start with '/' and not end with one (e.g. '/replay'), "
+                f"got {self.prefix!r}"
+            )
+        if self.wait_for_subscribers_s < 0.0:
+            raise BagPlayError(
+                f"wait_for_subscribers_s must be >= 0, got {self.wait_for_subscribers_s!r}"
+            )
+        if self.qos_depth < 1:
+            raise BagPlayError(f"qos_depth must be >= 1, got {self.qos_depth!r}")
+        if self.topics is not None:
+            object.__setattr__(self, "topics", tuple(self.topics))
+
+    @property
+    def fast(self) -> bool:
+        """True in fast mode (``rate == 0``)."""
+        return self.rate == 0.0
+
+
+@dataclass
+class PlayStats:
+    """What a play did.
+
+    Attributes:
+        published: bag topic -> messages published.
+        frames: images published (messages on ``image_topic``).
+        outputs_matched: fast mode: images whose output arrived before the timeout.
+        timeouts: fast mode: images whose output did not arrive in time.
+        loops: complete passes over the bag.
+        wall_s: wall-clock duration of the play, s.
+        stopped: True when :meth:`BagPlayer.stop` ended it early.
+    """
+
+    published: dict[str, int] = field(default_factory=dict)
+    frames: int = 0
+    outputs_matched: int = 0
+    timeouts: int = 0
+    loops: int = 0
+    wall_s: float = 0.0
+    stopped: bool = False
+
+
+def open_bag(path: str | Path) -> Reader:
+    """Open a bag for reading: an ``.mcap`` (or ``.db3``) file or a rosbag2 directory.
+
+    A directory without ``metadata.yaml`` that holds exactly one ``.mcap`` file is read as
+    that file.
+
+    Raises:
+        BagPlayError: the path does not exist or is not a readable bag; the message names
+            the path and what was expected.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise BagPlayError(
+            f"bag not found: {p} (expected an .mcap file or a rosbag2 directory with metadata.yaml)"
+        )
+    if p.is_dir() and not (p / "metadata.yaml").exists():
+        files = sorted(p.glob("*.mcap"))
+        if len(files) != 1:
+            raise BagPlayError(
+                f"{p} is a directory without metadata.yaml and with {len(files)} .mcap "
+                "files; expected a rosbag2 directory or one .mcap file"
+            )
+        p = files[0]
+    try:
+        reader = Reader(p)
+        reader.open()
+    except Exception as exc:  # rosbags raises ReaderError, KeyError, struct errors...
+        raise BagPlayError(f"cannot read bag {p}: {type(exc).__name__}: {exc}") from exc
+    return reader
+
+
+def message_class(msgtype: str) -> type:
+    """The rclpy message class of a type name: ``"sensor_msgs/msg/Image"`` -> ``Image``.
+
+    Raises:
+        BagPlayError: the name is not ``pkg/msg/Name`` or the class cannot be imported.
+    """
+    parts = msgtype.split("/")
+    if len(parts) != 3 or parts[1] != "msg" or not all(parts):
+        raise BagPlayError(f"message type {msgtype!r} is not of the form pkg/msg/Name")
+    try:
+        cls = getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise BagPlayError(
+            f"message type {msgtype!r}: no rclpy message class ({exc}); is its package installed?"
+        ) from exc
+    return cls
+
+
+def _stamp_of(stamp: Any) -> Stamp:
+    return int(stamp.sec), int(stamp.nanosec)
+
+
+def output_stamps(msg: Any) -> list[Stamp]:
+    """Header stamps carried by an output message: every marker's of a MarkerArray, the
+    header's otherwise (empty when there is none)."""
+    stamps: list[Stamp] = []
+    header = getattr(msg, "header", None)
+    if header is not None:
+        stamps.append(_stamp_of(header.stamp))
+    for marker in getattr(msg, "markers", None) or ():
+        stamps.append(_stamp_of(marker.header.stamp))
+    return stamps
+
+
+class BagPlayer(Node):
+    """A node that publishes the messages of a bag on their topics.
+
+    Args:
+        bag_path: the bag (``.mcap`` file or rosbag2 directory).
+        options: how to play it (:class:`PlayOptions`).
+        node_name: the node's name.
+        context: the rclpy context (None: the default one).
+        **node_kwargs: passed to :class:`rclpy.node.Node`.
+
+    Raises:
+        BagPlayError: unreadable bag, unknown message types, filtered topics that the bag
+            does not have.
+    """
+
+    def __init__(
+        self,
+        bag_path: str | Path,
+        options: PlayOptions | None = None,
+        *,
+        node_name: str = "bag_player",
+        context: Context | None = None,
+        **node_kwargs: Any,
+    ) -> None:
+        self.options = options or PlayOptions()
+        self.bag_path = Path(bag_path)
+        self._reader = open_bag(self.bag_path)
+        try:
+            self._connections = self._select_connections(self._reader.connections)
+            classes = {c.topic: message_class(c.msgtype) for c in self._connections}
+            wait_cls = message_class(self.options.wait_type) if self.options.fast else None
+        except BagPlayError:
+            self._reader.close()
+            raise
+        try:
+            super().__init__(node_name, context=context, **node_kwargs)
+        except BaseException:
+            self._reader.close()
+            raise
+        self._classes = classes
+        self._publishers_by_topic: dict[str, Publisher] = {}
+        for topic, cls in classes.items():
+            latched = topic in self.options.latched_topics
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=self.options.qos_depth,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=(
+                    DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
+                ),
+            )
+            self._publishers_by_topic[topic] = self.create_publisher(
+                cls, self.options.prefix + topic, qos
+            )
+        self._cond = threading.Condition()
+        self._received: set[Stamp] = set()
+        self._stop = threading.Event()
+        #: Set when the play has finished (or failed, or was stopped).
+        self.done = threading.Event()
+        #: Statistics of the play (complete once :attr:`done` is set).
+        self.stats = PlayStats(published=dict.fromkeys(classes, 0))
+        #: The exception that ended the play thread, if any.
+        self.error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        if wait_cls is not None:
+            self.create_subscription(
+                wait_cls,
+                self.options.wait_topic,
+                self._on_output,
+                QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST,
+                    depth=self.options.qos_depth,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                ),
+            )
+
+    # -------------------------------------------------------------- set-up
+    def _select_connections(self, connections: Iterable[Connection]) -> list[Connection]:
+        conns = list(connections)
+        wanted = self.options.topics
+        if wanted is None:
+            return conns
+        have = sorted({c.topic for c in conns})
+        missing = [t for t in wanted if t not in have]
+        if missing:
+            raise BagPlayError(f"topics {missing} are not in {self.bag_path}; it has {have}")
+        return [c for c in conns if c.topic in wanted]
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """Bag topic -> published topic name."""
+        return {t: self.options.prefix + t for t in self._publishers_by_topic}
+
+    @property
+    def message_classes(self) -> dict[str, type]:
+        """Bag topic -> rclpy message class."""
+        return dict(self._classes)
+
+    def _on_output(self, msg: Any) -> None:
+        stamps = output_stamps(msg)
+        if not stamps:
+            return
+        with self._cond:
+            self._received.update(stamps)
+            if len(self._received) > 10_000:  # bound the memory of long plays
+                self._received = set(stamps)
+            self._cond.notify_all()
+
+    # -------------------------------------------------------------- play
+    def start(self) -> threading.Thread:
+        """Play in a worker thread (spin the node meanwhile); returns the thread."""
+        if self._thread is not None:
+            raise BagPlayError("this player has already been started")
+        self._thread = threading.Thread(target=self._run, name="bag_player", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def stop(self) -> None:
+        """Ask a running play to end after the current message."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def _run(self) -> None:
+        try:
+            self.play()
+        except BaseException as exc:  # reported through .error, the node stays usable
+            self.error = exc
+            self.get_logger().error(f"play failed: {type(exc).__name__}: {exc}")
+        finally:
+            self.done.set()
+
+    def _wait_for_graph(self) -> None:
+        deadline = time.monotonic() + self.options.wait_for_subscribers_s
+        while time.monotonic() < deadline and not self._stop.is_set():
+            # The image topic is what the graph consumes; ground-truth topics may have no
+            # subscriber at all (waiting for every topic would always time out).
+            image_pub = self._publishers_by_topic.get(self.options.image_topic)
+            pubs = [image_pub] if image_pub is not None else self._publishers_by_topic.values()
+            ready = all(p.get_subscription_count() > 0 for p in pubs)
+            if self.options.fast:
+                ready = ready and self.count_publishers(self.options.wait_topic) > 0
+            if ready:
+                return
+            self._stop.wait(0.02)
+
+    def _wait_output(self, stamp: Stamp) -> bool:
+        """Fast mode: wait for an output stamped ``stamp``; True if it came in time."""
+        deadline = time.monotonic() + self.options.wait_timeout_s
+        with self._cond:
+            while stamp not in self._received and not self._stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    break
+                self._cond.wait(left)
+            ok = stamp in self._received
+            self._received.discard(stamp)
+        if ok:
+            self.stats.outputs_matched += 1
+        elif not self._stop.is_set():
+            self.stats.timeouts += 1
+            self.get_logger().warn(
+                f"no output on {self.options.wait_topic} for stamp {stamp[0]}.{stamp[1]:09d} "
+                f"within {self.options.wait_timeout_s:g} s; going on"
+            )
+        return ok
+
+    def play(self) -> PlayStats:
+        """Publish the bag (blocking); returns :attr:`stats`.
+
+        The node must be spun by an executor meanwhile in fast mode (the outputs arrive
+        through its subscription); :meth:`start` runs this in a thread.
+        """
+        opts = self.options
+        t_begin = time.monotonic()
+        self._wait_for_graph()
+        loop = 0
+        while (opts.loops == 0 or loop < opts.loops) and not self._stop.is_set():
+            self._play_once()
+            if self._stop.is_set():
+                break
+            loop += 1
+            self.stats.loops = loop
+        self.stats.stopped = self._stop.is_set()
+        self.stats.wall_s = time.monotonic() - t_begin
+        return self.stats
+
+    def _play_once(self) -> None:
+        opts = self.options
+        pending: Stamp | None = None  # fast mode: the last image, output not yet seen
+        pending_ts = 0
+        t0_wall: float | None = None
+        t0_bag = 0
+        for conn, ts, raw in self._reader.messages(connections=self._connections):
+            if self._stop.is_set():
+                return
+            if opts.fast:
+                if pending is not None and ts > pending_ts:
+                    self._wait_output(pending)
+                    pending = None
+            else:
+                if t0_wall is None:
+                    t0_wall, t0_bag = time.monotonic(), ts
+                delay = t0_wall + (ts - t0_bag) / 1e9 / opts.rate - time.monotonic()
+                if delay > 0.0 and self._stop.wait(delay):
+                    return
+            msg = deserialize_message(raw, self._classes[conn.topic])
+            self._publishers_by_topic[conn.topic].publish(msg)
+            self.stats.published[conn.topic] += 1
+            if conn.topic == opts.image_topic:
+                self.stats.frames += 1
+                if opts.fast:
+                    pending, pending_ts = _stamp_of(msg.header.stamp), ts
+        if pending is not None:
+            self._wait_output(pending)
+
+    def destroy_node(self) -> None:
+        """Stop a running play, close the bag and destroy the node."""
+        self.stop()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._reader.close()
+        super().destroy_node()
+
+
+# ---------------------------------------------------------------------- command line
+
+
+def add_play_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``play`` arguments to ``parser``."""
+    parser.add_argument("bag", type=Path, help="bag: an .mcap file or a rosbag2 directory")
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=1.0,
+        help="playback rate: 1.0 real time, 2.0 twice as fast, 0 = fast mode (default 1.0)",
+    )
+    parser.add_argument(
+        "--fast",
+        action="store_true",
+        help="fast mode (--rate 0): each next frame once the graph answered the last one",
+    )
+    parser.add_argument(
+        "--wait-topic",
+        default=DEFAULT_WAIT_TOPIC,
+        help=f"fast mode: output topic awaited after each image (default {DEFAULT_WAIT_TOPIC})",
+    )
+    parser.add_argument(
+        "--wait-type",
+        default=DEFAULT_WAIT_TYPE,
+        help=f"message type of --wait-topic (default {DEFAULT_WAIT_TYPE})",
+    )
+    parser.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=1.0,
+        help="fast mode: longest wait for one image's output, s (default 1)",
+    )
+    parser.add_argument(
+        "--image-topic",
+        default=DEFAULT_IMAGE_TOPIC,
+        help=f"bag topic that starts a frame (default {DEFAULT_IMAGE_TOPIC})",
+    )
+    parser.add_argument("--topics", nargs="+", default=None, help="publish only these topics")
+    parser.add_argument(
+        "--loop", type=int, default=1, help="times to play the bag, 0 = until stopped (default 1)"
+    )
+    parser.add_argument(
+        "--prefix", default="", help="prefix for every published topic, e.g. /replay"
+    )
+    parser.add_argument(
+        "--wait-subscribers",
+        type=float,
+        default=2.0,
+        help="wait up to this long for subscribers before the first message, s (default 2)",
+    )
+    parser.add_argument(
+        "--domain-id",
+        type=int,
+        default=None,
+        help="ROS domain id (default: ROS_DOMAIN_ID from the environment)",
+    )
+
+
+def _options_from_args(args: argparse.Namespace) -> PlayOptions:
+    return PlayOptions(
+        rate=0.0 if args.fast else float(args.rate),
+        wait_topic=args.wait_topic,
+        wait_type=args.wait_type,
+        wait_timeout_s=float(args.wait_timeout),
+        image_topic=args.image_topic,
+        topics=tuple(args.topics) if args.topics else None,
+        loops=int(args.loop),
+        prefix=args.prefix,
+        wait_for_subscribers_s=float(args.wait_subscribers),
+    )
+
+
+def run_play(args: argparse.Namespace) -> int:
+    """Run ``play`` with parsed arguments; returns 0, or 130 when interrupted.
+
+    Raises:
+        BagPlayError: bad bag or options (before any node is created).
+    """
+    options = _options_from_args(args)
+    open_bag(args.bag).close()  # a clear error before ROS starts
+    rclpy.init(domain_id=args.domain_id)
+    player: BagPlayer | None = None
+    status = 0
+    try:
+        player = BagPlayer(args.bag, options)
+        executor = SingleThreadedExecutor()
+        executor.add_node(player)
+        player.start()
+        while not player.done.is_set():
+            executor.spin_once(timeout_sec=0.05)
+        if player.error is not None:
+            raise player.error
+        s = player.stats
+        print(
+            f"play: {sum(s.published.values())} messages, {s.frames} frames, {s.loops} loop(s) "
+            f"in {s.wall_s:.1f} s"
+            + (f"; outputs {s.outputs_matched}, timeouts {s.timeouts}" if options.fast else ""),
+            file=sys.stderr,
+        )
+    except (KeyboardInterrupt, ExternalShutdownException):
+        status = 130
+    finally:
+        if player is not None:
+            player.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m stent_instantiation.nodes.tools.bag_play`` (the same as ``play``)."""
+    parser = argparse.ArgumentParser(prog="play", description="Publish a bag into a ROS graph.")
+    add_play_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run_play(args)
+    except StentInstantiationError as exc:
+        print(f"play: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,335 @@
+"""The main job (``make demo``): a simulated FEVAR fluoroscopy stream through the graph.
+
+1. Record a simulated stream (``record-sim``: fenestrated graft, breathing and cardiac
+   motion, real-anatomy background, ground truth) into ``OUT/stream.mcap`` — or take the
+   bag given with ``--bag``.
+2. Bring up the four nodes in this process (DDS on loopback, the domain of
+   ``ROS_DOMAIN_ID``), publish the bag's frames as fast as the graph takes them, and
+   collect every output.
+3. Write, under ``OUT``:
+
+   - ``overlays/frame_NNN.png``: the frame with the detected markers (circles), the
+     classified ones coloured by segment, the reprojected model markers (crosses), the
+     centreline and the target paths and centres;
+   - ``meshes/frame_NNN.ply``: the published graft mesh per frame, and
+     ``meshes/final_full.ply``: the last frame's whole deployed graft (graft, stents,
+     markers) at full resolution;
+   - ``targets.json`` and ``targets.csv``: the centreline and every target path, per frame
+     (mm, the output frame);
+   - ``report.md`` / ``report.json``: accuracy against the ground truth
+     (:mod:`stent_instantiation.nodes.tools.graph_accuracy`), segment statuses, latency
+     percentiles and per-stage times;
+   - ``designs/``: every shipped design's reference mesh and summary.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import cv2
+import numpy as np
+
+from msg_adapters import (
+    cloud_to_markers,
+    marker_to_triangles,
+    msg_to_image,
+    msg_to_poses,
+    path_to_polyline,
+)
+from stent_instantiation.geometry.carm import CArm, project_points
+from stent_instantiation.geometry.design import Design, load_design
+from stent_instantiation.geometry.mesh import build_mesh, export_mesh
+from stent_instantiation.io.design_meshes import run_demo as write_design_meshes
+from stent_instantiation.io.resources import resolve_design
+from stent_instantiation.nodes.carm_source import carm_from_json
+from stent_instantiation.nodes.tools.graph_accuracy import FrameAccuracy, frame_accuracy
+from stent_instantiation.nodes.tools.graph_run import (
+    BagFrame,
+    FrameOutputs,
+    GraphHarness,
+    read_bag_frames,
+    stamp_key,
+)
+from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.shape.builder import ShapeBuilder
+
+#: Segment colours of the overlays (BGR).
+_COLORS = [(60, 180, 255), (90, 230, 90), (255, 160, 60), (230, 90, 230), (80, 220, 220)]
+
+
+def run_demo_job(
+    out_dir: str | Path,
+    frames: int = 30,
+    bag: str | Path | None = None,
+    seed: int = 0,
+    log: TextIO = sys.stderr,
+) -> dict[str, Any]:
+    """Run the job (module docstring); returns the report document."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    print("[1/4] reference meshes of the shipped designs", file=log)
+    write_design_meshes(out / "designs", log=log)
+    if bag is None:
+        from stent_instantiation.nodes.tools.bag_record import record_sim
+
+        bag = out / "stream.mcap"
+        print(f"[2/4] recording {frames} simulated frames into {bag}", file=log)
+        record_sim(bag, "fenestrated", n_frames=frames, seed=seed, overwrite=True, progress=log)
+    else:
+        print(f"[2/4] using the bag {bag}", file=log)
+    bag_frames = read_bag_frames(str(bag))
+    if not bag_frames:
+        raise ValueError(f"bag {bag} holds no /fluoro/image_raw frames")
+    design_name = _design_of(bag_frames)
+    design = load_design(resolve_design(design_name))
+    carm = carm_from_json(bag_frames[0].carm_json)
+
+    print(f"[3/4] running the graph on {len(bag_frames)} frames", file=log)
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "57"))
+    params = ("-p", "image_qos:=reliable", "-p", f"design_file:={design_name}")
+    holes = [h.name for h in design.holes]
+    with GraphHarness(domain, target_names=holes, ros_arguments=params) as g:
+        g.nodes[3].set_parameters([_param("mesh_period_s", 0.0)])
+        if not g.wait_for_graph():
+            raise RuntimeError("the graph did not come up")
+        g.publish_carm(bag_frames[0].carm_json)
+        g.prime(bag_frames[0].image)
+        t0 = time.perf_counter()
+        g.feed([f.image for f in bag_frames])
+        g.settle(0.5)
+        wall_s = time.perf_counter() - t0
+        outputs = [g.frames.get(stamp_key(f.image.header), FrameOutputs()) for f in bag_frames]
+        stages = {n.get_name(): n.stats.percentiles() for n in g.nodes}
+        counts = {
+            n.get_name(): {
+                "in": n.stats.frames_in,
+                "out": n.stats.frames_out,
+                "rejected": n.stats.rejected,
+                "dropped": n.stats.dropped,
+            }
+            for n in g.nodes
+        }
+
+    print("[4/4] writing overlays, meshes, paths and the report", file=log)
+    builder = ShapeBuilder(design, build_mesh(design, 4.0, 6.0, 4))
+    accuracy: list[FrameAccuracy | None] = []
+    for k, (bf, fo) in enumerate(zip(bag_frames, outputs, strict=True)):
+        accuracy.append(
+            frame_accuracy(fo, bf, builder) if fo.poses is not None and fo.mesh else None
+        )
+        _write_overlay(out / "overlays" / f"frame_{k:03d}.png", bf, fo, design, carm)
+        if fo.mesh is not None:
+            _write_marker_mesh(out / "meshes" / f"frame_{k:03d}.ply", fo)
+    _write_full_mesh(out / "meshes" / "final_full.ply", outputs, design)
+    _write_targets(out, bag_frames, outputs)
+    report = _report(bag, design, bag_frames, outputs, accuracy, stages, counts, wall_s)
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    (out / "report.md").write_text(_markdown(report), encoding="utf-8")
+    print(f"report: {out / 'report.md'}", file=log)
+    return report
+
+
+def _param(name: str, value: Any) -> Any:
+    from rclpy.parameter import Parameter
+
+    return Parameter(name, value=value)
+
+
+def _design_of(frames: list[BagFrame]) -> str:
+    """The design name of a bag (its ground-truth frame JSON), default fenestrated."""
+    try:
+        return json.loads(frames[0].gt_frame_json).get("design") or "fenestrated"
+    except (json.JSONDecodeError, AttributeError):
+        return "fenestrated"
+
+
+def _to_8bit(image: np.ndarray) -> np.ndarray:
+    lo, hi = np.percentile(image[::4, ::4], [0.5, 99.5])
+    x = np.clip((image.astype(np.float32) - lo) / max(hi - lo, 1e-6), 0, 1)
+    return cv2.cvtColor((255 * x).astype(np.uint8), cv2.COLOR_GRAY2BGR)  # attenuation white
+
+
+def _pt(uv: np.ndarray) -> tuple[int, int]:
+    return round(float(uv[0])), round(float(uv[1]))
+
+
+def _write_overlay(path: Path, bf: BagFrame, fo: FrameOutputs, design: Design, carm: CArm) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img = _to_8bit(msg_to_image(bf.image))
+    if fo.markers_2d is not None:
+        for uv in cloud_to_markers(fo.markers_2d, required=("u", "v")).uv:
+            cv2.circle(img, _pt(uv), 6, (200, 200, 200), 1, cv2.LINE_AA)
+    if fo.labeled is not None:
+        m = cloud_to_markers(fo.labeled, required=("u", "v"))
+        for uv, seg in zip(m.uv, m.segment, strict=True):
+            if seg >= 0:
+                cv2.circle(img, _pt(uv), 6, _COLORS[seg % len(_COLORS)], 2, cv2.LINE_AA)
+    if fo.poses is not None:
+        poses = msg_to_poses(fo.poses)
+        for i in np.flatnonzero(poses.valid):
+            local = design.segment_markers_local(int(i))
+            cam = local @ poses.R[i].T + poses.t_mm[i]
+            for uv in project_points(cam, carm):
+                c = _pt(uv)
+                color = _COLORS[i % len(_COLORS)]
+                cv2.drawMarker(img, c, color, cv2.MARKER_CROSS, 8, 1, cv2.LINE_AA)
+    if fo.centerline is not None and len(fo.centerline.poses) > 1:
+        uv = project_points(path_to_polyline(fo.centerline), carm)
+        cv2.polylines(img, [np.round(uv).astype(np.int32)], False, (255, 200, 0), 1, cv2.LINE_AA)
+    for name, p in fo.targets.items():
+        pts = path_to_polyline(p)
+        if len(pts) < 2:
+            continue
+        uv = project_points(pts, carm)
+        cv2.polylines(img, [np.round(uv).astype(np.int32)], False, (0, 140, 255), 1, cv2.LINE_AA)
+        cv2.circle(img, _pt(uv[-1]), 4, (0, 0, 255), -1, cv2.LINE_AA)
+        cv2.putText(img, name, _pt(uv[-1] + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 255), 1)
+    cv2.putText(
+        img,
+        f"t = {bf.image.header.stamp.sec % 100}.{bf.image.header.stamp.nanosec // 1_000_000:03d} s",
+        (12, 16),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (255, 255, 255),
+        1,
+    )
+    cv2.imwrite(str(path), img)
+
+
+def _write_marker_mesh(path: Path, fo: FrameOutputs) -> None:
+    import trimesh
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    verts, faces = marker_to_triangles(fo.mesh)
+    mesh = trimesh.Trimesh(verts, faces, process=True)  # welds the unwelded triangles
+    mesh.export(path)
+
+
+def _write_full_mesh(path: Path, outputs: list[FrameOutputs], design: Design) -> None:
+    """The last frame with poses, rebuilt at the design's full resolution."""
+    last = next((o for o in reversed(outputs) if o.poses is not None), None)
+    if last is None:
+        return
+    poses = msg_to_poses(last.poses)
+    status = [SegmentStatus.OK if v else SegmentStatus.FAILED for v in poses.valid]
+    shape = ShapeBuilder(design).build(np.nan_to_num(poses.R), np.nan_to_num(poses.t_mm), status)
+    export_mesh(shape.mesh, path)
+
+
+def _write_targets(out: Path, frames: list[BagFrame], outputs: list[FrameOutputs]) -> None:
+    doc = []
+    with (out / "targets.csv").open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "stamp_s", "path", "index", "x_mm", "y_mm", "z_mm"])
+        for k, (bf, fo) in enumerate(zip(frames, outputs, strict=True)):
+            stamp = bf.image.header.stamp.sec + 1e-9 * bf.image.header.stamp.nanosec
+            entry: dict[str, Any] = {"frame": k, "stamp_s": stamp, "targets": {}}
+            paths = dict(fo.targets)
+            if fo.centerline is not None:
+                paths = {"centerline": fo.centerline, **paths}
+            for name, p in paths.items():
+                pts = path_to_polyline(p)
+                if name == "centerline":
+                    entry["centerline_mm"] = pts.round(3).tolist()
+                else:
+                    entry["targets"][name] = pts.round(3).tolist()
+                for i, (x, y, z) in enumerate(pts):
+                    w.writerow([k, f"{stamp:.6f}", name, i, f"{x:.3f}", f"{y:.3f}", f"{z:.3f}"])
+            entry["frame_id"] = fo.centerline.header.frame_id if fo.centerline else ""
+            doc.append(entry)
+    (out / "targets.json").write_text(json.dumps({"frames": doc}) + "\n", encoding="utf-8")
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    a = a[np.isfinite(a)]
+    if not len(a):
+        return {"n": 0}
+    p50, p95, p99 = np.percentile(a, [50, 95, 99])
+    return {"n": len(a), "mean": float(a.mean()), "p50": p50, "p95": p95, "p99": p99}
+
+
+def _report(bag, design, frames, outputs, accuracy, stages, counts, wall_s) -> dict[str, Any]:
+    statuses: dict[str, int] = {}
+    for fo in outputs:
+        if fo.status is not None:
+            for st in fo.status.status:
+                word = st.message.split(" ")[0]
+                statuses[word] = statuses.get(word, 0) + 1
+    acc = [a for a in accuracy if a is not None]
+    return {
+        "bag": str(bag),
+        "design": design.name,
+        "frames": len(frames),
+        "frames_with_paths": sum(o.target_paths is not None for o in outputs),
+        "wall_s": wall_s,
+        "latency_ms": _stats([o.latency_ms for o in outputs]),
+        "rotation_error_deg": _stats([float(x) for a in acc for x in a.rotation_deg]),
+        "mesh_distance_mm": _stats([a.mesh_distance_mm for a in acc]),
+        "target_error_mm": _stats([float(x) for a in acc for x in a.target_error_mm]),
+        "raw_displacement_mm": _stats([float(np.linalg.norm(a.shift_mm)) for a in acc]),
+        "segment_statuses": statuses,
+        "nodes": counts,
+        "stages_ms": stages,
+    }
+
+
+def _markdown(r: dict[str, Any]) -> str:
+    def row(label: str, s: dict[str, float], unit: str) -> str:
+        if not s.get("n"):
+            return f"| {label} | - | - | - | - |"
+        return (
+            f"| {label} ({unit}) | {s['mean']:.2f} | {s['p50']:.2f} | {s['p95']:.2f} | "
+            f"{s['p99']:.2f} |"
+        )
+
+    lines = [
+        "# Demo: simulated FEVAR stream through the ROS 2 graph",
+        "",
+        f"Bag `{r['bag']}`, design `{r['design']}`: {r['frames']} frames, "
+        f"{r['frames_with_paths']} with target paths, in {r['wall_s']:.1f} s (frames published "
+        "as fast as the graph takes them, one at a time, in one process).",
+        "",
+        "## Accuracy against the simulator's ground truth",
+        "",
+        "| | mean | p50 | p95 | p99 |",
+        "|---|---|---|---|---|",
+        row("segment rotation error", r["rotation_error_deg"], "deg"),
+        row("mesh distance, centres aligned", r["mesh_distance_mm"], "mm"),
+        row("target centre error, centres aligned", r["target_error_mm"], "mm"),
+        row("raw displacement (depth, mostly)", r["raw_displacement_mm"], "mm"),
+        "",
+        "Segment statuses over all frames: "
+        + ", ".join(f"{v} {k}" for k, v in sorted(r["segment_statuses"].items())),
+        "",
+        "## Latency, image published -> target paths received (one frame in flight)",
+        "",
+        "| | mean | p50 | p95 | p99 |",
+        "|---|---|---|---|---|",
+        row("latency", r["latency_ms"], "ms"),
+        "",
+        "The 15 fps streaming figure is `bench/pipeline_latency.py` (docs/ros.md).",
+        "",
+        "## Nodes",
+        "",
+        "| node | frames in | out | rejected | dropped | callback p50 (ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, c in r["nodes"].items():
+        cb = r["stages_ms"].get(name, {}).get("callback_p50_ms", float("nan"))
+        lines.append(
+            f"| {name} | {c['in']} | {c['out']} | {c['rejected']} | {c['dropped']} | {cb:.1f} |"
+        )
+    lines += [
+        "",
+        "Outputs: `overlays/` (detected markers: grey circles; classified: coloured by "
+        "segment; reprojected model markers: crosses; centreline: cyan; target paths: orange "
+        "with red centres), `meshes/`, `targets.json`, `targets.csv`, `designs/`.",
+    ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,310 @@
+"""Drive the graph in this process and collect everything it publishes, per frame.
+
+Used by the graph tests, the latency benchmark and the demo: a :class:`GraphHarness`
+brings up the four nodes (or talks to nodes running in other processes), publishes
+``/fluoro/carm`` and ``/fluoro/image_raw`` itself (reliable, like a driver or a bag),
+either at a fixed frame rate or as fast as the graph takes it (the next image after the
+previous one's output or a timeout), and records, keyed by the image stamp, every output
+with its arrival time. Latency = arrival of a frame's ``/stent/target_paths`` minus the
+publication of its image (both on this process's monotonic clock).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path
+from rclpy.context import Context
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from stent_instantiation.nodes.bringup import PerNodeExecutors, create_pipeline, ros_args
+from stent_instantiation.nodes.pipeline_node import LATCHED_QOS, RELIABLE_QOS, PipelineNode
+
+Stamp = tuple[int, int]
+
+
+def stamp_key(header: Any) -> Stamp:
+    """``(sec, nanosec)`` of a header."""
+    return (int(header.stamp.sec), int(header.stamp.nanosec))
+
+
+@dataclass
+class FrameOutputs:
+    """What the graph published for one image stamp (None: nothing)."""
+
+    published_at: float = float("nan")
+    markers_2d: PointCloud2 | None = None
+    labeled: PointCloud2 | None = None
+    status: DiagnosticArray | None = None
+    poses: PoseArray | None = None
+    centerline: Path | None = None
+    target_paths: MarkerArray | None = None
+    target_paths_at: float = float("nan")
+    mesh: Marker | None = None
+    targets: dict[str, Path] = field(default_factory=dict)
+    arrivals: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def latency_ms(self) -> float:
+        """Image publication to target-path arrival (ms), NaN without output."""
+        return (self.target_paths_at - self.published_at) * 1e3
+
+
+class GraphHarness:
+    """The graph (module docstring) in its own context and DDS domain.
+
+    Args:
+        domain_id: the DDS domain (tests and benchmarks each use their own).
+        params_file: ROS parameter file for the nodes (None: defaults).
+        nodes: which nodes to create here (None: all four; ``()``: none, the graph runs in
+            other processes).
+        target_names: hole names whose ``/stent/targets/<name>`` paths are recorded.
+        ros_arguments: further ``--ros-args`` for the nodes (``-p name:=value``).
+        record: which :class:`FrameOutputs` fields to subscribe (None: all); a benchmark
+            records only ``target_paths`` (receiving a mesh costs this process time).
+    """
+
+    def __init__(
+        self,
+        domain_id: int,
+        params_file: str | None = None,
+        nodes: Sequence[str] | None = None,
+        target_names: Sequence[str] = (),
+        ros_arguments: Sequence[str] = (),
+        record: Sequence[str] | None = None,
+    ) -> None:
+        self.context = Context()
+        rclpy.init(
+            context=self.context, domain_id=domain_id, args=ros_args(params_file, ros_arguments)
+        )
+        self.nodes: list[PipelineNode] = (
+            [] if nodes == () else create_pipeline(self.context, names=nodes)
+        )
+        self.frames: dict[Stamp, FrameOutputs] = defaultdict(FrameOutputs)
+        self.diagnostics: list[DiagnosticArray] = []
+        self._lock = threading.Lock()
+        self._done = threading.Condition(self._lock)
+        sink = rclpy.create_node("graph_harness", context=self.context)
+        self.sink = sink
+        self._image_pub = sink.create_publisher(Image, "/fluoro/image_raw", RELIABLE_QOS)
+        self._carm_pub = sink.create_publisher(String, "/fluoro/carm", LATCHED_QOS)
+        # Deep reader queues: a keep-last reader overwrites what it has not taken yet, and
+        # the recorder must see every frame's output (the latched topics' publishers keep 1).
+        deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        deep_latched = QoSProfile(
+            depth=100,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        subs = (
+            (PointCloud2, "/stent/markers_2d", "markers_2d", deep),
+            (PointCloud2, "/stent/markers_2d_labeled", "labeled", deep),
+            (DiagnosticArray, "/stent/segment_status", "status", deep),
+            (PoseArray, "/stent/segment_poses", "poses", deep),
+            (Path, "/stent/centerline", "centerline", deep_latched),
+            (MarkerArray, "/stent/target_paths", "target_paths", deep_latched),
+            (Marker, "/stent/graft_mesh", "mesh", deep_latched),
+        )
+        for msg_type, topic, attr, qos in subs:
+            if record is None or attr in record:
+                sink.create_subscription(msg_type, topic, self._recorder(attr), qos)
+        for name in target_names:
+            from stent_instantiation.nodes.graft_mesh import topic_name
+
+            sink.create_subscription(
+                Path,
+                f"/stent/targets/{topic_name(name)}",
+                self._target_recorder(name),
+                deep_latched,
+            )
+        sink.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, deep)
+        self.executor = PerNodeExecutors([*self.nodes, sink], self.context)
+        self.executor.start()
+
+    # ------------------------------------------------------------------ recording
+    def _recorder(self, attr: str) -> Any:
+        def record(msg: Any) -> None:
+            now = time.monotonic()
+            key = (
+                stamp_key(msg.markers[0].header)
+                if attr == "target_paths"
+                else stamp_key(msg.header)
+            )
+            with self._done:
+                out = self.frames[key]
+                setattr(out, attr, msg)
+                out.arrivals[attr] = now
+                if attr == "target_paths":
+                    out.target_paths_at = now
+                    self._done.notify_all()
+
+        return record
+
+    def _target_recorder(self, name: str) -> Any:
+        def record(msg: Path) -> None:
+            with self._lock:
+                self.frames[stamp_key(msg.header)].targets[name] = msg
+
+        return record
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        with self._lock:
+            self.diagnostics.append(msg)
+
+    # ------------------------------------------------------------------ feeding
+    def wait_for_graph(self, timeout_s: float = 10.0) -> bool:
+        """Wait until the ingest node subscribes the image topic and the sink sees the
+        graph's last output topic."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if (
+                self._image_pub.get_subscription_count() > 0
+                and self.sink.count_publishers("/stent/target_paths") > 0
+            ):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def prime(self, image: Image, timeout_s: float = 20.0) -> bool:
+        """Push copies of ``image`` (stamps ``(0, k)``, dropped from :attr:`frames`)
+        through the graph until one comes out: every connection between the nodes is then
+        matched, also across processes. Returns whether one came out."""
+        import copy
+
+        t_end = time.monotonic() + timeout_s
+        k = 0
+        while time.monotonic() < t_end:
+            k += 1
+            msg = copy.deepcopy(image)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 0, k
+            self.feed([msg], timeout_s=1.0)
+            with self._lock:
+                came = self.frames[(0, k)].target_paths is not None
+            if came:
+                break
+        self.settle(0.3)
+        with self._lock:
+            for key in [key for key in self.frames if key[0] == 0]:
+                del self.frames[key]
+        return came
+
+    def publish_carm(self, carm_json: str) -> None:
+        """Publish the C-arm geometry (``/fluoro/carm``, transient-local)."""
+        self._carm_pub.publish(String(data=carm_json))
+
+    def feed(
+        self,
+        images: Iterable[Image],
+        rate_hz: float | None = None,
+        timeout_s: float = 2.0,
+        expect_output: Sequence[bool] | None = None,
+        gap_s: float = 0.2,
+    ) -> None:
+        """Publish ``images``: every ``1 / rate_hz`` s, or (``rate_hz`` None) each after
+        the previous one's target paths arrived or ``timeout_s`` passed (``gap_s`` after a
+        frame whose ``expect_output`` is False)."""
+        period = None if rate_hz is None else 1.0 / rate_hz
+        t_next = time.monotonic()
+        for k, msg in enumerate(images):
+            key = stamp_key(msg.header)
+            if period is not None:
+                delay = t_next - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                t_next += period
+            with self._lock:
+                self.frames[key].published_at = time.monotonic()
+            self._image_pub.publish(msg)
+            if period is None and expect_output is not None and not expect_output[k]:
+                time.sleep(gap_s)  # nothing to wait for: just do not burst
+            elif period is None:
+                t_end = time.monotonic() + timeout_s
+                with self._done:
+                    while self.frames[key].target_paths is None and time.monotonic() < t_end:
+                        self._done.wait(timeout=0.05)
+
+    def settle(self, seconds: float = 0.5) -> None:
+        """Let late messages arrive."""
+        time.sleep(seconds)
+
+    def close(self) -> None:
+        """Destroy the nodes and shut the context down."""
+        rclpy.try_shutdown(context=self.context)
+        self.executor.join(2.0)
+        self.executor.shutdown()
+        for node in [*self.nodes, self.sink]:
+            node.destroy_node()
+
+    def __enter__(self) -> GraphHarness:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class BagFrame:
+    """One frame of a ``record-sim`` bag.
+
+    Attributes:
+        image: the ``/fluoro/image_raw`` message.
+        carm_json: the ``/fluoro/carm`` text before it ("" if none).
+        gt_poses: ``/sim/ground_truth/segment_poses`` (None if absent).
+        gt_frame_json: ``/sim/ground_truth/frame`` text ("" if absent).
+    """
+
+    image: Image
+    carm_json: str
+    gt_poses: PoseArray | None
+    gt_frame_json: str
+
+
+def read_bag_frames(path: str) -> list[BagFrame]:
+    """The frames of a bag recorded by ``record-sim`` (other topics are skipped)."""
+    from rclpy.serialization import deserialize_message
+
+    from stent_instantiation.nodes.tools.bag_play import open_bag
+
+    reader = open_bag(path)
+    by_stamp: dict[int, dict[str, Any]] = defaultdict(dict)
+    order: list[int] = []
+    carm = ""
+    wanted = {
+        "/fluoro/image_raw": Image,
+        "/fluoro/carm": String,
+        "/sim/ground_truth/segment_poses": PoseArray,
+        "/sim/ground_truth/frame": String,
+    }
+    try:
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            msg = deserialize_message(bytes(raw), wanted[conn.topic])
+            if conn.topic == "/fluoro/carm":
+                carm = msg.data
+                continue
+            if conn.topic == "/fluoro/image_raw":
+                order.append(t_ns)
+                by_stamp[t_ns]["carm"] = carm
+            by_stamp[t_ns][conn.topic] = msg
+    finally:
+        reader.close()
+    return [
+        BagFrame(
+            by_stamp[t]["/fluoro/image_raw"],
+            by_stamp[t].get("carm", ""),
+            by_stamp[t].get("/sim/ground_truth/segment_poses"),
+            getattr(by_stamp[t].get("/sim/ground_truth/frame"), "data", ""),
+        )
+        for t in order
+    ]

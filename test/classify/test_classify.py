@@ -1,0 +1,413 @@
+"""Automatic marker classification (stent_instantiation.classify.classifier).
+
+Cases are built without rendering: a design is deployed (sim.deployment), its 3D
+markers projected with the C-arm, Gaussian centre noise added, the detections shuffled,
+distractors added (the scene's commercial gold markers, projected), markers dropped and
+detections closer than 2 px merged into their mean; the ground truth labels are kept.
+Fixed seeds throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from stent_instantiation.classify.classifier import (
+    Classification,
+    ClassificationError,
+    ClassifierConfig,
+    classify_markers,
+)
+from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, load_carm
+from stent_instantiation.geometry.design import load_design
+from stent_instantiation.io.resources import config_dir
+from stent_instantiation.pose import rotation_error_rad
+from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.sim.deployment import DeploymentParams, deploy
+from stent_instantiation.sim.detections import (
+    SyntheticDetections,
+    segments_correct,
+    synthetic_detections,
+)
+from stent_instantiation.sim.scene import SceneOptions, make_scene
+
+GRAFTS = ("iliac", "fenestrated", "thoracic")
+MERGE_PX = 2.0
+
+
+@pytest.fixture(scope="module")
+def designs():
+    return {g: load_design(config_dir() / "designs" / f"{g}.yaml") for g in GRAFTS}
+
+
+@pytest.fixture(scope="module")
+def carm():
+    return load_carm(config_dir() / "carm" / "flat_panel_512.yaml")
+
+
+@dataclass
+class Case:
+    uv: np.ndarray  # (N, 2) detections, shuffled
+    gt: np.ndarray  # (n, m) detection index per (segment, type), -1 absent
+    merged: np.ndarray  # (N,) bool, the detection explains two or more markers
+    R: np.ndarray  # (n, 3, 3) ground-truth segment poses in the camera frame
+    t: np.ndarray  # (n, 3)
+    detections: SyntheticDetections
+
+
+def make_case(
+    markers_iso: np.ndarray,
+    pose_iso: tuple[np.ndarray, np.ndarray],
+    view,
+    rng: np.random.Generator,
+    noise_px: float,
+    distractors_iso: np.ndarray | None = None,
+    drop_segments: tuple[int, ...] = (),
+) -> Case:
+    """Detections of a deployment in one view (see the module docstring)."""
+    det = synthetic_detections(
+        markers_iso, view, rng, noise_px, distractors_iso, drop_segments, merge_px=MERGE_PX
+    )
+    R_ci, t_ci = view.camera_from_isocenter()
+    R, t = pose_iso
+    R_c = np.einsum("ij,njk->nik", R_ci, R)
+    t_c = t @ R_ci.T + t_ci
+    return Case(det.uv, det.gt, det.merged, R_c, t_c, det)
+
+
+def correct(res: Classification, case: Case) -> np.ndarray:
+    """``(n,)`` bool: the segment's detections are exactly the ground truth's (a type of
+    a merged detection may be left missing: the segment then uses 4 markers)."""
+    return segments_correct(
+        [s.detections for s in res.segments],
+        [s.status == SegmentStatus.FAILED for s in res.segments],
+        case.detections,
+    )
+
+
+def paper_cases(design, carm, preset, n_dep, noise_px, seed, distractors, views=None):
+    rng = np.random.default_rng(seed)
+    for _ in range(n_dep):
+        scene = make_scene(design, rng, SceneOptions(deployment_preset=preset, distractors=True))
+        dep = scene.deployment
+        extra = scene.distractor_positions if distractors else None
+        for a in views if views is not None else PAPER_PRIMARY_ANGLES_DEG:
+            view = carm.with_angles(a, 0.0)
+            yield (
+                view,
+                make_case(
+                    dep.marker_positions, (dep.segment_R, dep.segment_t), view, rng, noise_px, extra
+                ),
+            )
+
+
+# ------------------------------------------------------------------------- accuracy
+
+
+def test_noise_free_rigid_is_all_correct(designs, carm) -> None:
+    for g, design in designs.items():
+        for view, case in paper_cases(design, carm, "rigid", 2, 0.0, 11, g == "fenestrated"):
+            res = classify_markers(design, view, case.uv)
+            ok = correct(res, case)
+            assert ok.all(), (g, view.primary_angle_deg, np.flatnonzero(~ok))
+
+
+def _paper_run(designs, carm):
+    rows = []
+    for g, design in designs.items():
+        seed = 100 + GRAFTS.index(g)
+        for view, case in paper_cases(design, carm, "paper", 3, 0.5, seed, g == "fenestrated"):
+            res = classify_markers(design, view, case.uv)
+            ok = correct(res, case)
+            for s, k in zip(res.segments, ok, strict=True):
+                rows.append((g, bool(k), s.status, s, case))
+    return rows
+
+
+@pytest.fixture(scope="module")
+def paper_rows(designs, carm):
+    return _paper_run(designs, carm)
+
+
+def test_paper_conditions_every_wrong_segment_is_flagged(paper_rows) -> None:
+    """Paper conditions (preset "paper", 0.5 px, distractors on the fenestrated graft,
+    the 13 views, 3 deployments per graft): no wrong segment is ``ok``."""
+    silent = [(g, s.index) for g, ok, st, s, _ in paper_rows if not ok and st == SegmentStatus.OK]
+    assert not silent, silent
+
+
+def test_paper_conditions_accuracy_floor(paper_rows) -> None:
+    """Regression floor of the share of correctly classified segments per graft (the
+    measured values are in docs/classification.md)."""
+    floors = {"iliac": 0.55, "fenestrated": 0.8, "thoracic": 0.9}
+    for g, floor in floors.items():
+        ok = np.array([k for gg, k, *_ in paper_rows if gg == g])
+        assert ok.mean() >= floor, (g, ok.mean())
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the issue's 98 % target is not reached: the iliac pattern is ambiguous under "
+    "the paper's marker drift (docs/classification.md, 'Limits')",
+)
+def test_paper_conditions_accuracy_target(paper_rows) -> None:
+    ok = np.array([k for _, k, *_ in paper_rows])
+    assert ok.mean() >= 0.98
+
+
+def test_ok_segments_have_accurate_poses(paper_rows) -> None:
+    """An ``ok`` segment's pose is close to the ground truth (its markers drift, so only
+    to within a few degrees)."""
+    errs = []
+    for _, ok, st, s, case in paper_rows:
+        if st == SegmentStatus.OK:
+            assert ok
+            errs.append(np.degrees(rotation_error_rad(s.R, case.R[s.index])))
+            assert np.isfinite(s.t).all() and s.t[2] > 0
+            assert 0.0 < s.confidence <= 1.0
+    assert errs and np.median(errs) < 10.0
+
+
+def test_statuses_and_confidences_are_consistent(paper_rows) -> None:
+    for _, _, st, s, _ in paper_rows:
+        assert 0.0 <= s.confidence <= 1.0
+        if st == SegmentStatus.FAILED:
+            assert s.confidence == 0.0 and np.isnan(s.R).all() and np.isnan(s.t).all()
+        else:
+            assert s.n_markers >= 4 and np.isfinite(s.reprojection_rms_px)
+        if st == SegmentStatus.AMBIGUOUS:
+            assert s.reason and s.confidence < 0.5
+
+
+def test_labels_agree_with_segments(designs, carm) -> None:
+    design = designs["fenestrated"]
+    view, case = next(paper_cases(design, carm, "paper", 1, 0.5, 5, True, views=[30.0]))
+    res = classify_markers(design, view, case.uv)
+    assert res.labels.shape == (len(case.uv), 2)
+    for s in res.segments:
+        if s.status == SegmentStatus.FAILED:
+            continue
+        for d in s.detections:
+            if d >= 0:
+                assert res.labels[d, 0] == s.index
+                assert s.detections[res.labels[d, 1]] == d
+    n_labelled = int((res.labels[:, 0] >= 0).sum())
+    assert n_labelled <= len(case.uv)
+
+
+# ------------------------------------------------------------------------- hard cases
+
+
+def test_missing_marker_and_merged_detections(designs, carm) -> None:
+    """One marker dropped in a segment: that segment is solved with 4 markers (or
+    flagged); merged detections explain two markers or leave one missing."""
+    design = designs["thoracic"]
+    rng = np.random.default_rng(3)
+    dep = deploy(design, DeploymentParams.random(rng, "mild"), rng)
+    n_checked = 0
+    for a in (-60.0, 0.0, 45.0):
+        view = carm.with_angles(a, 0.0)
+        case = make_case(
+            dep.marker_positions, (dep.segment_R, dep.segment_t), view, rng, 0.5, None, (3,)
+        )
+        res = classify_markers(design, view, case.uv)
+        ok = correct(res, case)
+        for s, k in zip(res.segments, ok, strict=True):
+            assert k or s.status != SegmentStatus.OK
+        s3 = res.segments[3]
+        if ok[3]:
+            assert s3.n_markers == 4 and (s3.detections == -1).sum() == 1
+            n_checked += 1
+    assert n_checked >= 2
+
+
+def test_distractors_are_left_unlabelled(designs, carm) -> None:
+    design = designs["fenestrated"]
+    for view, case in paper_cases(design, carm, "mild", 1, 0.3, 21, True, views=[-30.0, 15.0]):
+        res = classify_markers(design, view, case.uv)
+        is_marker = np.zeros(len(case.uv), bool)
+        is_marker[case.gt[case.gt >= 0]] = True
+        ok = correct(res, case)
+        for s, k in zip(res.segments, ok, strict=True):
+            if k:
+                assert is_marker[s.detections[s.detections >= 0]].all()
+
+
+# ------------------------------------------------------------------------- warm start
+
+
+def test_warm_start_gives_the_same_answer(designs, carm) -> None:
+    # (Its speed-up is measured by bench/classify.py, not here: tests do not time.)
+    design = designs["fenestrated"]
+    agree, total = 0, 0
+    for view, case in paper_cases(design, carm, "paper", 1, 0.5, 31, True):
+        first = classify_markers(design, view, case.uv)
+        # The next frame: the same markers, new centre noise.
+        uv2 = case.uv + np.random.default_rng(7).normal(0.0, 0.2, case.uv.shape)
+        cold = classify_markers(design, view, uv2)
+        warm = classify_markers(design, view, uv2, previous=first)
+        assert warm.warm_started
+        case2 = Case(uv2, case.gt, case.merged, case.R, case.t, case.detections)
+        ok = correct(warm, case2)
+        for s, k in zip(warm.segments, ok, strict=True):
+            assert k or s.status != SegmentStatus.OK
+        for a, b in zip(cold.segments, warm.segments, strict=True):
+            if a.status == SegmentStatus.OK:
+                total += 1
+                agree += bool(np.array_equal(a.detections, b.detections))
+    assert agree >= 0.9 * total
+
+
+def test_warm_start_falls_back_to_cold(designs, carm) -> None:
+    design = designs["thoracic"]
+    view, case = next(paper_cases(design, carm, "mild", 1, 0.3, 41, False, views=[0.0]))
+    stale = classify_markers(design, view, case.uv + [60.0, 0.0])  # far off
+    res = classify_markers(design, view, case.uv, previous=stale)
+    assert correct(res, case).mean() >= 0.75
+
+
+# ------------------------------------------------------------------------- known labels
+
+
+def _known_from_gt(case: Case) -> np.ndarray:
+    known = np.full((len(case.uv), 2), -1, dtype=np.int64)
+    for i, row in enumerate(case.gt):
+        for k, d in enumerate(row):
+            if d >= 0 and not case.merged[d]:
+                known[d] = (i, k)
+    return known
+
+
+def test_all_known_labels_just_solve_poses(designs, carm) -> None:
+    design = designs["fenestrated"]
+    view, case = next(paper_cases(design, carm, "paper", 1, 0.5, 51, False, views=[45.0]))
+    known = _known_from_gt(case)
+    sel = known[:, 0] >= 0
+    res = classify_markers(design, view, case.uv[sel], known=known[sel])
+    for s in res.segments:
+        assert s.status in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS)
+        assert np.degrees(rotation_error_rad(s.R, case.R[s.index])) < 15.0
+        np.testing.assert_array_equal(res.labels[s.detections[s.detections >= 0], 0], s.index)
+
+
+def test_partial_known_labels_are_respected(designs, carm) -> None:
+    design = designs["fenestrated"]
+    view, case = next(paper_cases(design, carm, "paper", 1, 0.5, 61, True, views=[-15.0]))
+    known = _known_from_gt(case)
+    hide = np.random.default_rng(2).random(len(known)) < 0.6
+    known[hide] = -1
+    res = classify_markers(design, view, case.uv, known=known)
+    for d in np.flatnonzero(known[:, 0] >= 0):
+        i, k = known[d]
+        s = res.segments[i]
+        if s.status != SegmentStatus.FAILED:
+            assert s.detections[k] == d
+
+
+# ------------------------------------------------------------------------- edge cases
+
+
+def test_fewer_than_four_detections_fail_every_segment(designs, carm) -> None:
+    design = designs["iliac"]
+    for n in (0, 1, 3):
+        res = classify_markers(design, carm, np.zeros((n, 2)) + 200.0)
+        assert all(s.status == SegmentStatus.FAILED for s in res.segments)
+        assert len(res.segments) == len(design.segments)
+        assert res.labels.shape == (n, 2)
+
+
+@pytest.mark.parametrize(
+    ("uv", "kwargs", "match"),
+    [
+        (np.zeros((5, 3)), {}, "shape"),
+        (np.zeros(10), {}, "shape"),
+        (np.array([[1.0, np.nan]] * 5), {}, "non-finite"),
+        ([["a", "b"]] * 5, {}, "uv_px"),
+        (np.zeros((5, 2)), {"scores": np.zeros(4)}, "scores"),
+        (np.zeros((5, 2)), {"scores": np.array([np.inf] * 5)}, "scores"),
+        (np.zeros((5, 2)), {"known": np.zeros((5, 3), int)}, "known"),
+        (np.zeros((5, 2)), {"known": np.array([[99, 0]] + [[-1, -1]] * 4)}, "segment"),
+        (np.zeros((5, 2)), {"known": np.array([[0, 1]] * 2 + [[-1, -1]] * 3)}, "more than one"),
+        (np.zeros((5, 2)), {"config": "fast"}, "ClassifierConfig"),
+        (np.zeros((5, 2)), {"previous": "last frame"}, "previous"),
+    ],
+)
+def test_bad_input_raises(designs, carm, uv, kwargs, match) -> None:
+    with pytest.raises(ClassificationError, match=match) as info:
+        classify_markers(designs["iliac"], carm, uv, **kwargs)
+    assert isinstance(info.value, StentInstantiationError)
+    assert isinstance(info.value, ValueError)
+
+
+def test_bad_config_raises() -> None:
+    with pytest.raises(ClassificationError, match="gate_px"):
+        ClassifierConfig(gate_px=0.0)
+    with pytest.raises(ClassificationError, match="pose_solver"):
+        ClassifierConfig(pose_solver="opencv")
+    with pytest.raises(ClassificationError, match="beam_width"):
+        ClassifierConfig(beam_width=0)
+    with pytest.raises(ClassificationError, match="enum_nearest"):
+        ClassifierConfig(enum_nearest=0)
+    with pytest.raises(ClassificationError, match="enum_keep"):
+        ClassifierConfig(enum_keep=0)
+
+
+def test_ok_segments_sit_in_runs_of_three_ok(designs, carm) -> None:
+    """The neighbour rule: a segment is ``ok`` exactly when, judged on its own (margin,
+    RMS), it and the other segments of the window of three centred on it (moved inward
+    at the graft's ends) would be ``ok``; the assignments are not changed by it."""
+    design = designs["thoracic"]
+    n = len(design.segments)
+    off = ClassifierConfig(ok_needs_neighbours=False)
+    isolated = 0
+    for view, case in paper_cases(design, carm, "paper", 1, 0.5, 91, False):
+        res = classify_markers(design, view, case.uv)
+        raw = classify_markers(design, view, case.uv, config=off)
+        ok = np.array([s.status == SegmentStatus.OK for s in res.segments])
+        ok_raw = np.array([s.status == SegmentStatus.OK for s in raw.segments])
+        for i in range(n):
+            lo = min(max(i - 1, 0), n - 3)
+            assert ok[i] == (ok_raw[i] and ok_raw[lo : lo + 3].all()), (view.primary_angle_deg, i)
+            isolated += ok_raw[i] and not ok[i]
+        for a, b in zip(res.segments, raw.segments, strict=True):
+            np.testing.assert_array_equal(a.detections, b.detections)
+            if a.status != b.status:
+                assert a.status == SegmentStatus.AMBIGUOUS and a.confidence < 0.5
+    assert isolated > 0
+
+
+def test_exhaustive_search_does_not_lose_right_segments(designs, carm) -> None:
+    """The exhaustive local search only adds candidates to the chain DP: over one
+    set-up with distractors, it gets at least as many segments right as without it."""
+    design = designs["fenestrated"]
+    no_enum = ClassifierConfig(enum_passes=0)
+    right_with, right_without = 0, 0
+    for view, case in paper_cases(design, carm, "paper", 1, 0.5, 93, True):
+        right_with += int(correct(classify_markers(design, view, case.uv), case).sum())
+        res = classify_markers(design, view, case.uv, config=no_enum)
+        right_without += int(correct(res, case).sum())
+    assert right_with >= right_without
+
+
+def test_gauss_newton_poses_match_rpnp(designs, carm) -> None:
+    """Both pose solvers reach the same minimum of the reprojection error."""
+    design = designs["thoracic"]
+    view, case = next(paper_cases(design, carm, "paper", 1, 0.5, 71, False, views=[30.0]))
+    a = classify_markers(design, view, case.uv, config=ClassifierConfig(pose_solver="rpnp"))
+    b = classify_markers(design, view, case.uv, config=ClassifierConfig(pose_solver="gauss_newton"))
+    for sa, sb in zip(a.segments, b.segments, strict=True):
+        if sa.status != SegmentStatus.FAILED and sb.status != SegmentStatus.FAILED:
+            np.testing.assert_array_equal(sa.detections, sb.detections)
+            assert np.degrees(rotation_error_rad(sa.R, sb.R)) < 0.5
+            assert abs(sa.reprojection_rms_px - sb.reprojection_rms_px) < 0.05
+
+
+def test_timings_are_reported(designs, carm) -> None:
+    design = designs["iliac"]
+    view, case = next(paper_cases(design, carm, "paper", 1, 0.5, 81, False, views=[0.0]))
+    res = classify_markers(design, view, case.uv)
+    for key in ("seeds", "growth", "verify", "pose", "total"):
+        assert res.timings_ms[key] >= 0.0
