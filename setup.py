@@ -64,6 +64,7 @@ setup(
         "opencv-python-headless>=4.8",
         "trimesh>=4.0",
         "PyYAML>=6.0",
+        "tqdm>=4.66",  # progress bars of the long-running commands
         "matplotlib>=3.7",  # evaluation plots
         "onnxruntime>=1.16",  # marker segmentation inference (the shipped ONNX model)
     ],
@@ -84,7 +85,7 @@ setup(
     zip_safe=False,
     entry_points={
         "console_scripts": [
-            f"stent-instantiation = {PACKAGE}.cli:main",
+            f"stent-instantiation = {PACKAGE}.cli.main:main",
             *(
                 f"{node} = {PACKAGE}.nodes.bringup:{node}_main"
                 for node in ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh")
