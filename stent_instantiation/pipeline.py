@@ -31,7 +31,7 @@ from stent_instantiation.geometry.design import Design
 from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh, export_mesh
 from stent_instantiation.pose.neighbour_prior import NeighbourPriorConfig, check_weak_segments
 from stent_instantiation.pose.radial_scale import RadialScaleConfig, estimate_radial_scale
-from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
 from stent_instantiation.shape.builder import Shape, ShapeBuilder, ShapeConfig
 
 #: Format version of the solve JSON.
@@ -216,7 +216,7 @@ class Instantiator:
                     confidence=0.0
                     if interpolated
                     else float(
-                        min(s.confidence, 0.49)
+                        cap_ambiguous(s.confidence)
                         if refined.resolved_from_neighbours[s.index]
                         else s.confidence
                     ),

@@ -58,7 +58,7 @@ from stent_instantiation.classify.poses import _project_q, _rodrigues, _solve_po
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.geometry.design import Design
-from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
 
 __all__ = [
     "Classification",
@@ -2122,7 +2122,7 @@ def _status(
     if not index_unique:
         reasons.append("segment index offset of the chain undetermined")
     if reasons:
-        return SegmentStatus.AMBIGUOUS, float(min(conf, 0.49)), "; ".join(reasons)
+        return SegmentStatus.AMBIGUOUS, float(cap_ambiguous(conf)), "; ".join(reasons)
     return SegmentStatus.OK, float(conf), ""
 
 
@@ -2193,7 +2193,10 @@ def _neighbour_rule(segments: list[SegmentAssignment]) -> list[SegmentAssignment
         if ok[i] and not ok[lo : lo + 3].all():
             note = "a neighbouring segment is ambiguous or failed"
             s = replace(
-                s, status=SegmentStatus.AMBIGUOUS, confidence=min(s.confidence, 0.49), reason=note
+                s,
+                status=SegmentStatus.AMBIGUOUS,
+                confidence=cap_ambiguous(s.confidence),
+                reason=note,
             )
         out.append(s)
     return out

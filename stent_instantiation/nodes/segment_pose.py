@@ -64,7 +64,7 @@ from stent_instantiation.pipeline import (
 )
 from stent_instantiation.pose.radial_scale import RadialScaleConfig
 from stent_instantiation.pose.smoothing import PoseSmoother
-from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
 
 PARAMS = (
     design_file_param(),
@@ -257,7 +257,7 @@ class SegmentPoseNode(PipelineNode):
             reason, confidence = s.reason, float(s.confidence)
             if refined.resolved_from_neighbours[s.index]:
                 reason = "; ".join(r for r in (reason, RefinedPoses.NEIGHBOUR_REASON) if r)
-                confidence = min(confidence, 0.49)
+                confidence = cap_ambiguous(confidence)
             items.append(
                 diagnostic_status(
                     f"segment {s.index}",

@@ -24,3 +24,13 @@ class SegmentStatus(str, Enum):
 
     def __str__(self) -> str:
         return self.value
+
+
+#: The highest confidence a segment that is not ``ok`` may carry: below one half, so a
+#: consumer that thresholds the confidence at 0.5 never trusts an ``ambiguous`` segment.
+AMBIGUOUS_CONFIDENCE_MAX = 0.49
+
+
+def cap_ambiguous(confidence: float) -> float:
+    """``confidence`` capped to :data:`AMBIGUOUS_CONFIDENCE_MAX` (a demoted segment's)."""
+    return min(confidence, AMBIGUOUS_CONFIDENCE_MAX)
