@@ -4,10 +4,11 @@ Usage: .venv/bin/python bench/pipeline_latency.py [--frames 300] [--fps 15] [--s
 
 Renders a simulated fluoroscopy stream (fenestrated graft, 512 x 512 mono16, breathing
 and cardiac motion, real-anatomy background) in memory, brings up the four nodes in this
-process (MultiThreadedExecutor, DDS on loopback in its own domain), and publishes the
-frames at ``--fps`` with reliable QoS. Latency = arrival of a frame's
-``/stent/target_paths`` at a subscriber in the same process minus the publication of its
-image. Prints p50 / p95 / p99, frames lost, and the share of each node's callback.
+process (each on its own single-threaded executor thread, as ``bringup`` runs them; DDS
+on loopback in its own domain), and publishes the frames at ``--fps`` with reliable QoS.
+Latency = arrival of a frame's ``/stent/target_paths`` at a subscriber in the same
+process minus the publication of its image. Prints p50 / p95 / p99, frames lost, and the
+share of each node's callback.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.nodes.tools.bag_record import frame_stamp_ns
 from stent_instantiation.nodes.tools.graph_run import GraphHarness, stamp_key
+from stent_instantiation.progress import progress
 from stent_instantiation.sim.stream import FluoroStream
 
 
@@ -55,11 +57,12 @@ def main() -> int:
     stream = FluoroStream(design, carm, fps=args.fps, seed=args.seed)
     t0 = time.perf_counter()
     images = []
-    for k, sf in enumerate(stream.frames(args.frames)):
+    frames = progress(stream.frames(args.frames), desc="rendering", total=args.frames, unit="frame")
+    for k, sf in enumerate(frames):
         ns = frame_stamp_ns(k, args.fps)
         images.append(image_to_msg(sf.frame.image, "mono16", (ns // 10**9, ns % 10**9)))
-        print(f"\rrendering {k + 1}/{args.frames}", end="", file=sys.stderr)
-    print(f" ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    frames.close()
+    print(f"rendered {args.frames} frames ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
 
     ros = ("-p", "image_qos:=reliable", *sum((("-p", a) for a in args.ros_param), ()))
     if args.gil_switch_interval_ms is not None:

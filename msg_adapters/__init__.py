@@ -1,6 +1,17 @@
 """Conversions between core types and ROS 2 messages (metres at the ROS side, mm in the core).
 
-Only this package and ``stent_instantiation.nodes`` may import ROS message packages.
+Owns every conversion between the core's arrays (mm, the X-ray source frame) and ROS 2
+messages (metres, REP 103): stamps and headers (``header``), the graph's frame ids and
+the map from the X-ray source frame to the isocenter frame (``frames``), unit conversion
+(``units``), images (``image``), segment poses (``poses``), 2D markers as PointCloud2
+(``markers_2d``), meshes (``mesh``), paths (``path``), RViz markers (``rviz``),
+diagnostics (``diagnostics``) and their errors (``errors``). docs/msg_adapters.md.
+
+May import: numpy, the ROS message packages (``*_msgs``, ``builtin_interfaces``) and the
+core's types and errors (``stent_instantiation.errors``, ``geometry``, ``shape``).
+Never imports rclpy's node machinery (no node, context or clock), nor
+``stent_instantiation.nodes``. Only this package and ``stent_instantiation.nodes`` may
+import ROS message packages.
 """
 
 from __future__ import annotations
@@ -24,14 +35,8 @@ from msg_adapters.errors import (
     PointCloudConversionError,
     PoseConversionError,
 )
-from msg_adapters.header import (
-    CARM_ISOCENTER_FRAME,
-    XRAY_SOURCE_FRAME,
-    StampLike,
-    make_header,
-    make_stamp,
-    stamp_to_seconds,
-)
+from msg_adapters.frames import CARM_ISOCENTER_FRAME, GRAPH_FRAMES, XRAY_SOURCE_FRAME, FrameMap
+from msg_adapters.header import StampLike, make_header, make_stamp, stamp_to_seconds
 from msg_adapters.image import ENCODING_DTYPES, image_to_msg, msg_to_image
 from msg_adapters.markers_2d import (
     MARKER_FIELDS,
@@ -67,12 +72,14 @@ __all__ = [
     "DEFAULT_MESH_COLOR",
     "DEFAULT_MESH_NS",
     "ENCODING_DTYPES",
+    "GRAPH_FRAMES",
     "MARKER_FIELDS",
     "MM_PER_M",
     "UNKNOWN",
     "XRAY_SOURCE_FRAME",
     "DiagnosticLevel",
     "DiagnosticsConversionError",
+    "FrameMap",
     "HeaderConversionError",
     "ImageConversionError",
     "MarkerDetections",

@@ -1,4 +1,4 @@
-"""Headers, stamps and the default frame ids.
+"""Headers and stamps (the frame ids are in :mod:`msg_adapters.frames`).
 
 The adapters never read a clock: every stamp comes from the caller, normally the stamp of
 the input image that produced the output (DESIGN.md, "Units, frames, arrays"), so bag
@@ -25,12 +25,6 @@ from builtin_interfaces.msg import Time
 from std_msgs.msg import Header
 
 from msg_adapters.errors import HeaderConversionError
-
-XRAY_SOURCE_FRAME = "xray_source"
-"""Frame id of the C-arm camera frame (origin at the focal spot, z toward the detector)."""
-
-CARM_ISOCENTER_FRAME = "carm_isocenter"
-"""Frame id of the isocenter / patient frame (DICOM LPS, origin at the isocenter)."""
 
 StampLike = Time | tuple[int, int] | float
 """What the builders accept as a stamp (see the module docstring)."""

@@ -17,7 +17,8 @@ import numpy as np
 from sensor_msgs.msg import Image
 
 from msg_adapters.errors import ImageConversionError
-from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
+from msg_adapters.frames import XRAY_SOURCE_FRAME
+from msg_adapters.header import StampLike, make_header
 
 ENCODING_DTYPES: dict[str, np.dtype] = {
     "mono8": np.dtype(np.uint8),

@@ -35,7 +35,8 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
 from msg_adapters.errors import PointCloudConversionError
-from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
+from msg_adapters.frames import XRAY_SOURCE_FRAME
+from msg_adapters.header import StampLike, make_header
 
 MARKER_FIELDS: tuple[tuple[str, int], ...] = (
     ("u", PointField.FLOAT32),

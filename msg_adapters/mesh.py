@@ -27,7 +27,8 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
 from msg_adapters.errors import MeshConversionError, PoseConversionError
-from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
+from msg_adapters.frames import XRAY_SOURCE_FRAME
+from msg_adapters.header import StampLike, make_header
 from msg_adapters.poses import quaternion_to_rotation
 from msg_adapters.units import m_to_mm, mm_to_m
 

@@ -22,7 +22,8 @@ from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
 
 from msg_adapters.errors import PathConversionError
-from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
+from msg_adapters.frames import XRAY_SOURCE_FRAME
+from msg_adapters.header import StampLike, make_header
 from msg_adapters.units import m_to_mm, mm_to_m
 
 _MIN_STEP_MM = 1e-12

@@ -26,7 +26,8 @@ import numpy as np
 from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
 
 from msg_adapters.errors import PoseConversionError
-from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
+from msg_adapters.frames import XRAY_SOURCE_FRAME
+from msg_adapters.header import StampLike, make_header
 from msg_adapters.units import m_to_mm, mm_to_m
 
 ROTATION_TOLERANCE = 1e-6

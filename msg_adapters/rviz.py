@@ -22,7 +22,8 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters.errors import MeshConversionError
-from msg_adapters.header import XRAY_SOURCE_FRAME, StampLike, make_header
+from msg_adapters.frames import XRAY_SOURCE_FRAME
+from msg_adapters.header import StampLike, make_header
 from msg_adapters.units import mm_to_m
 from stent_instantiation.shape.targets import Target
 

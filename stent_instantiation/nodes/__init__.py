@@ -1,5 +1,63 @@
 """ROS 2 nodes: thin wrappers (parameters, topics, diagnostics) around the core.
 
-The only layer that imports rclpy. Each node is a class that can be composed into one
-process (``bringup``) or run alone through its console script.
+Owns the graph's four nodes, upstream first: ``fluoro_ingest`` (validate and normalise
+each frame), ``marker_segmentation`` (the marker detector), ``segment_pose``
+(classification, RPnP, per-segment statuses) and ``graft_mesh`` (shape, mesh, centreline,
+target paths); their base class and QoS profiles (``pipeline_node``: declared parameters,
+counters, latency, ``/diagnostics``); the C-arm view they share (``carm_source``,
+``/fluoro/carm``); and ``bringup`` (the nodes composed in one process, one executor per
+node, the console scripts). ``tools/`` drives the graph: bags, a harness, the demo job.
+Topics, parameters and QoS: docs/ros.md.
+
+May import: the core, ``msg_adapters``, rclpy and the ROS message packages. The only
+layer that imports rclpy; the core never imports this package. Each node is a class that
+can be composed into one process (``bringup``) or run alone through its console script.
 """
+
+from stent_instantiation.nodes.bringup import (
+    NODE_CLASSES,
+    PerNodeExecutors,
+    create_pipeline,
+    ros_args,
+    spin,
+)
+from stent_instantiation.nodes.carm_source import CARM_TOPIC, CArmSource, carm_from_json
+from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode, ingest_image
+from stent_instantiation.nodes.graft_mesh import GraftMeshNode, topic_name
+from stent_instantiation.nodes.marker_segmentation import MarkerSegmentationNode
+from stent_instantiation.nodes.pipeline_node import (
+    DIAGNOSTIC_PREFIX,
+    LATCHED_QOS,
+    RELIABLE_QOS,
+    FrameRejectedError,
+    NodeStats,
+    Param,
+    PipelineNode,
+    image_qos,
+)
+from stent_instantiation.nodes.segment_pose import SegmentPoseNode
+
+__all__ = [
+    "CARM_TOPIC",
+    "DIAGNOSTIC_PREFIX",
+    "LATCHED_QOS",
+    "NODE_CLASSES",
+    "RELIABLE_QOS",
+    "CArmSource",
+    "FluoroIngestNode",
+    "FrameRejectedError",
+    "GraftMeshNode",
+    "MarkerSegmentationNode",
+    "NodeStats",
+    "Param",
+    "PerNodeExecutors",
+    "PipelineNode",
+    "SegmentPoseNode",
+    "carm_from_json",
+    "create_pipeline",
+    "image_qos",
+    "ingest_image",
+    "ros_args",
+    "spin",
+    "topic_name",
+]

@@ -66,8 +66,14 @@ def ros_args(params_file: str | Path | None, extra: Sequence[str] = ()) -> list[
 def create_pipeline(
     context: Context | None = None, names: Sequence[str] | None = None, **kwargs: Any
 ) -> list[PipelineNode]:
-    """The graph's nodes (all, or ``names``), created in ``context``; a node that fails to
-    start (bad design file, say) destroys the ones already made and re-raises."""
+    """The graph's nodes (all, or ``names``, upstream first), created in ``context``.
+
+    A node that fails to start (bad design file, say) destroys the ones already made and
+    re-raises. ``kwargs`` go to every node's constructor (``parameter_overrides``, ...).
+
+    Raises:
+        ValueError: an unknown node name.
+    """
     nodes: list[PipelineNode] = []
     try:
         for name in names or NODE_CLASSES:
@@ -120,8 +126,12 @@ class PerNodeExecutors:
         for t in self._threads:
             t.start()
 
+    def alive(self) -> bool:
+        """True while any node's thread still spins (they end when the context shuts down)."""
+        return any(t.is_alive() for t in self._threads)
+
     def join(self, timeout_s: float | None = None) -> None:
-        """Wait for the threads (they end when the context shuts down)."""
+        """Wait for the threads, each up to ``timeout_s`` seconds (None: until it ends)."""
         for t in self._threads:
             t.join(timeout_s)
 
@@ -155,7 +165,7 @@ def spin(
             per_node = PerNodeExecutors(nodes, context)
             per_node.start()
             try:
-                while any(t.is_alive() for t in per_node._threads):
+                while per_node.alive():
                     per_node.join(0.2)
             finally:
                 rclpy.try_shutdown(context=context)

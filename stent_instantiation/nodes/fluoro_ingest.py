@@ -3,7 +3,7 @@
 Subscribes ``/fluoro/image_raw`` (sensor_msgs/Image mono8, mono16, 16UC1 or 32FC1),
 checks encoding, size (against the C-arm file), finite values and a usable dynamic range
 (not all black, not constant), normalises the frame exactly as the detector was trained
-(:func:`stent_instantiation.detect.detector.normalize_image`) and publishes it as 32FC1 on
+(:func:`stent_instantiation.detect.normalize_image`) and publishes it as 32FC1 on
 ``/stent/image`` with the input's stamp and frame id ``xray_source``.
 
 Back-pressure: a frame is in flight from its publication here until an output with its
@@ -24,7 +24,7 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import Image
 
 from msg_adapters import XRAY_SOURCE_FRAME, image_to_msg, msg_to_image, stamp_to_seconds
-from stent_instantiation.detect.detector import (
+from stent_instantiation.detect import (
     POLARITIES,
     DetectionError,
     normalize_image,
@@ -104,10 +104,12 @@ class FluoroIngestNode(PipelineNode):
         self.create_subscription(Path, "/stent/centerline", self._on_done, RELIABLE_QOS)
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        """A new ``carm_file`` is loaded at once (a bad file refuses the change)."""
         if "carm_file" in values:
             self._carm_source.set_file(values["carm_file"])
 
     def diagnostic_values(self) -> dict[str, Any]:
+        """``in_flight`` (frames awaiting their centreline) and the ``carm`` in use."""
         return {
             "in_flight": len(self._in_flight),
             "carm": self._carm_source.carm.name or self._carm_source.carm.source,
@@ -153,8 +155,13 @@ def ingest_image(
     min_dynamic_range: float,
     polarity: str = "bright",
 ) -> np.ndarray:
-    """The normalised ``(H, W)`` float32 frame of an image message (markers bright:
-    ``polarity`` says how the input shows them, ``detect.detector.POLARITIES``).
+    """The normalised ``(H, W)`` float32 frame of an image message, markers bright.
+
+    Args:
+        msg: the ``sensor_msgs/Image`` (mono8, mono16, 16UC1 or 32FC1).
+        expected_size: ``(width, height)`` in pixels the frame must have; None: any.
+        min_dynamic_range: least ``p99.5 - p0.5`` of the frame (input units).
+        polarity: how the input shows the markers (``detect.POLARITIES``).
 
     Raises:
         FrameRejectedError: an unsupported encoding or bad layout, a size other than

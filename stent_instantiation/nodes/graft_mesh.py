@@ -38,8 +38,9 @@ from nav_msgs.msg import Path
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import (
-    CARM_ISOCENTER_FRAME,
+    GRAPH_FRAMES,
     XRAY_SOURCE_FRAME,
+    FrameMap,
     mesh_to_marker_bytes,
     msg_to_poses,
     polyline_to_path,
@@ -62,6 +63,7 @@ from stent_instantiation.nodes.pipeline_node import (
 from stent_instantiation.pose.status import SegmentStatus
 from stent_instantiation.shape.builder import Shape, ShapeBuilder
 from stent_instantiation.shape.targets import Target
+from stent_instantiation.stopwatch import elapsed_ms
 
 PARAMS = (
     design_file_param(),
@@ -133,12 +135,14 @@ class GraftMeshNode(PipelineNode):
         }
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        """Rebuild the design's mesh and target topics, or load a new C-arm file, at once."""
         if {"design_file", "mesh_height_step_mm", "mesh_angle_step_deg"} & set(values):
             self._setup_design(values.get("design_file", self.param("design_file")), values)
         if "carm_file" in values:
             self._carm_source.set_file(values["carm_file"])
 
     def diagnostic_values(self) -> dict[str, Any]:
+        """The ``design`` name and its number of ``targets`` (fenestrations, scallops)."""
         return {"design": self._design.name, "targets": len(self._design.holes)}
 
     # ------------------------------------------------------------------ callbacks
@@ -169,15 +173,12 @@ class GraftMeshNode(PipelineNode):
                 f"{len(poses.valid)} poses for design {self._design.name!r} with {n} segments"
             )
         frame = msg.header.frame_id or XRAY_SOURCE_FRAME
-        if frame not in (XRAY_SOURCE_FRAME, CARM_ISOCENTER_FRAME):
+        if frame not in GRAPH_FRAMES:
             raise FrameRejectedError(
                 f"poses in frame {frame!r}: expected xray_source or carm_isocenter"
             )
-        R, t = poses.R, poses.t_mm
-        R_ci, t_ci = self._carm_source.carm.camera_from_isocenter()
-        if frame == CARM_ISOCENTER_FRAME:
-            R = np.einsum("ij,njk->nik", R_ci, R)
-            t = t @ R_ci.T + t_ci
+        to_out = FrameMap.for_frame(frame, self._carm_source.carm)
+        R, t = to_out.poses_to_source(poses.R, poses.t_mm)
         key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         given, scales = self._statuses.pop(key, (None, None))
         if given is None or len(given) != n:
@@ -190,29 +191,28 @@ class GraftMeshNode(PipelineNode):
         ]
         t0 = time.perf_counter()
         shape = self._builder.build(R, t, status, np.asarray(scales, dtype=float))
-        self.stats.add_latency("shape", (time.perf_counter() - t0) * 1e3)
-        to_out = _to_frame(frame, R_ci, t_ci)
+        self.stats.add_latency("shape", elapsed_ms(t0))
         self._publish_paths(shape, to_out, msg.header.stamp, frame)
         now = time.monotonic()
         if now - self._last_mesh_time >= self.param("mesh_period_s"):
             self._last_mesh_time = now
             t1 = time.perf_counter()
             self._publish_mesh(shape, to_out, msg.header.stamp, frame)
-            self.stats.add_latency("mesh_msg", (time.perf_counter() - t1) * 1e3)
+            self.stats.add_latency("mesh_msg", elapsed_ms(t1))
         return True
 
-    def _publish_paths(self, shape: Shape, to_out: Any, stamp: Any, frame: str) -> None:
+    def _publish_paths(self, shape: Shape, to_out: FrameMap, stamp: Any, frame: str) -> None:
         targets = [
             Target(
                 tg.name,
                 tg.kind,
-                to_out(tg.center_mm[None])[0],
-                to_out(tg.normal[None], direction=True)[0],
-                to_out(tg.path_mm),
+                to_out.points(tg.center_mm[None])[0],
+                to_out.points(tg.normal[None], direction=True)[0],
+                to_out.points(tg.path_mm),
             )
             for tg in shape.targets
         ]
-        centerline = to_out(shape.centerline_mm)
+        centerline = to_out.points(shape.centerline_mm)
         for tg in targets:
             pub = self._pub_targets.get(tg.name)
             if pub is not None:
@@ -220,25 +220,12 @@ class GraftMeshNode(PipelineNode):
         self._pub_markers.publish(targets_to_marker_array(targets, centerline, stamp, frame))
         self._pub_centerline.publish(polyline_to_path(centerline, stamp, frame))
 
-    def _publish_mesh(self, shape: Shape, to_out: Any, stamp: Any, frame: str) -> None:
+    def _publish_mesh(self, shape: Shape, to_out: FrameMap, stamp: Any, frame: str) -> None:
         graft = shape.mesh.graft
         # Serialised directly (msg_adapters.mesh_to_marker_bytes): ~1 ms instead of ~60.
         self._pub_mesh.publish(
-            mesh_to_marker_bytes(to_out(graft.vertices), graft.faces, stamp, frame)
+            mesh_to_marker_bytes(to_out.points(graft.vertices), graft.faces, stamp, frame)
         )
         k = self.param("stent_wire_stride")
-        wires = [to_out(np.vstack([s.path[::k], s.path[:1]])) for s in shape.mesh.stents]
+        wires = [to_out.points(np.vstack([s.path[::k], s.path[:1]])) for s in shape.mesh.stents]
         self._pub_wires.publish(polylines_to_marker_array(wires, stamp, frame))
-
-
-def _to_frame(frame: str, R_ci: np.ndarray, t_ci: np.ndarray) -> Any:
-    """Map camera-frame points ``(k, 3)`` (or directions) to the output frame."""
-
-    def identity(p: np.ndarray, direction: bool = False) -> np.ndarray:
-        return np.asarray(p, dtype=float)
-
-    def to_iso(p: np.ndarray, direction: bool = False) -> np.ndarray:
-        p = np.asarray(p, dtype=float)
-        return p @ R_ci if direction else (p - t_ci) @ R_ci
-
-    return to_iso if frame == CARM_ISOCENTER_FRAME else identity

@@ -1,7 +1,7 @@
 """``marker_segmentation``: the Focal U-Net (ONNX) on each normalised frame.
 
 Subscribes ``/stent/image`` (32FC1 from ``fluoro_ingest``; any encoding the adapters
-read works), runs :class:`stent_instantiation.detect.detector.MarkerDetector` (or the classical
+read works), runs :class:`stent_instantiation.detect.MarkerDetector` (or the classical
 detector) and publishes the sub-pixel marker centres with their scores on
 ``/stent/markers_2d`` (sensor_msgs/PointCloud2; ``segment`` and ``type`` unknown, -1),
 stamped with the image's stamp. A frame with fewer than ``min_markers`` markers is
@@ -16,7 +16,7 @@ from typing import Any
 from sensor_msgs.msg import Image, PointCloud2
 
 from msg_adapters import XRAY_SOURCE_FRAME, MarkerDetections, markers_to_cloud, msg_to_image
-from stent_instantiation.detect.detector import ClassicalDetector, MarkerDetector
+from stent_instantiation.detect import ClassicalDetector, MarkerDetector
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
@@ -113,6 +113,7 @@ class MarkerSegmentationNode(PipelineNode):
         return det
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        """Load a new C-arm file, or a new detector (the running one stays on failure)."""
         if "carm_file" in values:
             self._carm_source.set_file(values["carm_file"])
         keys = ("detector", "model_path", "threshold")
@@ -130,6 +131,7 @@ class MarkerSegmentationNode(PipelineNode):
             self._detector.resample = bool(values["resample"])
 
     def diagnostic_values(self) -> dict[str, Any]:
+        """The detector class and model, the last frame's marker count, the fallback flag."""
         return {
             "detector": type(self._detector).__name__,
             "model": str(getattr(self._detector, "model_path", "") or ""),

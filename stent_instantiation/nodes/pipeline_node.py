@@ -37,6 +37,7 @@ from rclpy.qos import (
 
 from msg_adapters import DiagnosticLevel, diagnostic_array, diagnostic_status, stamp_to_seconds
 from stent_instantiation.io.resources import DEFAULT_CARM
+from stent_instantiation.stopwatch import elapsed_ms
 
 #: Name prefix of every diagnostic status of this package.
 DIAGNOSTIC_PREFIX = "stent_instantiation"
@@ -60,9 +61,14 @@ LATCHED_QOS = QoSProfile(
 
 
 def image_qos(kind: str, depth: int = 2) -> QoSProfile:
-    """Subscriber QoS for images: ``"sensor_data"`` (best effort, matches every
-    publisher) or ``"reliable"`` (only matches reliable publishers, never loses a frame
-    on the wire)."""
+    """Subscriber QoS for images, keep-last ``depth``.
+
+    ``kind``: ``"sensor_data"`` (best effort, matches every publisher) or ``"reliable"``
+    (only matches reliable publishers, never loses a frame on the wire).
+
+    Raises:
+        ValueError: another ``kind``.
+    """
     if kind == "sensor_data":
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
@@ -231,12 +237,18 @@ class PipelineNode(Node):
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         """Apply run-time changes (already range-checked); raise to refuse with a reason.
-        The default accepts them: the node reads parameters when it needs them."""
+
+        The default accepts them: the node reads parameters when it needs them.
+        """
 
     # ------------------------------------------------------------------ frames
     def run_frame(self, stamp: Any, work: Callable[[], bool]) -> None:
-        """Run one frame's ``work`` (returns True when it published an output); count it,
-        time it and turn :class:`FrameRejectedError` and any error into a diagnostic."""
+        """Run one frame's ``work`` (returns True when it published an output).
+
+        Counts the frame, books the ``callback`` latency and turns
+        :class:`FrameRejectedError` (WARN) and any other error (ERROR) into a rejection
+        on ``/diagnostics``.
+        """
         self.stats.frames_in += 1
         self._last_stamp = stamp
         t0 = time.perf_counter()
@@ -248,7 +260,7 @@ class PipelineNode(Node):
         except Exception as exc:  # a node never dies on a bad frame
             self.reject(stamp, f"{type(exc).__name__}: {exc}", DiagnosticLevel.ERROR)
             return
-        self.stats.add_latency("callback", (time.perf_counter() - t0) * 1e3)
+        self.stats.add_latency("callback", elapsed_ms(t0))
         if published:
             self.stats.frames_out += 1
 

@@ -1,7 +1,7 @@
 """``segment_pose``: classify the markers and pose every stent segment (RPnP).
 
 Subscribes ``/stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
--1 = classify automatically), runs :func:`stent_instantiation.classify.classifier.classify_markers`
+-1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
 (warm-started from the previous frame's solution when ``warm_start``), refines the poses
 (:func:`stent_instantiation.pipeline.refine_segment_poses`: four-marker segments
 checked against their neighbours, each pose with its segment's radial scale when
@@ -35,9 +35,10 @@ from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import PointCloud2
 
 from msg_adapters import (
-    CARM_ISOCENTER_FRAME,
+    GRAPH_FRAMES,
     XRAY_SOURCE_FRAME,
     DiagnosticLevel,
+    FrameMap,
     MarkerDetections,
     cloud_to_markers,
     diagnostic_array,
@@ -45,7 +46,7 @@ from msg_adapters import (
     markers_to_cloud,
     poses_to_msg,
 )
-from stent_instantiation.classify.classifier import Classification, classify_markers
+from stent_instantiation.classify import Classification, classify_markers
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import resolve_design
 from stent_instantiation.nodes.carm_source import CArmSource
@@ -73,7 +74,7 @@ PARAMS = (
         "output_frame",
         XRAY_SOURCE_FRAME,
         "frame of the published poses",
-        choices=(XRAY_SOURCE_FRAME, CARM_ISOCENTER_FRAME),
+        choices=GRAPH_FRAMES,
     ),
     Param("warm_start", True, "start each frame's classification from the previous one"),
     Param("radial_scale", True, "estimate each segment's radial compression with its pose"),
@@ -139,6 +140,7 @@ class SegmentPoseNode(PipelineNode):
         )
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        """A new design or C-arm file at once; a new design or smoothing resets history."""
         if "design_file" in values:
             self._set_design(load_design(resolve_design(values["design_file"])))
             self._previous = None
@@ -161,6 +163,7 @@ class SegmentPoseNode(PipelineNode):
         self._previous = None
 
     def diagnostic_values(self) -> dict[str, Any]:
+        """Design, C-arm updates, jumps and the running count of each segment status."""
         return {
             "design": self._design.name,
             "carm_updates": self._carm_source.updates,
@@ -215,12 +218,8 @@ class SegmentPoseNode(PipelineNode):
         valid &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
         smooth = self._smoother.update(R, t, valid)
         self._jumps += int(smooth.jump.sum())
-        R_out, t_out = smooth.R, smooth.t
         frame = self.param("output_frame")
-        if frame == CARM_ISOCENTER_FRAME:
-            R_ci, t_ci = carm.camera_from_isocenter()
-            R_out = np.einsum("ji,njk->nik", R_ci, R_out)
-            t_out = (t_out - t_ci) @ R_ci  # R_ci^T (t - t_ci), row-wise
+        R_out, t_out = FrameMap.for_frame(frame, carm).poses(smooth.R, smooth.t)
         self._pub_status.publish(self._status_msg(cls, statuses, refined, smooth.jump, stamp))
         self._pub_labeled.publish(
             markers_to_cloud(

@@ -24,6 +24,8 @@ from visualization_msgs.msg import Marker
 
 import msg_adapters as ma
 from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.geometry.carm import load_carm
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm
 from stent_instantiation.pose.status import SegmentStatus
 
 STAMP = Time(sec=1_700_000_000, nanosec=123_456_789)
@@ -611,3 +613,37 @@ def test_serialised_mesh_marker_equals_the_message_path(frame_id: str, ns: str) 
     assert len(fast.points) == 75
     with pytest.raises(ma.MeshConversionError):
         ma.mesh_to_marker_bytes(vertices, faces + 100, (0, 0))
+
+
+# --------------------------------------------------------------------------- frames
+
+
+def test_frame_map_to_the_isocenter_and_back_keeps_nan_poses() -> None:
+    carm = load_carm(resolve_carm(DEFAULT_CARM)).with_angles(30.0, -15.0)
+    R_ci, _ = carm.camera_from_isocenter()
+    iso = ma.FrameMap.for_frame(ma.CARM_ISOCENTER_FRAME, carm)
+    rng = np.random.default_rng(1)
+    p_iso = rng.normal(0, 50, (6, 3))
+    np.testing.assert_allclose(iso.points(carm.isocenter_to_camera(p_iso)), p_iso, atol=1e-9)
+    d = rng.normal(size=(4, 3))
+    np.testing.assert_allclose(iso.points(d @ R_ci.T, direction=True), d, atol=1e-12)
+    # Poses: a point moved by a camera-frame pose, then mapped, is the point moved by the
+    # mapped pose; back to the camera frame is the identity; a NaN pose stays NaN.
+    R = Rotation.random(3, random_state=2).as_matrix()
+    t = rng.normal(0, 50, (3, 3)) + [0, 0, 800]
+    R[1], t[1] = np.nan, np.nan
+    R_i, t_i = iso.poses(R, t)
+    p = rng.normal(0, 10, 3)
+    for k in (0, 2):
+        np.testing.assert_allclose(R_i[k] @ p + t_i[k], iso.points((R[k] @ p + t[k])[None])[0])
+    R_c, t_c = iso.poses_to_source(R_i, t_i)
+    np.testing.assert_allclose(R_c[[0, 2]], R[[0, 2]], atol=1e-12)
+    np.testing.assert_allclose(t_c[[0, 2]], t[[0, 2]], atol=1e-9)
+    assert np.isnan(R_i[1]).all() and np.isnan(t_c[1]).all()
+    # The X-ray source frame is the identity: the arrays come back as given.
+    src = ma.FrameMap.for_frame(ma.XRAY_SOURCE_FRAME, carm)
+    assert src.is_identity and not iso.is_identity
+    assert src.poses(R, t)[0] is R and src.poses_to_source(R, t)[1] is t
+    assert src.points(t) is t
+    with pytest.raises(ValueError, match="map"):
+        ma.FrameMap.for_frame("map", carm)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import time
@@ -283,6 +284,14 @@ def test_record_sim_directory_bag_and_cli(small_carm, tmp_path, capsys) -> None:
         run_record_sim(args)
     with pytest.raises(BagRecordError, match="n_frames"):
         record_sim(tmp_path / "zero.mcap", "fenestrated", small_carm, 0, progress=None)
+
+
+def test_record_sim_progress_bar_only_on_a_terminal(small_carm, tmp_path) -> None:
+    log = io.StringIO()  # not a terminal: no bar (stent_instantiation.progress)
+    result = record_sim(tmp_path / "p.mcap", "fenestrated", small_carm, 2, progress=log)
+    assert log.getvalue() == ""
+    assert result.n_frames == 2 and result.end_ns == frame_stamp_ns(1, 15.0)
+    assert [p.name for p in tmp_path.iterdir()] == ["p.mcap"]  # no temporary folder left
 
 
 # ---------------------------------------------------------------------- play

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
+from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from msg_adapters import (
@@ -26,6 +28,7 @@ from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.geometry.mesh import build_mesh
 from stent_instantiation.io.resources import resolve_design
+from stent_instantiation.nodes.bringup import PerNodeExecutors
 from stent_instantiation.nodes.carm_source import carm_from_json
 from stent_instantiation.nodes.tools.graph_accuracy import frame_accuracy
 from stent_instantiation.nodes.tools.graph_run import GraphHarness, read_bag_frames, stamp_key
@@ -315,6 +318,24 @@ def test_pose_smoother_averages_and_flags_jumps() -> None:
         PoseSmoother(2, 0, 1.0, 1.0)
 
 
+def test_per_node_executors_spin_until_the_context_shuts_down() -> None:
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=137)
+    nodes = [rclpy.create_node(f"spin_test_{k}", context=ctx) for k in range(2)]
+    runner = PerNodeExecutors(nodes, ctx)
+    try:
+        assert not runner.alive()
+        runner.start()
+        assert runner.alive()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        runner.join(2.0)
+        runner.shutdown()
+        for node in nodes:
+            node.destroy_node()
+    assert not runner.alive() and runner.error is None
+
+
 def test_carm_message_parsing() -> None:
     with pytest.raises(ValueError, match="not JSON"):
         carm_from_json("{")
@@ -325,7 +346,7 @@ def test_carm_message_parsing() -> None:
 def test_rclpy_is_not_imported_by_the_core() -> None:
     """Layering (DESIGN.md): the core runs without ROS."""
     code = (
-        "import sys, stent_instantiation.pipeline, stent_instantiation.detect.detector, "
+        "import sys, stent_instantiation.pipeline, stent_instantiation.detect, "
         "stent_instantiation.evaluation.protocol, stent_instantiation.pose.smoothing; "
         "bad = [m for m in sys.modules if m.startswith(('rclpy', 'sensor_msgs', 'geometry_msgs'))];"
         "print(bad); sys.exit(1 if bad else 0)"

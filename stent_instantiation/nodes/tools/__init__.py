@@ -1,4 +1,70 @@
 """Tools around the ROS 2 graph: bag record and play, an in-process graph harness, the demo job.
 
-May import: the core, ``msg_adapters``, ``nodes``, rclpy, rosbags.
+Owns ``bag_record`` (a simulated fluoroscopy stream written as a rosbag2 MCAP bag,
+``record-sim``; layout in docs/bags.md), ``bag_play`` (a bag published into a running
+graph, ``play``), ``graph_run`` (:class:`GraphHarness`: the graph in this process, fed
+frame by frame, every output recorded by stamp; used by the tests, the latency benchmark
+and the demo), ``graph_accuracy`` (one frame's outputs against the bag's ground truth)
+and ``demo_job`` (``make demo``: record, run, report).
+
+May import: the core, ``msg_adapters``, ``stent_instantiation.nodes``, rclpy, rosbags
+(and ``stent_instantiation.cli`` for the shared ``record-sim`` options). Nothing outside
+this package imports it but the command line (lazily), tests and benchmarks.
 """
+
+from stent_instantiation.nodes.tools.bag_play import (
+    BagPlayer,
+    BagPlayError,
+    PlayOptions,
+    PlayStats,
+    add_play_arguments,
+    message_class,
+    open_bag,
+    run_play,
+)
+from stent_instantiation.nodes.tools.bag_record import (
+    TOPICS,
+    BagRecordError,
+    RecordResult,
+    add_record_sim_arguments,
+    camera_info_msg,
+    frame_stamp_ns,
+    record_sim,
+    run_record_sim,
+)
+from stent_instantiation.nodes.tools.demo_job import run_demo_job
+from stent_instantiation.nodes.tools.graph_accuracy import FrameAccuracy, frame_accuracy
+from stent_instantiation.nodes.tools.graph_run import (
+    BagFrame,
+    FrameOutputs,
+    GraphHarness,
+    read_bag_frames,
+    stamp_key,
+)
+
+__all__ = [
+    "TOPICS",
+    "BagFrame",
+    "BagPlayError",
+    "BagPlayer",
+    "BagRecordError",
+    "FrameAccuracy",
+    "FrameOutputs",
+    "GraphHarness",
+    "PlayOptions",
+    "PlayStats",
+    "RecordResult",
+    "add_play_arguments",
+    "add_record_sim_arguments",
+    "camera_info_msg",
+    "frame_accuracy",
+    "frame_stamp_ns",
+    "message_class",
+    "open_bag",
+    "read_bag_frames",
+    "record_sim",
+    "run_demo_job",
+    "run_play",
+    "run_record_sim",
+    "stamp_key",
+]

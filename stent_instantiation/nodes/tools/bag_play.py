@@ -218,8 +218,10 @@ def _stamp_of(stamp: Any) -> Stamp:
 
 
 def output_stamps(msg: Any) -> list[Stamp]:
-    """Header stamps carried by an output message: every marker's of a MarkerArray, the
-    header's otherwise (empty when there is none)."""
+    """Header stamps ``(sec, nanosec)`` carried by an output message.
+
+    The header's, and every marker's of a MarkerArray; empty when there is none.
+    """
     stamps: list[Stamp] = []
     header = getattr(msg, "header", None)
     if header is not None:

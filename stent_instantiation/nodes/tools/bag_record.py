@@ -37,7 +37,8 @@ import json
 import math
 import shutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -70,9 +71,10 @@ from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, config_dir, resolve_carm, resolve_design
+from stent_instantiation.progress import progress as progress_bar
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import RenderOptions
-from stent_instantiation.sim.stream import DEFAULT_FPS, FluoroStream, MotionParams
+from stent_instantiation.sim.stream import DEFAULT_FPS, FluoroStream, MotionParams, StreamFrame
 
 __all__ = [
     "BAG_FORMAT_VERSION",
@@ -271,7 +273,7 @@ def record_sim(
         start_ns: stamp of frame 0, ns since the Unix epoch (fixed, not the wall clock).
         overwrite: replace an existing bag at ``out_path``.
         compress: zstd-compress the MCAP chunks (storage-level compression).
-        progress: where the progress line goes (None: silent).
+        progress: the stream of the progress bar (a bar only on a terminal; None: silent).
 
     Returns:
         A :class:`RecordResult`.
@@ -280,12 +282,7 @@ def record_sim(
         BagRecordError: ``out_path`` exists (without ``overwrite``), bad counts or rates.
         DesignError, CArmError: invalid design or C-arm files.
     """
-    if not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
-        raise BagRecordError(f"n_frames must be an integer >= 1, got {n_frames!r}")
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise BagRecordError(f"fps must be > 0, got {fps!r}")
-    if int(start_ns) < 0:
-        raise BagRecordError(f"start_ns must be >= 0, got {start_ns!r}")
+    _check_counts(n_frames, fps, start_ns)
     the_design, design_yaml, design_file = _load_design(design)
     the_carm = carm if isinstance(carm, CArm) else load_carm(resolve_carm(carm))
     stream = FluoroStream(
@@ -302,92 +299,138 @@ def record_sim(
     params["start_ns"] = int(start_ns)
 
     out = Path(out_path)
-    single_file = out.suffix.lower() == ".mcap"
-    _prepare_output(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # rosbags writes NAME/NAME.mcap: a hidden temporary parent keeps the file's name.
-    tmp_parent = out.with_name(f".{out.name}.tmp")
-    bag_dir = tmp_parent / out.stem if single_file else out
-    if single_file and tmp_parent.exists():
-        shutil.rmtree(tmp_parent)
-
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    counts = dict.fromkeys(TOPICS, 0)
-    end_ns = int(start_ns)
-    try:
-        with _open_writer(bag_dir, compress, params) as writer:
-            conns = {
-                topic: writer.add_connection(
-                    topic, msgtype, typestore=typestore, offered_qos_profiles=[_qos(topic)]
-                )
-                for topic, msgtype in TOPICS.items()
-            }
-
-            def write(topic: str, stamp_ns: int, msg: Any) -> None:
-                raw = serialize_message(msg)
-                # rclpy (Fast-CDR) leaves alignment padding bytes uninitialised; a
-                # round trip through the typestore zeroes them, so that two recordings
-                # with the same arguments are byte-identical.
-                msgtype = TOPICS[topic]
-                raw = typestore.serialize_cdr(typestore.deserialize_cdr(raw, msgtype), msgtype)
-                writer.write(conns[topic], stamp_ns, raw)
-                counts[topic] += 1
-
-            write(
-                TOPIC_DESIGN,
-                int(start_ns),
-                _string(
-                    {
-                        "format_version": BAG_FORMAT_VERSION,
-                        "name": the_design.name,
-                        "design_file": design_file,
-                        "design_yaml": design_yaml,
-                        "generator": params,
-                        "topics": TOPICS,
-                    }
-                ),
-            )
-            for sf in stream.frames(int(n_frames)):
-                ns = frame_stamp_ns(sf.index, fps, start_ns)
-                end_ns = ns
-                stamp = _stamp(ns)
-                frame = sf.frame
-                write(TOPIC_CARM, ns, _string(sf.view.to_dict()))
-                write(TOPIC_CAMERA_INFO, ns, camera_info_msg(sf.view, ns))
-                write(TOPIC_IMAGE, ns, image_to_msg(frame.image, "mono16", stamp))
-                write(TOPIC_GT_POSES, ns, poses_to_msg(frame.segment_R, frame.segment_t, stamp))
-                detections = MarkerDetections(
-                    frame.marker_uv, frame.marker_segment, frame.marker_type
-                )
-                write(TOPIC_GT_MARKERS, ns, markers_to_cloud(detections, stamp))
-                doc = sf.ground_truth(design_name=the_design.name)
-                doc["stamp"] = {"sec": stamp[0], "nanosec": stamp[1]}
-                write(TOPIC_GT_FRAME, ns, _string(doc))
-                if progress is not None:
-                    done = sf.index + 1
-                    bar = "#" * (30 * done // n_frames)
-                    print(
-                        f"\rrecord-sim [{bar:<30}] {done}/{n_frames}",
-                        end="",
-                        file=progress,
-                        flush=True,
-                    )
-        if progress is not None:
-            print("", file=progress)
-        if single_file:
-            (bag_dir / f"{bag_dir.name}.mcap").replace(out)
-    finally:
-        if single_file and tmp_parent.exists():
-            shutil.rmtree(tmp_parent)
+    with _bag_directory(out, overwrite) as bag_dir, _open_writer(bag_dir, compress, params) as w:
+        bag = _TopicWriter(w)
+        design_doc = {
+            "format_version": BAG_FORMAT_VERSION,
+            "name": the_design.name,
+            "design_file": design_file,
+            "design_yaml": design_yaml,
+            "generator": params,
+            "topics": TOPICS,
+        }
+        bag.write(TOPIC_DESIGN, int(start_ns), _string(design_doc))
+        end_ns = _write_frames(bag, stream, n_frames, fps, start_ns, the_design.name, progress)
     return RecordResult(
         path=out,
         n_frames=int(n_frames),
-        message_counts=counts,
+        message_counts=bag.counts,
         start_ns=int(start_ns),
         end_ns=end_ns,
         size_bytes=_size(out),
         parameters=params,
     )
+
+
+@contextmanager
+def _bag_directory(out: Path, overwrite: bool) -> Iterator[Path]:
+    """The directory ``rosbags`` writes the bag ``out`` into, inside a ``with`` block.
+
+    A directory bag is written in place. ``rosbags`` writes ``NAME/NAME.mcap``: for a
+    single ``.mcap`` file the directory is a hidden temporary parent (it keeps the file's
+    name), the file is moved to ``out`` when the block ends without error, and the
+    temporary parent is removed in any case.
+
+    Raises:
+        BagRecordError: ``out`` exists and ``overwrite`` is False, or it is a folder that
+            is not a bag.
+    """
+    single_file = out.suffix.lower() == ".mcap"
+    _prepare_output(out, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_parent = out.with_name(f".{out.name}.tmp")
+    bag_dir = tmp_parent / out.stem if single_file else out
+    if single_file and tmp_parent.exists():
+        shutil.rmtree(tmp_parent)
+    try:
+        yield bag_dir
+        if single_file:
+            (bag_dir / f"{bag_dir.name}.mcap").replace(out)
+    finally:
+        if single_file and tmp_parent.exists():
+            shutil.rmtree(tmp_parent)
+
+
+def _check_counts(n_frames: Any, fps: Any, start_ns: Any) -> None:
+    """Refuse a frame count < 1, a rate that is not a finite positive number, a start < 0."""
+    if not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
+        raise BagRecordError(f"n_frames must be an integer >= 1, got {n_frames!r}")
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise BagRecordError(f"fps must be > 0, got {fps!r}")
+    if int(start_ns) < 0:
+        raise BagRecordError(f"start_ns must be >= 0, got {start_ns!r}")
+
+
+class _TopicWriter:
+    """The bag's connections, one per topic of :data:`TOPICS`, and a counting writer.
+
+    Args:
+        writer: an open ``rosbags`` writer.
+    """
+
+    def __init__(self, writer: Writer) -> None:
+        self._writer = writer
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        #: Topic -> messages written.
+        self.counts = dict.fromkeys(TOPICS, 0)
+        self._conns = {
+            topic: writer.add_connection(
+                topic, msgtype, typestore=self._typestore, offered_qos_profiles=[_qos(topic)]
+            )
+            for topic, msgtype in TOPICS.items()
+        }
+
+    def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
+        """Serialise the rclpy message ``msg`` and write it on ``topic`` at ``stamp_ns``."""
+        raw = serialize_message(msg)
+        # rclpy (Fast-CDR) leaves alignment padding bytes uninitialised; a round trip
+        # through the typestore zeroes them, so that two recordings with the same
+        # arguments are byte-identical.
+        msgtype = TOPICS[topic]
+        raw = self._typestore.serialize_cdr(self._typestore.deserialize_cdr(raw, msgtype), msgtype)
+        self._writer.write(self._conns[topic], stamp_ns, raw)
+        self.counts[topic] += 1
+
+
+def _write_frames(
+    bag: _TopicWriter,
+    stream: FluoroStream,
+    n_frames: int,
+    fps: float,
+    start_ns: int,
+    design_name: str,
+    progress_file: TextIO | None,
+) -> int:
+    """Render and write ``n_frames`` frames; returns the last one's stamp (ns)."""
+    end_ns = int(start_ns)
+    frames = progress_bar(
+        stream.frames(int(n_frames)),
+        desc="record-sim",
+        total=int(n_frames),
+        file=progress_file,
+        unit="frame",
+    )
+    with frames:
+        for sf in frames:
+            ns = frame_stamp_ns(sf.index, fps, start_ns)
+            end_ns = ns
+            _write_frame(bag, sf, ns, design_name)
+    return end_ns
+
+
+def _write_frame(bag: _TopicWriter, sf: StreamFrame, ns: int, design_name: str) -> None:
+    """One frame's messages, stamped ``ns``, in the order of :data:`TOPICS`."""
+    stamp = _stamp(ns)
+    frame = sf.frame
+    bag.write(TOPIC_CARM, ns, _string(sf.view.to_dict()))
+    bag.write(TOPIC_CAMERA_INFO, ns, camera_info_msg(sf.view, ns))
+    bag.write(TOPIC_IMAGE, ns, image_to_msg(frame.image, "mono16", stamp))
+    bag.write(TOPIC_GT_POSES, ns, poses_to_msg(frame.segment_R, frame.segment_t, stamp))
+    detections = MarkerDetections(frame.marker_uv, frame.marker_segment, frame.marker_type)
+    bag.write(TOPIC_GT_MARKERS, ns, markers_to_cloud(detections, stamp))
+    doc = sf.ground_truth(design_name=design_name)
+    doc["stamp"] = {"sec": stamp[0], "nanosec": stamp[1]}
+    bag.write(TOPIC_GT_FRAME, ns, _string(doc))
 
 
 def _open_writer(bag_dir: Path, compress: bool, params: dict[str, Any]) -> Writer:

@@ -18,7 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msg_adapters import marker_to_triangles, msg_to_poses, path_to_polyline
+from msg_adapters import (
+    CARM_ISOCENTER_FRAME,
+    XRAY_SOURCE_FRAME,
+    FrameMap,
+    marker_to_triangles,
+    msg_to_poses,
+    path_to_polyline,
+)
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.geometry.mesh_distance import MeshDistance
 from stent_instantiation.nodes.tools.graph_run import BagFrame, FrameOutputs
@@ -69,24 +76,22 @@ def frame_accuracy(
         raise ValueError("frame_accuracy needs published poses and mesh and the true poses")
     est = msg_to_poses(out.poses)
     gt = msg_to_poses(truth.gt_poses)
-    R_est, t_est = est.R, est.t_mm
-    to_out = _identity
-    if carm is not None:
-        R_ci, t_ci = carm.camera_from_isocenter()
-        R_est = np.einsum("ij,njk->nik", R_ci, R_est)
-        t_est = t_est @ R_ci.T + t_ci
-
-        def to_out(p: np.ndarray) -> np.ndarray:
-            return (p - t_ci) @ R_ci
-
+    to_out = (
+        FrameMap(XRAY_SOURCE_FRAME)
+        if carm is None
+        else FrameMap.for_frame(CARM_ISOCENTER_FRAME, carm)
+    )
+    R_est, _ = to_out.poses_to_source(est.R, est.t_mm)
     ok = est.valid
     truth_shape = builder.build(gt.R, gt.t_mm, [SegmentStatus.OK] * len(gt.valid))
-    gv = to_out(truth_shape.mesh.graft.vertices)
+    gv = to_out.points(truth_shape.mesh.graft.vertices)
     verts, _ = marker_to_triangles(out.mesh)
     shift = gv.mean(axis=0) - verts.mean(axis=0)
     mesh_mm = float(MeshDistance(gv, truth_shape.mesh.graft.faces)(verts + shift).mean())
     errors = [
-        np.linalg.norm(path_to_polyline(out.targets[t.name])[-1] + shift - to_out(t.center_mm))
+        np.linalg.norm(
+            path_to_polyline(out.targets[t.name])[-1] + shift - to_out.points(t.center_mm)
+        )
         for t in truth_shape.targets
         if t.name in out.targets
     ]
@@ -97,7 +102,3 @@ def frame_accuracy(
         int(ok.sum()),
         shift,
     )
-
-
-def _identity(p: np.ndarray) -> np.ndarray:
-    return np.asarray(p, dtype=float)

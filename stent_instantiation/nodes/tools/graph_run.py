@@ -164,8 +164,11 @@ class GraphHarness:
 
     # ------------------------------------------------------------------ feeding
     def wait_for_graph(self, timeout_s: float = 10.0) -> bool:
-        """Wait until the ingest node subscribes the image topic and the sink sees the
-        graph's last output topic."""
+        """Wait until the graph is connected; returns whether it is within ``timeout_s``.
+
+        Connected: the ingest node subscribes the image topic and the sink sees a
+        publisher of the graph's last output topic.
+        """
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
             if (
@@ -177,9 +180,12 @@ class GraphHarness:
         return False
 
     def prime(self, image: Image, timeout_s: float = 20.0) -> bool:
-        """Push copies of ``image`` (stamps ``(0, k)``, dropped from :attr:`frames`)
-        through the graph until one comes out: every connection between the nodes is then
-        matched, also across processes. Returns whether one came out."""
+        """Push copies of ``image`` through the graph until one comes out.
+
+        The copies are stamped ``(0, k)`` and dropped from :attr:`frames`. Once one comes
+        out every connection between the nodes is matched, also across processes.
+        Returns whether one came out within ``timeout_s``.
+        """
         import copy
 
         t_end = time.monotonic() + timeout_s
@@ -211,9 +217,12 @@ class GraphHarness:
         expect_output: Sequence[bool] | None = None,
         gap_s: float = 0.2,
     ) -> None:
-        """Publish ``images``: every ``1 / rate_hz`` s, or (``rate_hz`` None) each after
-        the previous one's target paths arrived or ``timeout_s`` passed (``gap_s`` after a
-        frame whose ``expect_output`` is False)."""
+        """Publish ``images``, at a fixed rate or as fast as the graph takes them.
+
+        With ``rate_hz``, one every ``1 / rate_hz`` s. Without, each after the previous
+        one's target paths arrived or ``timeout_s`` passed, or ``gap_s`` after a frame
+        whose ``expect_output`` is False.
+        """
         period = None if rate_hz is None else 1.0 / rate_hz
         t_next = time.monotonic()
         for k, msg in enumerate(images):
