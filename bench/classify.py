@@ -1,4 +1,4 @@
-"""Benchmark: automatic marker classification (stent_instantiation.classify.classifier).
+"""Benchmark: automatic marker classification (stent_instantiation.classify).
 
 The paper-conditions protocol of the classification issue: for each of the grafts
 iliac, fenestrated and thoracic, ``--scenes`` deployments (preset "paper": bending up
@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stent_instantiation.classify.classifier import Classification, classify_markers
+from stent_instantiation.classify import Classification, classify_markers
 from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.io.resources import config_dir

@@ -1,4 +1,4 @@
-"""Automatic marker classification (stent_instantiation.classify.classifier).
+"""Automatic marker classification (stent_instantiation.classify).
 
 Cases are built without rendering: a design is deployed (sim.deployment), its 3D
 markers projected with the C-arm, Gaussian centre noise added, the detections shuffled,
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from stent_instantiation.classify.classifier import (
+from stent_instantiation.classify import (
     Classification,
     ClassificationError,
     ClassifierConfig,
@@ -353,6 +353,45 @@ def test_bad_config_raises() -> None:
         ClassifierConfig(enum_nearest=0)
     with pytest.raises(ClassificationError, match="enum_keep"):
         ClassifierConfig(enum_keep=0)
+    with pytest.raises(ClassificationError, match="shift_agree_fraction"):
+        ClassifierConfig(shift_agree_fraction=0.0)
+    with pytest.raises(ClassificationError, match="similarity_max_rotation_rad"):
+        ClassifierConfig(similarity_max_rotation_rad=float("nan"))
+    with pytest.raises(ClassificationError, match="similarity_min_scale"):
+        ClassifierConfig(similarity_min_scale=1.3)
+
+
+def test_matching_gates_are_config_fields() -> None:
+    """The matching gates that were literals in the code: their defaults are the old
+    values (results unchanged), and they are used (a tighter gate changes the matches)."""
+    cfg = ClassifierConfig()
+    assert cfg.shift_agree_fraction == 0.4
+    assert cfg.similarity_nearest_ratio**2 == 4.0  # the old squared-distance ratio
+    assert (cfg.similarity_min_scale, cfg.similarity_max_scale) == (0.8, 1.25)
+    assert cfg.similarity_max_rotation_rad == 0.5
+
+
+def test_matching_gates_reach_the_matcher(designs, carm) -> None:
+    """A segment predicted 15 px off (beyond ``gate_px``, within ``shift_gate_px``) is
+    matched thanks to the common-shift step; with ``shift_agree_fraction`` too small
+    for any two markers to agree, and no similarity allowed, it is not."""
+    from stent_instantiation.classify.frame import _Frame
+    from stent_instantiation.classify.matching import _match
+    from stent_instantiation.classify.pattern import _model
+
+    design = designs["fenestrated"]
+    view, case = next(paper_cases(design, carm, "rigid", 1, 0.0, 95, False, views=[0.0]))
+    cfg = ClassifierConfig()
+    frame = _Frame(_model(design), view, case.uv, cfg, None)
+    i = 0
+    R, t = case.R[i : i + 1], case.t[i : i + 1].copy()
+    t[0, 1] += 15.0 * t[0, 2] / frame.fx  # the segment's image moves 15 px along v
+    seg = np.array([i])
+    found = _match(frame.model, frame.q, frame.fx, seg, R, t, None, cfg)
+    np.testing.assert_array_equal(found.det[0], case.gt[i])
+    off = ClassifierConfig(shift_agree_fraction=1e-6, similarity_max_rotation_rad=1e-12)
+    lost = _match(frame.model, frame.q, frame.fx, seg, R, t, None, off)
+    assert not np.isfinite(lost.cost[0])
 
 
 def test_ok_segments_sit_in_runs_of_three_ok(designs, carm) -> None:

@@ -82,7 +82,7 @@ def test_bad_input_is_rejected(straight) -> None:
 
 
 def test_a_segment_posed_from_its_neighbours_is_reported_ambiguous(straight) -> None:
-    from stent_instantiation.classify.classifier import classify_markers
+    from stent_instantiation.classify import classify_markers
     from stent_instantiation.pipeline import (
         Instantiator,
         InstantiatorConfig,

@@ -1,0 +1,176 @@
+"""The weak-perspective (scaled orthographic) fit of a segment's pattern to detections.
+
+Every hypothesis the classifier scores -- a seed, a matched neighbour, a pooled
+candidate -- is fitted here: the least-squares affine camera (one product with the
+pattern's pseudo-inverse table), its nearest scaled orthographic camera (polar
+decomposition), then Gauss-Newton steps on the scaled orthographic residual. Batched
+over any leading shape.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class _Fit:
+    """Weak-perspective fits (arrays share the leading batch shape ``...``).
+
+    Attributes:
+        R: ``(..., 3, 3)`` rotation, segment frame -> X-ray source frame.
+        t: ``(..., 3)`` translation (mm), at depth ``fx / scale``.
+        scale: ``(...,)`` image scale, fx-pixels per mm.
+        centre: ``(..., 2)`` image of the segment origin (fx-pixels).
+        res2: ``(..., m)`` squared residuals (fx-pixels²), 0 where unassigned.
+        ok: ``(...,)`` bool, the affine camera was not degenerate.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    scale: np.ndarray
+    centre: np.ndarray
+    res2: np.ndarray
+    ok: np.ndarray
+
+
+#: The array fields of :class:`_Fit`, in constructor order (to concatenate fits).
+_FIT_FIELDS = ("R", "t", "scale", "centre", "res2", "ok")
+
+
+def _wp_fit(
+    q: np.ndarray,
+    mask: np.ndarray,
+    W: np.ndarray,
+    P: np.ndarray,
+    fx: float,
+    iterations: int = 2,
+) -> _Fit:
+    """Weak-perspective (scaled orthographic) fit of segments to assigned detections.
+
+    The affine camera ``q = A P + b`` is the least-squares fit (``W`` is the
+    pseudo-inverse of ``[P 1]`` over the assigned rows, zero columns elsewhere); its
+    nearest scaled orthographic camera is ``s (A A^T)^{-1/2} A`` (polar decomposition),
+    ``s`` the mean singular value of ``A``. The translation puts the assigned markers'
+    centroid on the detections' centroid; depth ``fx / s``.
+
+    Args:
+        q: ``(..., m, 2)`` detection coordinates per marker type (fx-pixels); rows of
+            unassigned types are ignored.
+        mask: ``(..., m)`` bool, assigned types (at least 4).
+        W: ``(..., 4, m)`` pseudo-inverse tables for the pattern of ``mask``.
+        P: ``(..., m, 3)`` model marker positions (mm), segment frame.
+        fx: focal length (px).
+        iterations: Gauss-Newton steps after the polar decomposition.
+
+    Returns:
+        The fits, batch shape ``...``.
+    """
+    maskf = mask.astype(float)
+    qm = q * maskf[..., None]
+    G = W @ qm  # (..., 4, 2)
+    R, scale, ok = _polar_camera(G[..., :3, 0], G[..., :3, 1])
+    cnt = np.maximum(maskf.sum(-1), 1.0)
+    Pbar = np.einsum("...m,...mj->...j", maskf, P) / cnt[..., None]
+    qbar = qm.sum(-2) / cnt[..., None]
+    Pc = (P - Pbar[..., None, :]) * maskf[..., None]  # centred assigned model points
+    qc = (q - qbar[..., None, :]) * maskf[..., None]
+    # Gauss-Newton on the scaled orthographic model q_c = s R2 P_c (the translation is
+    # the centroid's): the polar decomposition of the affine camera is not its
+    # least-squares fit, and is poor when the assigned points are nearly coplanar
+    # (4 markers).
+    for _ in range(iterations):
+        R, scale = _scaled_orthographic_step(R, scale, Pc, qc, maskf)
+    R2 = R[..., :2, :]
+    PR = P @ np.swapaxes(R2, -1, -2)  # (..., m, 2)
+    centre = qbar - scale[..., None] * np.einsum("...ij,...j->...i", R2, Pbar)
+    pred = scale[..., None, None] * PR + centre[..., None, :]
+    d = q - pred
+    res2 = np.einsum("...i,...i->...", d, d) * maskf
+    Z = fx / scale
+    cbar = np.concatenate([qbar / scale[..., None], Z[..., None]], axis=-1)
+    t = cbar - np.einsum("...ij,...j->...i", R, Pbar)
+    return _Fit(R, t, scale, centre, res2, ok)
+
+
+def _polar_camera(a1: np.ndarray, a2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Nearest scaled orthographic camera of the affine camera rows ``a1, a2 (..., 3)``.
+
+    Returns:
+        ``R (..., 3, 3)`` (rows: the orthonormalised ``a1``, ``a2`` and their cross
+        product), ``scale (...,)`` (mean singular value) and ``ok (...,)`` (the rows
+        are neither zero nor nearly parallel).
+    """
+    s11 = np.einsum("...i,...i->...", a1, a1)
+    s22 = np.einsum("...i,...i->...", a2, a2)
+    s12 = np.einsum("...i,...i->...", a1, a2)
+    tr = s11 + s22
+    det = s11 * s22 - s12 * s12
+    ok = (tr > 1e-12) & (det > 1e-6 * tr * tr)
+    sq = np.sqrt(np.where(ok, det, 1.0))
+    k = np.sqrt(np.where(ok, tr, 1.0) + 2.0 * sq)
+    inv = 1.0 / (k * sq)
+    r1 = ((s22 + sq) * inv)[..., None] * a1 - (s12 * inv)[..., None] * a2
+    r2 = ((s11 + sq) * inv)[..., None] * a2 - (s12 * inv)[..., None] * a1
+    r3 = np.cross(r1, r2)
+    R = np.stack([r1, r2, r3], axis=-2)
+    return R, 0.5 * k, ok
+
+
+def _scaled_orthographic_step(
+    R: np.ndarray, scale: np.ndarray, Pc: np.ndarray, qc: np.ndarray, maskf: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One Gauss-Newton step on the residual ``s (R P_c)_xy - q_c``.
+
+    Parameters: the rotation (left-multiplied exponential) and the log scale (step
+    clipped to ±0.5).
+
+    Args:
+        R: ``(..., 3, 3)`` current rotations.
+        scale: ``(...,)`` current image scales (fx-pixels per mm).
+        Pc: ``(..., m, 3)`` centred model points, zero where unassigned (mm).
+        qc: ``(..., m, 2)`` centred detections, zero where unassigned (fx-pixels).
+        maskf: ``(..., m)`` 1.0 where assigned, else 0.0.
+
+    Returns:
+        The updated ``R`` and ``scale``.
+    """
+    Y = Pc @ np.swapaxes(R, -1, -2)  # (..., m, 3) rotated points
+    r = scale[..., None, None] * Y[..., :2] - qc  # (..., m, 2)
+    # d(s Y_xy)/d omega = s * rows 0, 1 of -[Y]x ; d/d log s = s Y_xy.
+    J = np.zeros((*Y.shape[:-1], 2, 4))
+    J[..., 0, 1] = scale[..., None] * Y[..., 2]
+    J[..., 0, 2] = -scale[..., None] * Y[..., 1]
+    J[..., 1, 0] = -scale[..., None] * Y[..., 2]
+    J[..., 1, 2] = scale[..., None] * Y[..., 0]
+    J[..., 0, 3] = scale[..., None] * Y[..., 0]
+    J[..., 1, 3] = scale[..., None] * Y[..., 1]
+    J = J * maskf[..., None, None]
+    Jf = J.reshape(*J.shape[:-3], -1, 4)
+    rf = r.reshape(*r.shape[:-2], -1)
+    H = np.swapaxes(Jf, -1, -2) @ Jf
+    g = np.einsum("...ki,...k->...i", Jf, rf)
+    H = H + 1e-9 * np.eye(4)
+    delta = -np.linalg.solve(H, g[..., None])[..., 0]
+    R = _exp_rotation(delta[..., :3]) @ R
+    scale = scale * np.exp(np.clip(delta[..., 3], -0.5, 0.5))
+    return R, scale
+
+
+def _exp_rotation(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``w (..., 3)`` (Rodrigues).
+
+    Below an angle of 1e-9 rad the coefficients are their limits (1 and 1/2). Kept
+    apart from :func:`stent_instantiation.classify.poses._rodrigues`, whose small-angle
+    branch differs: sharing one would change the fits in their last digits.
+    """
+    th = np.sqrt(np.einsum("...i,...i->...", w, w))
+    small = th < 1e-9
+    safe = np.where(small, 1.0, th)
+    a_ = np.where(small, 1.0, np.sin(safe) / safe)
+    b_ = np.where(small, 0.5, (1.0 - np.cos(safe)) / (safe * safe))
+    Kx = np.zeros((*w.shape[:-1], 3, 3))
+    Kx[..., 0, 1], Kx[..., 0, 2], Kx[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    Kx[..., 1, 0], Kx[..., 2, 0], Kx[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    return np.eye(3) + a_[..., None, None] * Kx + b_[..., None, None] * (Kx @ Kx)
