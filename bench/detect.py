@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stent_instantiation.detect.detector import (
+from stent_instantiation.detect import (
     ClassicalDetector,
     MarkerDetector,
     make_session,

@@ -21,3 +21,7 @@ class CArmError(StentInstantiationError):
 
 class PoseError(StentInstantiationError):
     """A pose problem (PnP, rigid alignment) is ill-posed or its input is invalid."""
+
+
+class DetectionError(StentInstantiationError):
+    """An image handed to a detector, or an image file, is unusable (shape, dtype, values)."""

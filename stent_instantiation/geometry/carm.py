@@ -127,6 +127,107 @@ def _is_number(value: Any) -> bool:
     )
 
 
+def _check_keys(d: Any, source: str) -> None:
+    """Check that ``d`` is a mapping with every required C-arm key and no unknown one.
+
+    Raises:
+        CArmError: not a mapping, unknown keys (listed with the allowed ones) or missing
+            required keys.
+    """
+    if not isinstance(d, Mapping):
+        raise CArmError(f"{source}: a C-arm file must be a mapping of keys, got {type(d).__name__}")
+    unknown = sorted(str(k) for k in d if k not in _ALL_KEYS)
+    if unknown:
+        raise CArmError(
+            f"{source}: unknown key(s) {', '.join(repr(k) for k in unknown)}; "
+            f"allowed keys: {', '.join(_ALL_KEYS)}"
+        )
+    missing = [k for k in _REQUIRED_KEYS if k not in d]
+    if missing:
+        raise CArmError(f"{source}: missing required key(s) {', '.join(missing)}")
+
+
+class _FieldReader:
+    """Reads the values of one C-arm mapping; its errors start with ``source: key:``."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, message: str) -> CArmError:
+        """The error for a bad value of ``key`` (returned, for the caller to raise)."""
+        return CArmError(f"{self.source}: {key}: {message}")
+
+    def number(self, key: str, value: Any) -> float:
+        """``value`` as a finite float (int and float types, not bool)."""
+        if not _is_number(value):
+            raise self.fail(key, f"expected a number, got {value!r}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.fail(key, f"expected a finite number, got {value!r}")
+        return x
+
+    def positive(self, key: str, value: Any) -> float:
+        """``value`` as a finite float > 0."""
+        x = self.number(key, value)
+        if x <= 0.0:
+            raise self.fail(key, f"must be > 0, got {value!r}")
+        return x
+
+    def pair(self, key: str, value: Any) -> tuple[Any, Any]:
+        """The two items of a list or tuple of length 2."""
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            raise self.fail(key, f"expected a list of 2 values, got {value!r}")
+        return value[0], value[1]
+
+    def pixel_spacing(self, raw: Any) -> tuple[float, float]:
+        """``pixel_spacing_mm``: ``[sx, sy]`` or one number for both, mm, > 0."""
+        if isinstance(raw, (list, tuple)):
+            sx_raw, sy_raw = self.pair("pixel_spacing_mm", raw)
+            return (
+                self.positive("pixel_spacing_mm[0]", sx_raw),
+                self.positive("pixel_spacing_mm[1]", sy_raw),
+            )
+        if _is_number(raw):
+            s = self.positive("pixel_spacing_mm", raw)
+            return (s, s)
+        raise self.fail(
+            "pixel_spacing_mm",
+            f"expected a positive number or a list [sx, sy], got {raw!r}",
+        )
+
+    def image_size(self, raw: Any) -> tuple[int, int]:
+        """``image_size_px``: ``[width, height]``, positive whole numbers of pixels."""
+        size: list[int] = []
+        for i, v in enumerate(self.pair("image_size_px", raw)):
+            key = f"image_size_px[{i}]"
+            x = self.number(key, v)
+            if x != int(x) or x < 1:
+                raise self.fail(key, f"expected a positive integer number of pixels, got {v!r}")
+            size.append(int(x))
+        return size[0], size[1]
+
+    def principal_point(self, raw: Any, width: int, height: int) -> tuple[float, float]:
+        """``principal_point_px`` ``[u, v]`` on the image; None: the image centre."""
+        if raw is None:
+            return ((width - 1) / 2.0, (height - 1) / 2.0)
+        pu, pv = self.pair("principal_point_px", raw)
+        pp = (self.number("principal_point_px[0]", pu), self.number("principal_point_px[1]", pv))
+        for i, (p, extent) in enumerate(zip(pp, (width, height), strict=True)):
+            if not -0.5 <= p <= extent - 0.5:
+                raise self.fail(
+                    f"principal_point_px[{i}]",
+                    f"must lie on the image, within [-0.5, {extent - 0.5:g}], got {p!r}",
+                )
+        return pp
+
+    def angle(self, key: str, value: Any, limit: int) -> float:
+        """An angle in degrees within ``[-limit, limit]``."""
+        x = self.number(key, value)
+        if not -limit <= x <= limit:
+            raise self.fail(key, f"must be within [-{limit}, {limit}], got {x!r}")
+        return x
+
+
 @dataclass(frozen=True)
 class CArm:
     """A validated C-arm geometry. Build it with :func:`load_carm` or :meth:`from_dict`.
@@ -166,100 +267,24 @@ class CArm:
                 source_to_detector_mm``, angles out of range, a principal point off the
                 image. The message names ``source``, the key and the value.
         """
-
-        def fail(key: str, message: str) -> CArmError:
-            return CArmError(f"{source}: {key}: {message}")
-
-        if not isinstance(d, Mapping):
-            raise CArmError(
-                f"{source}: a C-arm file must be a mapping of keys, got {type(d).__name__}"
-            )
-        unknown = sorted(str(k) for k in d if k not in _ALL_KEYS)
-        if unknown:
-            raise CArmError(
-                f"{source}: unknown key(s) {', '.join(repr(k) for k in unknown)}; "
-                f"allowed keys: {', '.join(_ALL_KEYS)}"
-            )
-        missing = [k for k in _REQUIRED_KEYS if k not in d]
-        if missing:
-            raise CArmError(f"{source}: missing required key(s) {', '.join(missing)}")
-
-        def number(key: str, value: Any) -> float:
-            if not _is_number(value):
-                raise fail(key, f"expected a number, got {value!r}")
-            x = float(value)
-            if not math.isfinite(x):
-                raise fail(key, f"expected a finite number, got {value!r}")
-            return x
-
-        def positive(key: str, value: Any) -> float:
-            x = number(key, value)
-            if x <= 0.0:
-                raise fail(key, f"must be > 0, got {value!r}")
-            return x
-
-        def pair(key: str, value: Any) -> tuple[Any, Any]:
-            if not isinstance(value, (list, tuple)) or len(value) != 2:
-                raise fail(key, f"expected a list of 2 values, got {value!r}")
-            return value[0], value[1]
-
-        sdd = positive("source_to_detector_mm", d["source_to_detector_mm"])
-        sod = positive("source_to_isocenter_mm", d["source_to_isocenter_mm"])
+        _check_keys(d, source)
+        read = _FieldReader(source)
+        sdd = read.positive("source_to_detector_mm", d["source_to_detector_mm"])
+        sod = read.positive("source_to_isocenter_mm", d["source_to_isocenter_mm"])
         if sod >= sdd:
-            raise fail(
+            raise read.fail(
                 "source_to_isocenter_mm",
                 f"must be smaller than source_to_detector_mm ({sdd:g}), got "
                 f"{d['source_to_isocenter_mm']!r}",
             )
-
-        spacing_raw = d["pixel_spacing_mm"]
-        if isinstance(spacing_raw, (list, tuple)):
-            sx_raw, sy_raw = pair("pixel_spacing_mm", spacing_raw)
-            spacing = (
-                positive("pixel_spacing_mm[0]", sx_raw),
-                positive("pixel_spacing_mm[1]", sy_raw),
-            )
-        elif _is_number(spacing_raw):
-            s = positive("pixel_spacing_mm", spacing_raw)
-            spacing = (s, s)
-        else:
-            raise fail(
-                "pixel_spacing_mm",
-                f"expected a positive number or a list [sx, sy], got {spacing_raw!r}",
-            )
-
-        size: list[int] = []
-        for i, v in enumerate(pair("image_size_px", d["image_size_px"])):
-            key = f"image_size_px[{i}]"
-            x = number(key, v)
-            if x != int(x) or x < 1:
-                raise fail(key, f"expected a positive integer number of pixels, got {v!r}")
-            size.append(int(x))
-        width, height = size
-
-        if d.get("principal_point_px") is None:
-            pp = ((width - 1) / 2.0, (height - 1) / 2.0)
-        else:
-            pu, pv = pair("principal_point_px", d["principal_point_px"])
-            pp = (number("principal_point_px[0]", pu), number("principal_point_px[1]", pv))
-            for i, (p, extent) in enumerate(zip(pp, (width, height), strict=True)):
-                if not -0.5 <= p <= extent - 0.5:
-                    raise fail(
-                        f"principal_point_px[{i}]",
-                        f"must lie on the image, within [-0.5, {extent - 0.5:g}], got {p!r}",
-                    )
-
-        primary = number("primary_angle_deg", d.get("primary_angle_deg", 0.0))
-        if not -180.0 <= primary <= 180.0:
-            raise fail("primary_angle_deg", f"must be within [-180, 180], got {primary!r}")
-        secondary = number("secondary_angle_deg", d.get("secondary_angle_deg", 0.0))
-        if not -90.0 <= secondary <= 90.0:
-            raise fail("secondary_angle_deg", f"must be within [-90, 90], got {secondary!r}")
-
+        spacing = read.pixel_spacing(d["pixel_spacing_mm"])
+        width, height = read.image_size(d["image_size_px"])
+        pp = read.principal_point(d.get("principal_point_px"), width, height)
+        primary = read.angle("primary_angle_deg", d.get("primary_angle_deg", 0.0), 180)
+        secondary = read.angle("secondary_angle_deg", d.get("secondary_angle_deg", 0.0), 90)
         name = d.get("name")
         if name is not None and not isinstance(name, str):
-            raise fail("name", f"expected a string, got {name!r}")
-
+            raise read.fail("name", f"expected a string, got {name!r}")
         return cls(
             source_to_detector_mm=sdd,
             source_to_isocenter_mm=sod,

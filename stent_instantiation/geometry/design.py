@@ -505,13 +505,8 @@ def _parse_markers(top: _Node) -> list[MarkerSpec]:
     return sorted(markers, key=lambda m: m.type)
 
 
-def _parse_design(data: Any, source: str) -> Design:
-    top = _Node(data, "", source)
-    name = top.string("name")
-    description = str(top.raw("description", ""))
-    seg_values = _parse_segments(top)
-    n = len(seg_values)
-
+def _parse_gaps(top: _Node, n: int) -> list[float]:
+    """``gaps_mm``: one number for every gap, or a list of ``n - 1`` positive gaps (mm)."""
     gaps_raw = top.raw("gaps_mm", [] if n == 1 else ...)
     if isinstance(gaps_raw, (int, float)) and not isinstance(gaps_raw, bool):
         gaps_raw = [gaps_raw] * (n - 1)
@@ -520,12 +515,14 @@ def _parse_design(data: Any, source: str) -> Design:
             f"must be one number or a list of n_segments - 1 = {n - 1} gaps, got {gaps_raw!r}",
             "gaps_mm",
         )
-    gaps = [_check_number(top, f"gaps_mm[{i}]", g, positive=True) for i, g in enumerate(gaps_raw)]
+    return [_check_number(top, f"gaps_mm[{i}]", g, positive=True) for i, g in enumerate(gaps_raw)]
 
-    graft = top.child("graft") if top.has("graft") else _Node({}, "graft", source)
-    distal_margin = graft.number("distal_margin_mm", 0.0, nonnegative=True)
-    proximal_margin = graft.number("proximal_margin_mm", 0.0, nonnegative=True)
 
+def _stack_segments(
+    seg_values: list[dict[str, Any]], gaps: list[float], distal_margin: float
+) -> list[StentSegment]:
+    """The segments stacked from the distal end: margin, segment, gap, segment, ... (mm)."""
+    n = len(seg_values)
     segments = []
     z = distal_margin
     for i, values in enumerate(seg_values):
@@ -541,16 +538,11 @@ def _parse_design(data: Any, source: str) -> Design:
             )
         )
         z += values["height_mm"] + (gaps[i] if i < n - 1 else 0.0)
-    height = segments[-1].top_mm + proximal_margin
+    return segments
 
-    knots = _parse_radius_profile(graft, height)
-    graft.finish()
-    if knots is None:
-        knots = _derived_radius_profile(segments, height)
 
-    def radius_at(zq: Any) -> np.ndarray:
-        return np.interp(np.asarray(zq, float), knots[:, 0], knots[:, 1])
-
+def _check_stents_fit_graft(segments: list[StentSegment], radius_at: Any, source: str) -> None:
+    """Each stent's radius within :data:`MAX_STENT_GRAFT_RADIUS_MISMATCH_MM` of the graft's."""
     for seg in segments:
         zl = np.linspace(-seg.height_mm / 2.0, seg.height_mm / 2.0, 33)
         mismatch = np.max(np.abs(seg.stent_radius(zl) - radius_at(seg.center_height_mm + zl)))
@@ -561,13 +553,11 @@ def _parse_design(data: Any, source: str) -> Design:
                 "check radius_distal_mm / radius_proximal_mm against graft.radius_mm"
             )
 
-    fens = [
-        _parse_hole(nd, "fenestration", height, radius_at)
-        for nd in top.children("fenestrations", [])
-    ]
-    scallops = [
-        _parse_hole(nd, "scallop", height, radius_at) for nd in top.children("scallops", [])
-    ]
+
+def _check_holes(
+    fens: list[EllipticHole], scallops: list[EllipticHole], radius_at: Any, source: str
+) -> None:
+    """Hole names unique across fenestrations and scallops, and no two holes overlapping."""
     holes = [("fenestrations", i, h) for i, h in enumerate(fens)] + [
         ("scallops", i, h) for i, h in enumerate(scallops)
     ]
@@ -584,15 +574,52 @@ def _parse_design(data: Any, source: str) -> Design:
                     f"{source}: {kb}[{ib}]: {hb.name!r} overlaps {ka}[{ia}] {ha.name!r}"
                 )
 
-    markers = _parse_markers(top)
+
+def _parse_marker_size(top: _Node) -> tuple[float, float, float]:
+    """``marker_size_mm``: ``[axial_length, width, thickness]``, mm, each > 0."""
     size_raw = top.raw("marker_size_mm", [3.0, 1.0, 0.5])
     if not isinstance(size_raw, list) or len(size_raw) != 3:
         raise top.error(
             f"must be [axial_length, width, thickness] in mm, got {size_raw!r}", "marker_size_mm"
         )
-    marker_size = tuple(
+    return tuple(  # type: ignore[return-value]
         _check_number(top, f"marker_size_mm[{i}]", v, positive=True) for i, v in enumerate(size_raw)
     )
+
+
+def _parse_design(data: Any, source: str) -> Design:
+    top = _Node(data, "", source)
+    name = top.string("name")
+    description = str(top.raw("description", ""))
+    seg_values = _parse_segments(top)
+    gaps = _parse_gaps(top, len(seg_values))
+
+    graft = top.child("graft") if top.has("graft") else _Node({}, "graft", source)
+    distal_margin = graft.number("distal_margin_mm", 0.0, nonnegative=True)
+    proximal_margin = graft.number("proximal_margin_mm", 0.0, nonnegative=True)
+    segments = _stack_segments(seg_values, gaps, distal_margin)
+    height = segments[-1].top_mm + proximal_margin
+
+    knots = _parse_radius_profile(graft, height)
+    graft.finish()
+    if knots is None:
+        knots = _derived_radius_profile(segments, height)
+
+    def radius_at(zq: Any) -> np.ndarray:
+        return np.interp(np.asarray(zq, float), knots[:, 0], knots[:, 1])
+
+    _check_stents_fit_graft(segments, radius_at, source)
+    fens = [
+        _parse_hole(nd, "fenestration", height, radius_at)
+        for nd in top.children("fenestrations", [])
+    ]
+    scallops = [
+        _parse_hole(nd, "scallop", height, radius_at) for nd in top.children("scallops", [])
+    ]
+    _check_holes(fens, scallops, radius_at, source)
+
+    markers = _parse_markers(top)
+    marker_size = _parse_marker_size(top)
     wire = top.number("stent_wire_diameter_mm", 0.4, positive=True)
     top.finish()
 
@@ -607,7 +634,7 @@ def _parse_design(data: Any, source: str) -> Design:
         fenestrations=tuple(fens),
         scallops=tuple(scallops),
         markers=tuple(markers),
-        marker_size_mm=marker_size,  # type: ignore[arg-type]
+        marker_size_mm=marker_size,
         stent_wire_diameter_mm=wire,
         source=source,
     )

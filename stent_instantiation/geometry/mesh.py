@@ -399,8 +399,14 @@ def build_mesh(
 
 
 def export_mesh(mesh: StentGraftMesh, path: str | Path) -> Path:
-    """Write the mesh to ``.ply`` / ``.stl`` (one mesh, .ply coloured by part) or ``.obj``
-    (one named group per part). Returns the path written."""
+    """Write the mesh to a file; returns the path written (its folder is created).
+
+    ``.ply`` / ``.stl``: one mesh (``.ply`` coloured by part); ``.obj``: one named group
+    per part.
+
+    Raises:
+        ValueError: another file suffix (:data:`EXPORT_FORMATS`).
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in EXPORT_FORMATS:

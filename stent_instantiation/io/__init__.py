@@ -3,6 +3,6 @@
 Owns reading and writing what crosses the package's boundary as files (DESIGN.md,
 "Contracts"), and where the shipped files are (``resources``).
 
-May import: ``errors``, numpy, OpenCV, PyYAML and the core types it (de)serialises.
+May import: ``errors``, numpy, OpenCV, PyYAML, onnxruntime and the core types it (de)serialises.
 Never imports ROS.
 """

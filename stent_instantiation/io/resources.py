@@ -1,7 +1,9 @@
-"""Where the package's shipped files (``config/``) are, in a source tree or an install.
+"""Where the package's shipped files are: ``config/`` and the marker models.
 
-Looked up in this order: the source tree next to the package (editable installs and
-checkouts), ``<sys.prefix>/share/stent_instantiation/config`` (pip), then every prefix of
+The marker networks (``models/*.onnx``) sit inside the package, so their path is fixed
+(:data:`MODELS_DIR`). The ``config/`` folder is looked up in this order: the source tree
+next to the package (editable installs and checkouts),
+``<sys.prefix>/share/stent_instantiation/config`` (pip), then every prefix of
 ``AMENT_PREFIX_PATH`` (a colcon workspace that has been sourced).
 """
 
@@ -12,6 +14,11 @@ import sys
 from pathlib import Path
 
 PACKAGE = "stent_instantiation"
+
+#: The folder of the shipped marker networks and their model card, inside the package.
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+#: The shipped marker network (:class:`stent_instantiation.detect.MarkerDetector`'s default).
+DEFAULT_MODEL_PATH = MODELS_DIR / "marker_unet.onnx"
 
 
 def config_dir() -> Path:

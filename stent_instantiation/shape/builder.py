@@ -29,7 +29,6 @@ vertices moved, so its topology and labels are those of
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -48,6 +47,7 @@ from stent_instantiation.shape.targets import (
     straight_path,
     surface_point_and_normal,
 )
+from stent_instantiation.stopwatch import Stopwatch
 
 
 class ShapeError(StentInstantiationError):
@@ -177,16 +177,57 @@ class ShapeBuilder:
     ) -> Shape:
         """The shape from segment poses ``R (n, 3, 3)``, ``t (n, 3)`` (camera, mm).
 
-        ``radial_scale`` ``(n,)``: each segment's radial scale (:mod:`stent_instantiation.
-        radial_scale`; None: 1, as designed). A segment's points are placed as
-        ``R diag(s, s, 1) p + t``; a gap circle's radius scale is interpolated linearly
-        between its two segments, like its centre.
+        ``radial_scale`` ``(n,)``: each segment's radial scale
+        (:mod:`stent_instantiation.pose.radial_scale`; None: 1, as designed). A segment's
+        points are placed as ``R diag(s, s, 1) p + t``; a gap circle's radius scale is
+        interpolated linearly between its two segments, like its centre. ``timings_ms``
+        of the result: the steps ``interpolate`` (with the input checks),
+        ``continuity``, ``mesh`` and ``targets``.
 
         Raises:
             ShapeError: wrong shapes, or no segment with a usable pose.
         """
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
+        watch = Stopwatch()
+        R, t, scale, status, usable = self._checked(R, t, status, radial_scale)
+        n = len(status)
+        R, t, status = self._interpolate_failed(R.copy(), t.copy(), status, usable)
+        watch.lap("interpolate")
+
+        correction = np.zeros((n, 3))
+        if self.config.continuity and n > 1:
+            correction = self._continuity(R, t, status, usable)
+        t = t + correction
+        watch.lap("continuity")
+
+        frames = _Frames(self.design, R, t, scale)
+        mesh, markers_mm = self._placed_mesh(frames)
+        watch.lap("mesh")
+
+        centerline, targets = self._targets(frames)
+        watch.lap("targets")
+        segments = tuple(
+            SegmentPose(i, R[i], t[i], status[i], correction[i], float(scale[i])) for i in range(n)
+        )
+        return Shape(segments, markers_mm, mesh, centerline, targets, watch.ms)
+
+    # ------------------------------------------------------------------ steps
+    def _checked(
+        self,
+        R: np.ndarray,
+        t: np.ndarray,
+        status: list[SegmentStatus] | tuple[SegmentStatus, ...],
+        radial_scale: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[SegmentStatus], np.ndarray]:
+        """The inputs of :meth:`build` checked and converted.
+
+        Returns ``R (n, 3, 3)``, ``t (n, 3)`` float, the radial scales ``(n,)`` (ones for
+        None), the statuses as :class:`SegmentStatus` and ``usable (n,)`` bool (ok or
+        ambiguous, with a finite pose).
+
+        Raises:
+            ShapeError: wrong shapes, a non-finite or non-positive radial scale, or no
+                usable segment.
+        """
         n = len(self.design.segments)
         R = np.asarray(R, dtype=float)
         t = np.asarray(t, dtype=float)
@@ -206,20 +247,17 @@ class ShapeBuilder:
         usable &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
         if not usable.any():
             raise ShapeError("no stent segment has a usable pose: cannot instantiate the graft")
-        R, t, status = self._interpolate_failed(R.copy(), t.copy(), status, usable)
-        timings["interpolate"] = _ms(t0)
+        return R, t, scale, status, usable
 
-        t1 = time.perf_counter()
-        correction = np.zeros((n, 3))
-        if self.config.continuity and n > 1:
-            correction = self._continuity(R, t, status, usable)
-        t = t + correction
-        timings["continuity"] = _ms(t1)
+    def _placed_mesh(self, frames: _Frames) -> tuple[StentGraftMesh, np.ndarray]:
+        """The reference mesh moved to the poses of ``frames``, and the design markers.
 
-        t2 = time.perf_counter()
-        frames = _Frames(self.design, R, t, scale)
+        Returns the deployed mesh (graft through the gap circles; stents and marker boxes
+        rigidly with their segment, box centres with its radial scale) and ``markers_mm
+        (n, m, 3)``.
+        """
+        R, t, scale, RS = frames.R, frames.t, frames.scale, frames.RS
         graft_v = self._graft.apply(frames)
-        RS = frames.RS
         stents = tuple(
             StentWire(
                 s.segment,
@@ -252,9 +290,14 @@ class ShapeBuilder:
             self.reference_mesh.resolution,
         )
         markers_mm = np.einsum("nij,nmj->nmi", RS, self._markers_design_local) + t[:, None, :]
-        timings["mesh"] = _ms(t2)
+        return mesh, markers_mm
 
-        t3 = time.perf_counter()
+    def _targets(self, frames: _Frames) -> tuple[np.ndarray, tuple[Target, ...]]:
+        """The centreline ``(K, 3)`` (every 1 mm) and one target per hole, placed by ``frames``.
+
+        A target's path runs straight from the centreline's proximal end to the hole
+        centre; its normal is the hole's outward normal, unit length.
+        """
         centerline = resample_polyline(self._axis.apply(frames))
         targets = []
         if self._hole_map is not None:
@@ -270,13 +313,8 @@ class ShapeBuilder:
                         straight_path(centerline[-1], centers[k]),
                     )
                 )
-        timings["targets"] = _ms(t3)
-        segments = tuple(
-            SegmentPose(i, R[i], t[i], status[i], correction[i], float(scale[i])) for i in range(n)
-        )
-        return Shape(segments, markers_mm, mesh, centerline, tuple(targets), timings)
+        return centerline, tuple(targets)
 
-    # ------------------------------------------------------------------ steps
     def _interpolate_failed(
         self,
         R: np.ndarray,
@@ -337,10 +375,6 @@ class ShapeBuilder:
             b[ia] += lam * P @ r
             b[ib] -= lam * P @ r
         return np.linalg.solve(A, b).reshape(n, 3)
-
-
-def _ms(t0: float) -> float:
-    return (time.perf_counter() - t0) * 1e3
 
 
 def _rigid(R: np.ndarray, t: np.ndarray, local_t: np.ndarray) -> np.ndarray:

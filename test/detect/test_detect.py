@@ -14,23 +14,21 @@ from itertools import islice
 import numpy as np
 import pytest
 
-from stent_instantiation.detect.detector import (
+from stent_instantiation.detect import (
     DEFAULT_MODEL_PATH,
     ClassicalDetector,
     DetectionError,
     Detections,
     ExtractOptions,
     MarkerDetector,
-    _resample,
-    _resize,
     extract_markers,
     mm_per_px_at_isocenter,
     normalize_image,
     validate_image,
 )
-from stent_instantiation.evaluation.detection import (
-    evaluate_detector,
-    heldout_frames,
+from stent_instantiation.detect.resampling import resample, resize
+from stent_instantiation.evaluation.detection import evaluate_detector, heldout_frames
+from stent_instantiation.evaluation.detection_metrics import (
     mask_iou,
     match_markers,
     stent_marker_mask,
@@ -420,7 +418,7 @@ def test_non_square_pixels_are_detected_square_and_mapped_back():
     f = sim.render(sim.scene(rng), carm.with_angles(20.0, 0.0), rng)
     det = MarkerDetector.load(fallback=False)
     assert det.detection_size(f.image.shape, carm) == (512, 512)
-    square, mm_per_px = _resample(f.image.astype(np.float32), (512, 512), carm, 0.0, {})
+    square, mm_per_px = resample(f.image.astype(np.float32), (512, 512), carm, 0.0)
     assert square.shape == (512, 512) and mm_per_px == pytest.approx(det.mm_per_px)
     d = det.detect(f.image, carm)
     assert d.mask.shape == f.image.shape == (256, 512)
@@ -438,7 +436,7 @@ def test_resize_keeps_a_blob_centred_on_either_axis(size):
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     u0, v0 = 401.3, 137.8
     blob = np.exp(-((uu - u0) ** 2 + (vv - v0) ** 2) / (2 * 12.0**2)).astype(np.float32)
-    out = _resize(blob, size).astype(np.float64)
+    out = resize(blob, size).astype(np.float64)
     assert out.shape == size
     hv, wu = np.mgrid[0 : size[0], 0 : size[1]]
     cu = (out * wu).sum() / out.sum()
@@ -674,7 +672,7 @@ def test_calibrate_writes_the_chosen_thresholds_into_a_copy_of_the_model(tmp_pat
     pytest.importorskip("onnx")
     import shutil
 
-    from stent_instantiation.detect.detector import model_metadata
+    from stent_instantiation.io.onnx_model import model_metadata
     from stent_instantiation.train.calibrate import main
 
     model = tmp_path / "m.onnx"
@@ -703,7 +701,7 @@ def test_calibrate_writes_the_chosen_thresholds_into_a_copy_of_the_model(tmp_pat
 def test_calibrate_draws_the_validation_frames_under_the_models_training_conditions():
     from dataclasses import asdict, replace
 
-    from stent_instantiation.detect.detector import model_metadata
+    from stent_instantiation.io.onnx_model import model_metadata
     from stent_instantiation.train.calibrate import model_conditions
     from stent_instantiation.train.data import FrameConditions
 
@@ -718,7 +716,8 @@ def test_calibrate_draws_the_validation_frames_under_the_models_training_conditi
 def test_detect_file_reads_16_bit_png_and_rejects_colour(tmp_path, frames):
     import cv2
 
-    from stent_instantiation.detect.detector import detect_file, read_image
+    from stent_instantiation.detect import detect_file
+    from stent_instantiation.io.images import read_image
 
     f = frames[0]
     path = tmp_path / "frame.png"
@@ -780,7 +779,7 @@ def test_shipped_thresholds_are_the_validation_choice_of_the_current_code(name):
     """The metadata thresholds of a shipped model are what its own validation frames choose
     with today's threshold grid and centre extraction (stale after either changes: run
     ``python -m stent_instantiation.train.calibrate --write``)."""
-    from stent_instantiation.detect.detector import model_metadata
+    from stent_instantiation.io.onnx_model import model_metadata
     from stent_instantiation.train.calibrate import calibrate
 
     path = DEFAULT_MODEL_PATH.with_name(name)
