@@ -2,44 +2,35 @@
 
 :class:`Instantiator` is what the ROS node calls once per frame (and what
 ``stent-instantiation solve`` runs): classify the detected marker centres into
-(segment, type) (:mod:`stent_instantiation.classify.classifier`), take each segment's RPnP pose,
+(segment, type) (:mod:`stent_instantiation.classify`), take each segment's RPnP pose,
 then build the shape, mesh, centreline and target paths (:mod:`stent_instantiation.shape.builder`).
 Everything it returns is in the X-ray source frame (``xray_source``), mm.
 
-The JSON of :meth:`Instantiation.to_json` is the ``solve`` contract of DESIGN.md.
+Files are not read or written here: the ``solve`` command's marker input and result
+document (DESIGN.md, "Contracts") are :mod:`stent_instantiation.io.markers_json` and
+:mod:`stent_instantiation.io.solve_json`.
 """
 
 from __future__ import annotations
 
-import json
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from stent_instantiation.classify.classifier import (
+from stent_instantiation.classify import (
     Classification,
     ClassifierConfig,
     classify_markers,
 )
-from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.geometry.carm import CArm, pixels_to_normalized
 from stent_instantiation.geometry.design import Design
-from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh
 from stent_instantiation.pose.neighbour_prior import NeighbourPriorConfig, check_weak_segments
 from stent_instantiation.pose.radial_scale import RadialScaleConfig, estimate_radial_scale
 from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
 from stent_instantiation.shape.builder import Shape, ShapeBuilder, ShapeConfig
-
-#: Format version of the solve JSON.
-SOLVE_FORMAT_VERSION = 1
-
-
-class MarkerInputError(StentInstantiationError):
-    """The marker input of ``solve`` is malformed."""
+from stent_instantiation.stopwatch import Stopwatch, elapsed_ms
 
 
 @dataclass(frozen=True)
@@ -84,7 +75,15 @@ class SegmentResult:
 
 @dataclass(frozen=True)
 class Instantiation:
-    """The result for one frame."""
+    """The result for one frame (X-ray source frame, mm).
+
+    Attributes:
+        segments: one :class:`SegmentResult` per stent segment, design order.
+        shape: the whole graft (mesh, centreline, targets; :mod:`stent_instantiation.shape`).
+        classification: the markers' (segment, type) and each segment's RPnP pose.
+        timings_ms: wall time per stage (``classify_and_pose``, ``refine_poses``,
+            ``shape``, ``shape.*`` and ``total``), ms.
+    """
 
     segments: tuple[SegmentResult, ...]
     shape: Shape
@@ -95,47 +94,6 @@ class Instantiation:
     def mesh(self) -> StentGraftMesh:
         """The deployed mesh (camera frame)."""
         return self.shape.mesh
-
-    def to_json(self, mesh_path: str | None = None) -> dict[str, Any]:
-        """The ``solve`` output document (DESIGN.md contract), camera frame, mm."""
-        return {
-            "format_version": SOLVE_FORMAT_VERSION,
-            "frame_id": "xray_source",
-            "segments": [
-                {
-                    "index": s.index,
-                    "R": s.R.tolist(),
-                    "t_mm": s.t.tolist(),
-                    "markers_mm": s.markers_mm.tolist(),
-                    "reprojection_rms_px": _finite_or_none(s.reprojection_rms_px),
-                    "status": s.status.value,
-                    "confidence": s.confidence,
-                    "n_markers": s.n_markers,
-                    "radial_scale": s.radial_scale,
-                }
-                for s in self.segments
-            ],
-            "markers": [
-                {"segment": int(seg), "type": int(typ)} for seg, typ in self.classification.labels
-            ],
-            "mesh_path": mesh_path,
-            "centerline_mm": self.shape.centerline_mm.tolist(),
-            "targets": [
-                {
-                    "name": tg.name,
-                    "kind": tg.kind,
-                    "center_mm": tg.center_mm.tolist(),
-                    "normal": tg.normal.tolist(),
-                    "path_mm": tg.path_mm.tolist(),
-                }
-                for tg in self.shape.targets
-            ],
-            "timings_ms": self.timings_ms,
-        }
-
-
-def _finite_or_none(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
 
 
 class Instantiator:
@@ -184,7 +142,8 @@ class Instantiator:
         Raises:
             StentInstantiationError: malformed input, or no segment could be posed.
         """
-        t0 = time.perf_counter()
+        start = time.perf_counter()
+        watch = Stopwatch()
         classification = classify_markers(
             self.design,
             self.carm,
@@ -194,16 +153,16 @@ class Instantiator:
             config=self.config.classifier,
             known=known,
         )
-        t1 = time.perf_counter()
+        watch.lap("classify_and_pose")
         segs = classification.segments
         refined = refine_segment_poses(
             self.design, self.carm, uv_px, classification, self.config, self._markers_local
         )
         R, t, scale, rms = refined.R, refined.t, refined.radial_scale, refined.rms_px
-        t_scale = time.perf_counter()
+        watch.lap("refine_poses")
         statuses = refined.statuses(classification)
         shape = self.shape_builder.build(R, t, statuses, scale)
-        t2 = time.perf_counter()
+        watch.lap("shape")
         results = []
         for s, sp in zip(segs, shape.segments, strict=True):
             interpolated = sp.status == SegmentStatus.INTERPOLATED
@@ -227,11 +186,9 @@ class Instantiator:
                 )
             )
         timings = {
-            "classify_and_pose": (t1 - t0) * 1e3,
-            "refine_poses": (t_scale - t1) * 1e3,
-            "shape": (t2 - t_scale) * 1e3,
+            **watch.ms,  # classify_and_pose, refine_poses, shape
             **{f"shape.{k}": v for k, v in shape.timings_ms.items()},
-            "total": (time.perf_counter() - t0) * 1e3,
+            "total": elapsed_ms(start),
         }
         return Instantiation(tuple(results), shape, classification, timings)
 
@@ -258,8 +215,11 @@ class RefinedPoses:
     NEIGHBOUR_REASON = "four markers: pose taken from the neighbours' prediction"
 
     def statuses(self, classification: Classification) -> list[SegmentStatus]:
-        """The classification's statuses, with ``ok`` segments whose pose came from the
-        neighbours downgraded to ``ambiguous`` (their markers alone chose another pose)."""
+        """The classification's statuses, each neighbour-resolved ``ok`` made ``ambiguous``.
+
+        A segment whose pose came from the neighbours is downgraded because its markers
+        alone chose another pose.
+        """
         return [
             SegmentStatus.AMBIGUOUS
             if self.resolved_from_neighbours[s.index] and s.status == SegmentStatus.OK
@@ -276,14 +236,17 @@ def refine_segment_poses(
     config: InstantiatorConfig | None = None,
     markers_local: np.ndarray | None = None,
 ) -> RefinedPoses:
-    """The poses a frame publishes, from its classification's RPnP poses: every pose
-    refined with its segment's radial scale, then weak (four-marker) segments checked
-    against their neighbours. The ``Instantiator`` and the ``segment_pose`` node both
-    call this.
+    """The poses a frame publishes, from its classification's RPnP poses.
+
+    Every pose is refined with its segment's radial scale, then weak (four-marker)
+    segments are checked against their neighbours. The ``Instantiator`` and the
+    ``segment_pose`` node both call this.
 
     Args:
-        design: the design; carm: the view; uv_px: ``(N, 2)`` the frame's centres (px).
-        classification: :func:`~stent_instantiation.classify.classifier.classify_markers`' result.
+        design: the design.
+        carm: the view.
+        uv_px: ``(N, 2)`` the frame's centres (px).
+        classification: :func:`~stent_instantiation.classify.classify_markers`' result.
         config: the options (:class:`InstantiatorConfig`).
         markers_local: ``(n, m, 3)`` the design's markers per segment (precomputed).
     """
@@ -323,74 +286,3 @@ def refine_segment_poses(
         r = (X[:, :2] / X[:, 2:3] - xy[i][seen[i]]) * carm.f_px
         rms[i] = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
     return RefinedPoses(R, t, scale, rms, changed)
-
-
-def parse_markers_json(doc: Any, source: str = "<markers>") -> tuple[np.ndarray, np.ndarray]:
-    """``(uv (N, 2), known (N, 2))`` from a ``{"markers": [{"u", "v", "segment", "type"}]}``
-    document; ``segment``/``type`` null or absent = classify automatically (-1)."""
-    if not isinstance(doc, Mapping) or not isinstance(doc.get("markers"), list):
-        raise MarkerInputError(f"{source}: expected an object with a 'markers' list")
-    uv, known = [], []
-    for i, m in enumerate(doc["markers"]):
-        where = f"{source}: markers[{i}]"
-        if not isinstance(m, Mapping):
-            raise MarkerInputError(f"{where}: must be an object, got {m!r}")
-        unknown_keys = set(m) - {"u", "v", "segment", "type", "score", "area"}
-        if unknown_keys:
-            raise MarkerInputError(f"{where}: unknown key {sorted(unknown_keys)[0]!r}")
-        try:
-            u, v = float(m["u"]), float(m["v"])
-        except (KeyError, TypeError, ValueError):
-            raise MarkerInputError(
-                f"{where}: 'u' and 'v' must be numbers (pixels), got {m!r}"
-            ) from None
-        if not (np.isfinite(u) and np.isfinite(v)):
-            raise MarkerInputError(f"{where}: u, v must be finite, got {u!r}, {v!r}")
-        labels = []
-        for key in ("segment", "type"):
-            value = m.get(key)
-            if value is None:
-                labels.append(-1)
-            elif isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise MarkerInputError(f"{where}.{key}: must be null or an int >= 0, got {value!r}")
-            else:
-                labels.append(value)
-        if (labels[0] < 0) != (labels[1] < 0):
-            raise MarkerInputError(f"{where}: give both 'segment' and 'type', or neither")
-        uv.append((u, v))
-        known.append(labels)
-    return np.array(uv, dtype=float).reshape(-1, 2), np.array(known, dtype=np.int64).reshape(-1, 2)
-
-
-def solve_files(
-    design: Design,
-    carm: CArm,
-    markers_path: str | Path,
-    out_path: str | Path,
-    mesh_path: str | Path | None = None,
-) -> dict[str, Any]:
-    """``stent-instantiation solve``: markers JSON in, result JSON (+ mesh) out."""
-    markers_path = Path(markers_path)
-    try:
-        doc = json.loads(markers_path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise MarkerInputError(f"{markers_path}: cannot read ({exc.strerror or exc})") from exc
-    except json.JSONDecodeError as exc:
-        raise MarkerInputError(f"{markers_path}: not valid JSON ({exc})") from exc
-    uv, known = parse_markers_json(doc, str(markers_path))
-    n_seg, n_types = len(design.segments), len(design.markers)
-    bad = (known[:, 0] >= n_seg) | (known[:, 1] >= n_types)
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
-        raise MarkerInputError(
-            f"{markers_path}: markers[{i}]: (segment, type) = {tuple(known[i])} outside the "
-            f"design ({n_seg} segments, {n_types} types)"
-        )
-    result = Instantiator(design, carm).solve(uv, known=known if np.any(known >= 0) else None)
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    mesh_path = Path(mesh_path) if mesh_path else out_path.with_suffix(".ply")
-    export_mesh(result.mesh, mesh_path)
-    out = result.to_json(mesh_path=str(mesh_path))
-    out_path.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
-    return out

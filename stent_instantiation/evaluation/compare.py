@@ -50,8 +50,15 @@ def _mean(values: list[float]) -> float:
 
 
 def compare(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (design, mode): ``{"design", "mode", "still", "motion", "all"}``, each group
-    ``{"a", "b", "change", "frames"}`` (mean of :data:`MEASURE`, relative change b/a - 1).
+    """Per (design, mode), the mean of :data:`MEASURE` in both runs, still and motion apart.
+
+    Args:
+        a: the first run's frames (:func:`load_frames`).
+        b: the second run's frames, the same ones.
+
+    Returns:
+        One row per (design, mode): ``{"design", "mode", "still", "motion", "all"}``, each
+        group ``{"a", "b", "change", "frames"}`` (means, relative change b/a - 1).
 
     Raises:
         ValueError: the runs do not cover the same frames.

@@ -10,16 +10,9 @@ paper's three motion images). Its random streams are seeded with
 ``[EVAL_SEED_TAG, seed]``, disjoint from the training streams
 (:mod:`stent_instantiation.train.data` uses other tags).
 
-Measures, per frame then aggregated:
-
-- **IoU** (the paper's measure): predicted marker mask vs the ground-truth stent-marker
-  mask (label 1..999; distractor pixels are background);
-- **recall / precision within 1 mm**: ground-truth markers and detections matched one to
-  one (Hungarian, on pixel distance) within 1 mm at the isocentre, i.e.
-  ``1 / (pixel_spacing_mm * SOD / SID)`` px (1.96 px on the default C-arm);
-- **centre error** of the matched pairs, px and mm at the isocentre;
-- **false positives per frame** (unmatched detections) and **latency** (the detector's
-  own ``timings_ms["total"]``, wall time).
+Measures, per frame then aggregated (:mod:`stent_instantiation.evaluation.detection_metrics`):
+IoU (the paper's measure), recall / precision within 1 mm, centre error, false positives
+per frame and latency.
 
 Command: ``.venv/bin/python -m stent_instantiation.evaluation.detection --out runs/eval --seed 0``
 (all three detectors, one JSON + Markdown each and a combined ``summary.md``). With
@@ -27,7 +20,7 @@ Command: ``.venv/bin/python -m stent_instantiation.evaluation.detection --out ru
 ``flat_panel_1024``, the same detector read out at 1024 x 1024), at the same dose and
 motion blur per mm (at the isocentre) unless ``--quanta`` says otherwise;
 ``--no-resample`` runs the detectors at the frame's own pixel size instead of resampling
-it to theirs (:class:`~stent_instantiation.detect.detector.MarkerDetector`).
+it to theirs (:class:`~stent_instantiation.detect.MarkerDetector`).
 """
 
 from __future__ import annotations
@@ -43,21 +36,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from stent_instantiation.detect.detector import (
+from stent_instantiation.detect import (
     DEFAULT_MODEL_PATH,
     ClassicalDetector,
-    Detections,
     MarkerDetector,
     mm_per_px_at_isocenter,
 )
+from stent_instantiation.evaluation.detection_metrics import frame_metrics, summarize
 from stent_instantiation.geometry.carm import CArm, load_carm, paper_views
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.progress import progress
 from stent_instantiation.sim.background import BackgroundBank, load_bank
 from stent_instantiation.sim.scene import SceneOptions
-from stent_instantiation.sim.simulator import DISTRACTOR_LABEL_BASE, Frame, RenderOptions, Simulator
+from stent_instantiation.sim.simulator import Frame, RenderOptions, Simulator
+from stent_instantiation.stopwatch import elapsed_ms
 
 #: First entry of the test set's seed sequence (training uses other tags).
 EVAL_SEED_TAG = 60_613
@@ -131,118 +125,24 @@ def heldout_frames(
         )
 
 
-def stent_marker_mask(label_mask: np.ndarray) -> np.ndarray:
-    """``(H, W)`` bool ground-truth stent-marker mask (labels 1 .. 999; distractors excluded)."""
-    return (label_mask > 0) & (label_mask < DISTRACTOR_LABEL_BASE)
-
-
-def mask_iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union of two bool masks (1.0 when both are empty)."""
-    union = np.count_nonzero(pred | truth)
-    if union == 0:
-        return 1.0
-    return float(np.count_nonzero(pred & truth)) / union
-
-
-def match_markers(
-    pred_uv: np.ndarray, true_uv: np.ndarray, max_distance_px: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One-to-one matching of detections to ground truth within ``max_distance_px``.
-
-    Hungarian assignment on the pixel distances (pairs farther than the gate cannot be
-    matched). Returns ``(pred_index (m,), true_index (m,), distance_px (m,))``.
-    """
-    pred_uv = np.asarray(pred_uv, dtype=float).reshape(-1, 2)
-    true_uv = np.asarray(true_uv, dtype=float).reshape(-1, 2)
-    empty = np.zeros(0, dtype=np.int64)
-    if len(pred_uv) == 0 or len(true_uv) == 0:
-        return empty, empty, np.zeros(0)
-    d = np.linalg.norm(pred_uv[:, None, :] - true_uv[None, :, :], axis=2)
-    big = 1e6
-    cost = np.where(d <= max_distance_px, d, big)
-    rows, cols = linear_sum_assignment(cost)
-    ok = cost[rows, cols] < big
-    return rows[ok].astype(np.int64), cols[ok].astype(np.int64), d[rows[ok], cols[ok]]
-
-
-def frame_metrics(det: Detections, frame: Frame, mm_per_px: float, gate_mm: float = 1.0) -> dict:
-    """Per-frame measures (module docstring) of detections ``det`` on ``frame``."""
-    truth = stent_marker_mask(frame.label_mask)
-    h, w = truth.shape
-    uv = frame.marker_uv
-    inside = (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
-    true_uv = uv[inside]
-    gate_px = gate_mm / mm_per_px
-    pi, ti, dist = match_markers(det.uv, true_uv, gate_px)
-    # Ground-truth markers with another marker within 1 mm (unresolvable by any detector).
-    if len(true_uv) > 1:
-        dd = np.linalg.norm(true_uv[:, None] - true_uv[None], axis=2)
-        np.fill_diagonal(dd, np.inf)
-        crowded = int(np.count_nonzero(dd.min(axis=1) < gate_px))
-    else:
-        crowded = 0
-    missed = np.setdiff1d(np.arange(len(true_uv)), ti)
-    out = {
-        "iou": mask_iou(det.mask, truth),
-        "n_true": len(true_uv),
-        "n_detected": len(det.uv),
-        "n_matched": len(pi),
-        "n_false_positive": len(det.uv) - len(pi),
-        "n_crowded_true": crowded,
-        "missed_uv": true_uv[missed].round(2).tolist(),
-        "errors_px": dist.tolist(),
-        "latency_ms": float(det.timings_ms.get("total", math.nan)),
-    }
-    if det.detector == "onnx":
-        out["iou_at_0.5"] = mask_iou(det.probability > 0.5, truth)
-    return out
-
-
-def _summary(rows: Sequence[dict], mm_per_px: float) -> dict:
-    """Aggregate per-frame rows."""
-    if not rows:
-        return {}
-    errs = np.concatenate([np.asarray(r["errors_px"], dtype=float) for r in rows])
-    n_true = sum(r["n_true"] for r in rows)
-    n_det = sum(r["n_detected"] for r in rows)
-    n_match = sum(r["n_matched"] for r in rows)
-    iou = np.array([r["iou"] for r in rows])
-    lat = np.array([r["latency_ms"] for r in rows])
-    out = {
-        "frames": len(rows),
-        "iou_mean": float(iou.mean()),
-        "iou_median": float(np.median(iou)),
-        "iou_min": float(iou.min()),
-        "recall_1mm": n_match / n_true if n_true else math.nan,
-        "precision_1mm": n_match / n_det if n_det else math.nan,
-        "markers": n_true,
-        "missed": n_true - n_match,
-        "false_positives_per_frame": (n_det - n_match) / len(rows),
-        "center_error_px_median": float(np.median(errs)) if len(errs) else math.nan,
-        "center_error_px_mean": float(errs.mean()) if len(errs) else math.nan,
-        "center_error_px_p95": float(np.percentile(errs, 95)) if len(errs) else math.nan,
-        "center_error_mm_median": float(np.median(errs)) * mm_per_px if len(errs) else math.nan,
-        "center_error_mm_mean": float(errs.mean()) * mm_per_px if len(errs) else math.nan,
-        "center_error_mm_p95": float(np.percentile(errs, 95)) * mm_per_px
-        if len(errs)
-        else math.nan,
-        "latency_ms_median": float(np.median(lat)),
-        "latency_ms_p90": float(np.percentile(lat, 90)),
-    }
-    if all("iou_at_0.5" in r for r in rows):
-        out["iou_at_0.5_mean"] = float(np.mean([r["iou_at_0.5"] for r in rows]))
-    return out
-
-
 def make_detector(
     kind: str,
     model_path: str | Path | None = None,
     intra_op_threads: int = 2,
     resample: bool = True,
 ) -> MarkerDetector | ClassicalDetector:
-    """The detector of ``kind`` (``"onnx"``: focal model, ``"weighted"``: the weighted
-    baseline model, ``"classical"``); ``model_path`` overrides the model file;
-    ``resample``: :class:`~stent_instantiation.detect.detector.MarkerDetector`'s."""
+    """The detector of ``kind``.
+
+    Args:
+        kind: ``"onnx"`` (the focal model), ``"weighted"`` (the weighted baseline model)
+            or ``"classical"``.
+        model_path: another model file (the networks only).
+        intra_op_threads: onnxruntime threads.
+        resample: :class:`~stent_instantiation.detect.MarkerDetector`'s.
+
+    Raises:
+        ValueError: unknown ``kind``.
+    """
     if kind == "classical":
         return ClassicalDetector(resample=resample)
     if kind not in ("onnx", "weighted"):
@@ -277,7 +177,7 @@ def evaluate_detector(
         n_motion: extra motion-blurred frames.
         intra_op_threads: onnxruntime threads.
         frames: a pre-generated test set (to evaluate several detectors on the same one).
-        log: progress stream (None: quiet).
+        log: the progress bar's stream (None: quiet; no bar off a terminal).
         resample: run the networks at their own pixel size (:func:`make_detector`).
 
     Returns:
@@ -292,8 +192,7 @@ def evaluate_detector(
     # Warm-up (first onnxruntime run allocates), not timed in the results.
     detector.detect(frames[0].frame.image, frames[0].frame.carm)
     rows = []
-    t_start = time.perf_counter()
-    for k, tf in enumerate(frames):
+    for tf in progress(frames, desc=f"evaluate {kind}", file=log, unit="frame"):
         det = detector.detect(tf.frame.image, tf.frame.carm)
         row = frame_metrics(det, tf.frame, mm_px)
         row.update(
@@ -304,13 +203,28 @@ def evaluate_detector(
             scene=tf.frame.scene_index,
         )
         rows.append(row)
-        if log is not None:
-            bar = "#" * (30 * (k + 1) // len(frames))
-            print(f"\revaluate {kind} [{bar:<30}] {k + 1}/{len(frames)}", end="", file=log)
-    if log is not None:
-        print(f"  ({time.perf_counter() - t_start:.1f} s)", file=log)
+    result = _detection_document(kind, detector, seed, n_scenes, frames, rows, mm_px)
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"detection_{kind}.json").write_text(json.dumps(result, indent=1) + "\n", "utf-8")
+        (out / f"detection_{kind}.md").write_text(report_markdown([result]), "utf-8")
+    return result
+
+
+def _detection_document(
+    kind: str,
+    detector: MarkerDetector | ClassicalDetector,
+    seed: int,
+    n_scenes: int,
+    frames: Sequence[HeldOutFrame],
+    rows: list[dict],
+    mm_px: float,
+) -> dict:
+    """:func:`evaluate_detector`'s result from its per-frame ``rows``."""
+    carm = frames[0].frame.carm
     still = [r for r in rows if r["motion_px"] == 0]
-    result = {
+    return {
         "detector": kind,
         "model": str(getattr(detector, "model_path", None) or ""),
         "threshold": getattr(detector, "threshold", None),
@@ -330,20 +244,14 @@ def evaluate_detector(
             "deployment": "paper",
         },
         "mm_per_px": mm_px,
-        "overall": _summary(rows, mm_px),
-        "still": _summary(still, mm_px),
+        "overall": summarize(rows, mm_px),
+        "still": summarize(still, mm_px),
         "by_graft": {
-            g: _summary([r for r in still if r["design"] == g], mm_px) for g, _ in TEST_GRAFTS
+            g: summarize([r for r in still if r["design"] == g], mm_px) for g, _ in TEST_GRAFTS
         },
-        "motion": _summary([r for r in rows if r["motion_px"] > 0], mm_px),
+        "motion": summarize([r for r in rows if r["motion_px"] > 0], mm_px),
         "frames": rows,
     }
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / f"detection_{kind}.json").write_text(json.dumps(result, indent=1) + "\n", "utf-8")
-        (out / f"detection_{kind}.md").write_text(report_markdown([result]), "utf-8")
-    return result
 
 
 def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
@@ -410,8 +318,8 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Evaluate detectors on the held-out set and write the reports."""
+def _parser() -> argparse.ArgumentParser:
+    """The options of ``python -m stent_instantiation.evaluation.detection``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0)
@@ -437,6 +345,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="run the detectors at the frame's pixel size, not their own",
     )
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress bars and no test-set line on stderr"
+    )
+    return parser
+
+
+def _dose_and_blur(carm: CArm, quanta: float | None) -> tuple[float, float]:
+    """``(quanta per pixel, motion blur px)`` of the protocol on ``carm``.
+
+    The protocol's dose (400 quanta per pixel) and motion blur (5 px) are given on the
+    shipped C-arm's pixels; another C-arm gets the same per mm² and per mm (at the
+    isocentre). ``quanta`` (not None) overrides the dose.
+    """
+    ref = load_carm(resolve_carm(DEFAULT_CARM))
+    if quanta is None:
+        quanta = 400.0 * float(np.prod(carm.pixel_spacing_mm) / np.prod(ref.pixel_spacing_mm))
+    motion_px = 5.0 * mm_per_px_at_isocenter(ref) / mm_per_px_at_isocenter(carm)
+    return quanta, motion_px
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Evaluate detectors on the held-out set and write the reports (module docstring)."""
+    parser = _parser()
     args = parser.parse_args(argv)
     if args.model is not None and not Path(args.model).is_file():
         parser.error(f"--model {args.model!r}: no such file")
@@ -444,22 +375,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         carm = load_carm(resolve_carm(args.carm))
     except (OSError, ValueError) as exc:
         parser.error(f"--carm {args.carm!r}: {exc}")
-    # The protocol's dose (400 quanta per pixel) and motion blur (5 px) are given on the
-    # shipped C-arm's pixels; another C-arm gets the same per mm² and per mm.
-    ref = load_carm(resolve_carm(DEFAULT_CARM))
-    quanta = args.quanta
-    if quanta is None:
-        quanta = 400.0 * float(np.prod(carm.pixel_spacing_mm) / np.prod(ref.pixel_spacing_mm))
+    quanta, motion_px = _dose_and_blur(carm, args.quanta)
     if not (math.isfinite(quanta) and quanta > 0):
         parser.error(f"--quanta must be > 0, got {quanta}")
-    motion_px = 5.0 * mm_per_px_at_isocenter(ref) / mm_per_px_at_isocenter(carm)
+    log = None if args.quiet else sys.stderr
     t0 = time.perf_counter()
     frames = list(
         heldout_frames(
             args.seed, args.scenes, args.motion, carm=carm, quanta=quanta, motion_px=motion_px
         )
     )
-    print(f"test set: {len(frames)} frames ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    if log is not None:
+        print(f"test set: {len(frames)} frames ({elapsed_ms(t0) / 1e3:.1f} s)", file=log)
     results = [
         evaluate_detector(
             k,
@@ -470,6 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.motion,
             args.threads,
             frames,
+            log=log,
             resample=not args.no_resample,
         )
         for k in args.detectors

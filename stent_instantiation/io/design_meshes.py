@@ -18,6 +18,7 @@ from typing import TextIO
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.geometry.mesh import EXPORT_FORMATS, build_mesh, export_mesh
 from stent_instantiation.io.resources import shipped_designs
+from stent_instantiation.stopwatch import elapsed_ms
 
 
 def run_demo(
@@ -27,7 +28,13 @@ def run_demo(
 ) -> dict:
     """Build and export the meshes of ``designs`` (default: all shipped) into ``out_dir``.
 
-    Returns the summary document also written to ``out_dir/summary.json``.
+    Writes ``out_dir/meshes/NAME.{ply,stl,obj}`` (graft frame, mm) and the summary as
+    ``summary.json`` and ``summary.md``; one line per design on ``log``.
+
+    Returns:
+        The summary document: ``{"designs": [{"name", "file", "height_mm",
+        "diameter_range_mm", "segments", "markers_per_segment", "fenestrations",
+        "scallops", "counts", "build_ms", "files"}]}``.
     """
     out = Path(out_dir)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
@@ -37,7 +44,7 @@ def run_demo(
         design = load_design(path)
         t0 = time.perf_counter()
         mesh = build_mesh(design)
-        build_ms = (time.perf_counter() - t0) * 1e3
+        build_ms = elapsed_ms(t0)
         files = [
             str(export_mesh(mesh, out / "meshes" / f"{design.name}{ext}").relative_to(out))
             for ext in EXPORT_FORMATS

@@ -9,10 +9,10 @@ after the centre extraction changed). Three values are chosen:
   IoU (what the paper measures);
 - ``detection_threshold`` and ``count_by``: the threshold of the components the markers
   come from and the way merged markers are counted (``"density"``: the network's density
-  head, ``"ratio"``: integral and area ratios, :class:`stent_instantiation.detect.detector.
+  head, ``"ratio"``: integral and area ratios, :class:`stent_instantiation.detect.
   ExtractOptions`), those with the highest F2 score (recall weighted four times
   precision) of the centres within 1 mm, extracted by
-  :func:`stent_instantiation.detect.detector.extract_markers` with its default options.
+  :func:`stent_instantiation.detect.extract_markers` with its default options.
 """
 
 from __future__ import annotations
@@ -23,13 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from stent_instantiation.detect.detector import (
+from stent_instantiation.detect import (
     DEFAULT_MM_PER_PX,
     component_weights,
     extract_markers,
     local_background,
 )
-from stent_instantiation.evaluation.detection import mask_iou, match_markers
+from stent_instantiation.evaluation.detection_metrics import mask_iou, match_markers
 from stent_instantiation.train.data import SampleFrame
 
 #: Validation frames of a training run (``TrainConfig.val_frames``) and of a calibration.

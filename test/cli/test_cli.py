@@ -105,8 +105,13 @@ def test_demo_runs_the_graph_and_writes_its_outputs(tmp_path: Path, monkeypatch)
     assert (tmp_path / "designs" / "meshes" / "fenestrated.ply").is_file()
 
 
-@pytest.mark.parametrize(("flag", "expected"), [([], True), (["--no-radial-scale"], False)])
-def test_evaluate_radial_scale_flag(tmp_path: Path, monkeypatch, flag, expected) -> None:
+@pytest.mark.parametrize(
+    ("flag", "expected", "quiet"),
+    [([], True, False), (["--no-radial-scale"], False, False), (["--quiet"], True, True)],
+)
+def test_evaluate_radial_scale_and_quiet_flags(
+    tmp_path: Path, monkeypatch, flag, expected, quiet
+) -> None:
     import stent_instantiation.evaluation.protocol as evaluation
 
     seen = {}
@@ -118,3 +123,4 @@ def test_evaluate_radial_scale_flag(tmp_path: Path, monkeypatch, flag, expected)
     monkeypatch.setattr(evaluation, "run_evaluation", fake)
     assert main(["evaluate", "--preset", "quick", "--out", str(tmp_path), *flag]) == 0
     assert seen["radial_scale"] is expected and seen["preset"] == "quick"
+    assert (seen["log"] is None) is quiet

@@ -12,12 +12,14 @@ import pytest
 import trimesh
 
 from stent_instantiation.cli.main import main
+from stent_instantiation.evaluation.metrics import per_design
 from stent_instantiation.evaluation.protocol import EvaluationPreset, evaluate, run_evaluation
 from stent_instantiation.geometry.carm import load_carm, project_points
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.geometry.mesh import build_mesh
+from stent_instantiation.io.markers_json import MarkerInputError, parse_markers_json
 from stent_instantiation.io.resources import config_dir
-from stent_instantiation.pipeline import Instantiator, MarkerInputError, parse_markers_json
+from stent_instantiation.pipeline import Instantiator
 from stent_instantiation.pose.status import SegmentStatus
 from stent_instantiation.sim.deployment import DeploymentParams, deploy
 from stent_instantiation.sim.detections import match_detections
@@ -228,7 +230,7 @@ def test_evaluation_survives_a_frame_without_any_pose(monkeypatch) -> None:
     bad = [r for r in results if not r.instantiated]
     assert len(bad) == 1 and bad[0].frame == 1 and bad[0].mode == "manual"
     assert bad[0].status_counts["failed"] == 6 and math.isnan(bad[0].mesh_distance_mm)
-    summary = ev.per_design(results)["iliac"]["manual"]
+    summary = per_design(results)["iliac"]["manual"]
     assert summary["frames_not_instantiated"] == 1
     assert summary["mesh_distance_mm"] < 0.01  # the other 12 frames, exact
     assert summary["classification_pct"] < 100.0  # the failed frame's segments count as wrong

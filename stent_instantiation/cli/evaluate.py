@@ -1,0 +1,66 @@
+"""``stent-instantiation evaluate``: the paper's evaluation protocol on the simulator.
+
+Runs :func:`stent_instantiation.evaluation.protocol.run_evaluation` (and, with
+``--detector``, first :func:`stent_instantiation.evaluation.detection.evaluate_detector`)
+and writes their JSON, Markdown and plots under ``--out`` (docs/evaluation.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from stent_instantiation.io.resources import resolve_carm
+
+
+def add_evaluate_command(sub: Any) -> None:
+    """Add ``evaluate`` to the sub-parsers ``sub``."""
+    p = sub.add_parser("evaluate", help="the paper's evaluation protocol on the simulator")
+    p.add_argument("--preset", default="paper", help="paper, rigid, quick or mild (default paper)")
+    p.add_argument(
+        "--detector",
+        choices=["onnx", "weighted", "classical"],
+        default=None,
+        help="evaluate this detector on the held-out set and take the protocol's centres "
+        "from it on rendered frames (default: synthetic centres, no detector)",
+    )
+    p.add_argument("--carm", type=resolve_carm, default=None, help="C-arm file or name")
+    p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    p.add_argument("--setups", type=int, default=None, help="deployments per graft")
+    p.add_argument(
+        "--no-radial-scale",
+        action="store_true",
+        help="rigid segment poses at the design radius (for comparison; docs/pose.md)",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/evaluation"), help="output folder")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress bars and no summary table on stderr"
+    )
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from stent_instantiation.evaluation.protocol import run_evaluation
+
+    log = None if args.quiet else sys.stderr
+    if args.detector is not None:
+        from stent_instantiation.evaluation.detection import evaluate_detector
+
+        # The detector's own metrics on the held-out set (IoU, recall, centre error)...
+        evaluate_detector(args.detector, args.out, seed=args.seed or 0, log=log)
+        print(f"wrote {args.out}/detection_{args.detector}.md and .json", file=sys.stderr)
+    # ... and the instantiation protocol, with the detector's centres when one is given.
+    run_evaluation(
+        args.preset,
+        args.out,
+        args.carm,
+        seed=args.seed,
+        setups=args.setups,
+        log=log,
+        detector=args.detector,
+        radial_scale=not args.no_radial_scale,
+    )
+    print(f"wrote {args.out}/evaluation.md, evaluation.json and plots", file=sys.stderr)
+    return 0
