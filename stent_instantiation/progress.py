@@ -51,6 +51,5 @@ def progress(
         file=stream if stream is not None else sys.stderr,
         disable=True if stream is None else None,
         unit=unit,
-        dynamic_ncols=True,
         **kwargs,
     )
