@@ -21,7 +21,7 @@ from stent_instantiation.classify import (
     classify_markers,
 )
 from stent_instantiation.errors import StentInstantiationError
-from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, load_carm
+from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.pose import rotation_error_rad
@@ -41,11 +41,6 @@ MERGE_PX = 2.0
 @pytest.fixture(scope="module")
 def designs():
     return {g: load_design(config_dir() / "designs" / f"{g}.yaml") for g in GRAFTS}
-
-
-@pytest.fixture(scope="module")
-def carm():
-    return load_carm(config_dir() / "carm" / "flat_panel_512.yaml")
 
 
 @dataclass

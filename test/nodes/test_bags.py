@@ -23,8 +23,7 @@ from sensor_msgs.msg import Image
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import cloud_to_markers, msg_to_image, msg_to_poses
-from stent_instantiation.geometry.carm import CArm, load_carm
-from stent_instantiation.geometry.design import load_design
+from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.nodes.tools.bag_play import (
     BagPlayer,
@@ -52,16 +51,6 @@ CONFIG = config_dir()
 SHIPPED_BAG = Path(__file__).parents[1] / "data" / "sim_fenestrated.mcap"
 SHIPPED_FRAMES = 20
 PER_FRAME_TOPICS = [t for t in TOPICS if t != "/sim/design"]
-
-
-@pytest.fixture(scope="module")
-def design():
-    return load_design(CONFIG / "designs" / "fenestrated.yaml")
-
-
-@pytest.fixture(scope="module")
-def carm() -> CArm:
-    return load_carm(CONFIG / "carm" / "flat_panel_512.yaml")
 
 
 @pytest.fixture(scope="module")

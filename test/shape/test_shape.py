@@ -19,11 +19,6 @@ OK = [SegmentStatus.OK] * 5
 
 
 @pytest.fixture(scope="module")
-def design():
-    return load_design(DESIGNS / "fenestrated.yaml")
-
-
-@pytest.fixture(scope="module")
 def builder(design):
     return ShapeBuilder(design, build_mesh(design), ShapeConfig(continuity=False))
 
