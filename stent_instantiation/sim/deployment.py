@@ -357,8 +357,12 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 def _centreline(params: DeploymentParams, length_mm: float) -> tuple[np.ndarray, ...]:
-    """Arc lengths ``(K,)``, points ``(K, 3)`` and twist-free frames ``(K, 3, 3)`` (columns
-    x, y, z = tangent) of the deployment-frame centreline."""
+    """The deployment-frame centreline, sampled along its length.
+
+    Returns:
+        Arc lengths ``(K,)``, points ``(K, 3)`` and twist-free frames ``(K, 3, 3)``
+        (columns x, y, z = tangent).
+    """
     n = max(int(length_mm * _CURVE_SAMPLES_PER_MM), 16) + 1
     s = np.linspace(0.0, length_mm, n)
     u = s / length_mm

@@ -98,6 +98,7 @@ def make_figures(out_dir: str | Path, seed: int = 0) -> list[Path]:
 
 
 def main() -> None:
+    """Command line: ``python -m stent_instantiation.sim.figures [--out DIR] [--seed S]``."""
     parser = argparse.ArgumentParser(description="Render the simulator's example figures.")
     parser.add_argument("--out", type=Path, default=Path("docs/img"))
     parser.add_argument("--seed", type=int, default=0)

@@ -540,7 +540,8 @@ class Spectrum:
 
         Args:
             kvp: tube voltage, kV (the spectrum's end point, keV); 20 < kvp <= 150.
-            al_mm, cu_mm: total filtration, mm of aluminium and copper.
+            al_mm: total aluminium filtration, mm.
+            cu_mm: total copper filtration, mm.
             bin_edges_kev: increasing edges from >= 20 keV to <= kvp.
             step_kev: integration step, keV.
         """

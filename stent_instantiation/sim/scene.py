@@ -62,8 +62,11 @@ class Scene:
 
 
 def _distractors_design(design: Design) -> tuple[np.ndarray, list[str]]:
-    """Distractor centres in the graft frame: four on each fenestration's rim (around its
-    edge, 1 mm outside), three along a scallop's edge; on the graft surface."""
+    """Distractor centres in the graft frame, on the graft surface, with their hole names.
+
+    Four on each fenestration's rim (around its edge, 1 mm outside), three along a
+    scallop's edge.
+    """
     points, names = [], []
     for hole in design.holes:
         if hole.kind == "fenestration":

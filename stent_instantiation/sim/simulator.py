@@ -28,8 +28,10 @@ import numpy as np
 from stent_instantiation.geometry.carm import CArm, project_points
 from stent_instantiation.geometry.design import Design
 from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh, export_mesh
+from stent_instantiation.progress import progress
 from stent_instantiation.sim import xray
-from stent_instantiation.sim.background import Background, BackgroundBank, procedural_background
+from stent_instantiation.sim.background import Background, BackgroundBank
+from stent_instantiation.sim.procedural import procedural_background
 from stent_instantiation.sim.scene import (
     CATHETER_RADIUS_MM,
     DISTRACTOR_SIZE_MM,
@@ -251,29 +253,24 @@ class Simulator:
             return procedural_background(view, rng)
         return None
 
-    def render(
-        self,
-        scene: Scene,
-        view: CArm | None = None,
-        rng: np.random.Generator | None = None,
-        scene_index: int = 0,
-        view_index: int = 0,
-    ) -> Frame:
-        """Render one view of a scene (``rng`` None: noise-free, no random background
-        jitter, no motion)."""
-        view = view or self.carm
-        opts = self.render_options
-        R_ci, t_ci = view.camera_from_isocenter()
-        dep = scene.deployment
-        n_seg, n_types = dep.marker_positions.shape[:2]
+    def _boxes(
+        self, scene: Scene, R_ci: np.ndarray, t_ci: np.ndarray
+    ) -> tuple[list[xray.Boxes], np.ndarray, np.ndarray]:
+        """The marker and distractor boxes of ``scene`` in the X-ray source frame.
 
+        Returns:
+            ``(boxes, markers_cam (N, 3) mm, dist_cam (K, 3) mm)``: the box sets and the
+            stent markers' and distractors' centres.
+        """
+        dep = scene.deployment
         markers_cam = dep.marker_positions.reshape(-1, 3) @ R_ci.T + t_ci
         marker_axes = np.einsum("ij,mkj->mki", R_ci, dep.marker_axes().reshape(-1, 3, 3))
         length, width, thickness = self.design.marker_size_mm
         half = np.tile([thickness / 2, width / 2, length / 2], (len(markers_cam), 1))
         labels = 1 + np.arange(len(markers_cam))
+        material = self.render_options.marker_material
         boxes = [
-            xray.Boxes(markers_cam, marker_axes, half, opts.marker_material, labels),
+            xray.Boxes(markers_cam, marker_axes, half, material, labels),
         ]
         dist_cam = scene.distractor_positions @ R_ci.T + t_ci
         if len(dist_cam):
@@ -282,10 +279,15 @@ class Simulator:
             d_half = np.tile([th / 2, w / 2, a / 2], (len(dist_cam), 1))
             d_labels = DISTRACTOR_LABEL_BASE + np.arange(len(dist_cam))
             boxes.append(xray.Boxes(dist_cam, d_axes, d_half, "gold", d_labels))
+        return boxes, markers_cam, dist_cam
 
+    def _tubes(self, scene: Scene, R_ci: np.ndarray, t_ci: np.ndarray) -> list[xray.Tubes]:
+        """The stent wires (and the catheter) of ``scene`` in the X-ray source frame."""
         wire_r = self.design.stent_wire_diameter_mm / 2.0
         tubes = [
-            xray.Tubes.from_polyline(s.path @ R_ci.T + t_ci, wire_r, opts.wire_material)
+            xray.Tubes.from_polyline(
+                s.path @ R_ci.T + t_ci, wire_r, self.render_options.wire_material
+            )
             for s in scene.mesh.stents
         ]
         if len(scene.catheter_path):
@@ -297,20 +299,54 @@ class Simulator:
                     closed=False,
                 )
             )
+        return tubes
 
-        background = self.background(view, rng) if rng is not None else self._still_background(view)
+    def _motion(self, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """A random motion of ``render_options.motion_px`` during the exposure.
+
+        Returns:
+            ``(motion (2,) px, shifts (S, 2) px or None)``: the displacement and the
+            sub-exposure shifts (none without an rng or a motion length).
+        """
+        opts = self.render_options
         motion = np.zeros(2)
         shifts = None
         if rng is not None and opts.motion_px > 0.0:
             angle = rng.uniform(0.0, 2 * math.pi)
             motion = opts.motion_px * np.array([math.cos(angle), math.sin(angle)])
             shifts = np.linspace(-0.5, 0.5, max(3, math.ceil(opts.motion_px) + 1))[:, None] * motion
+        return motion, shifts
+
+    def _xray_params(self, background: Background | None) -> xray.XrayParams:
+        """The renderer's parameters: the dose as a flat field (no patient) or under AEC."""
         params = xray.XrayParams()
-        quanta = opts.quanta_behind_patient or params.photons_per_pixel
+        quanta = self.render_options.quanta_behind_patient or params.photons_per_pixel
         if background is None:
-            params = replace(params, photons_per_pixel=quanta)
-        else:
-            params = replace(params, aec_quanta=quanta)
+            return replace(params, photons_per_pixel=quanta)
+        return replace(params, aec_quanta=quanta)
+
+    def render(
+        self,
+        scene: Scene,
+        view: CArm | None = None,
+        rng: np.random.Generator | None = None,
+        scene_index: int = 0,
+        view_index: int = 0,
+    ) -> Frame:
+        """Render one view of a scene.
+
+        ``rng`` None: noise-free, no random background jitter, no motion.
+        """
+        view = view or self.carm
+        opts = self.render_options
+        R_ci, t_ci = view.camera_from_isocenter()
+        dep = scene.deployment
+        n_seg, n_types = dep.marker_positions.shape[:2]
+        boxes, markers_cam, dist_cam = self._boxes(scene, R_ci, t_ci)
+        tubes = self._tubes(scene, R_ci, t_ci)
+
+        background = self.background(view, rng) if rng is not None else self._still_background(view)
+        motion, shifts = self._motion(rng)
         iodine = None
         if opts.contrast and background is not None:
             iodine = getattr(background, "aorta_mm", None)
@@ -320,7 +356,7 @@ class Simulator:
             tubes=tubes,
             background=background,
             iodine_mm=iodine,
-            params=params,
+            params=self._xray_params(background),
             rng=rng if opts.noise else None,
             motion_shifts_px=shifts,
         )
@@ -405,14 +441,15 @@ def write_dataset(
     n_scenes: int,
     views: Sequence[CArm],
     preview: bool = False,
-    log: TextIO = sys.stderr,
+    log: TextIO | None = sys.stderr,
     seed: int | None = None,
 ) -> dict:
     """Write ``n_scenes`` x ``len(views)`` frames and ``index.json`` under ``out_dir``.
 
     Per scene the deployed ground-truth mesh goes to ``scene_KKK_gt.ply`` (isocenter
     frame); per frame ``scene_KKK_view_JJ.{png,json}`` and ``..._mask.png`` (and
-    ``..._preview.png`` with ``preview``). Prints progress to ``log``.
+    ``..._preview.png`` with ``preview``). Shows a progress bar on ``log`` (a terminal;
+    None: quiet).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -420,7 +457,8 @@ def write_dataset(
     entries = []
     mesh_file = None
     last_scene = -1
-    for done, (scene, frame) in enumerate(simulator.frames(rng, n_scenes, views), 1):
+    frames = simulator.frames(rng, n_scenes, views)
+    for scene, frame in progress(frames, desc="simulate", total=total, file=log, unit="frame"):
         if frame.scene_index != last_scene:
             last_scene = frame.scene_index
             mesh_file = f"scene_{last_scene:03d}_gt.ply"
@@ -440,9 +478,6 @@ def write_dataset(
                 "secondary_angle_deg": frame.carm.secondary_angle_deg,
             }
         )
-        bar = "#" * (30 * done // total)
-        print(f"\rsimulate [{bar:<30}] {done}/{total}", end="", file=log, flush=True)
-    print("", file=log)
     index = {
         "format_version": FRAME_FORMAT_VERSION,
         "design": simulator.design.name,

@@ -4,7 +4,7 @@ Usage: ``.venv/bin/python -m stent_instantiation.train.arch_bench [--repeats N] 
 
 Each candidate is built with random weights (latency does not depend on them), put in
 eval mode, exported to ONNX with :func:`stent_instantiation.train.export.export_onnx` and
-run by onnxruntime exactly as :class:`stent_instantiation.detect.detector.MarkerDetector` runs the
+run by onnxruntime exactly as :class:`stent_instantiation.detect.MarkerDetector` runs the
 shipped model (same session options). Prints a Markdown table: parameters, multiply-adds
 per 512 x 512 frame, median and 90th-percentile latency of the network alone.
 """
@@ -79,7 +79,7 @@ def time_onnx(
     path: Path, size: int, repeats: int, threads: int, in_channels: int = 2
 ) -> np.ndarray:
     """Per-run latency (ms) of an ONNX marker model on a random ``size x size`` input."""
-    from stent_instantiation.detect.detector import make_session
+    from stent_instantiation.detect import make_session
 
     session = make_session(path, intra_op_threads=threads)
     x = np.random.default_rng(0).normal(size=(1, in_channels, size, size)).astype(np.float32)
@@ -94,6 +94,7 @@ def time_onnx(
 
 
 def main() -> None:
+    """Command line: print the latency table (``--repeats``, ``--threads``, ``--size``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--threads", type=int, default=2)

@@ -3,7 +3,7 @@
 The training chooses the mask threshold, the detection threshold and the counting rule
 on its validation frames (:mod:`stent_instantiation.train.thresholds`) and stores them in
 the ONNX metadata. When the centre extraction changes (e.g. the peak rule of
-:func:`stent_instantiation.detect.detector.extract_markers`), the same choice is made again here
+:func:`stent_instantiation.detect.extract_markers`), the same choice is made again here
 for an existing model, without retraining: the validation frames are rendered exactly as
 the training drew them (stream ``[VAL_SEED_TAG, seed]`` with the model's seed, the
 :class:`~stent_instantiation.train.data.FrameConditions` of its ``conditions`` metadata,
@@ -30,7 +30,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from stent_instantiation.detect.detector import (
+from stent_instantiation.detect import (
     DEFAULT_MODEL_PATH,
     MarkerDetector,
     mm_per_px_at_isocenter,
@@ -50,14 +50,17 @@ from stent_instantiation.train.thresholds import (
 )
 
 #: The metadata keys this command rewrites (the last: the validation frames' pixel size
-#: at the isocentre, the scale :class:`~stent_instantiation.detect.detector.MarkerDetector`
+#: at the isocentre, the scale :class:`~stent_instantiation.detect.MarkerDetector`
 #: resamples other frames to).
 CALIBRATED_KEYS = ("threshold", "detection_threshold", "count_by", "mm_per_px_at_isocenter")
 
 
 def model_conditions(metadata: dict[str, str]) -> FrameConditions:
-    """The frame conditions a model was trained under: its ``conditions`` metadata
-    (written by the training since it records them), else the defaults."""
+    """The frame conditions a model was trained under.
+
+    Its ``conditions`` metadata (written by the training since it records them), else
+    the defaults.
+    """
     raw = metadata.get("conditions")
     if raw is None:
         return FrameConditions()
@@ -108,8 +111,11 @@ def calibrate(
 
 
 def write_thresholds(model_path: str | Path, result: dict[str, Any], command: str) -> None:
-    """Write ``result``'s mask threshold, detection threshold, counting rule and pixel size
-    (and a ``calibration`` entry with ``command``) into the metadata of ``model_path``."""
+    """Write a calibration ``result`` into the metadata of ``model_path``.
+
+    The mask threshold, detection threshold, counting rule and pixel size, and a
+    ``calibration`` entry with ``command``.
+    """
     import onnx
 
     path = Path(model_path)

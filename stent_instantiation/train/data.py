@@ -25,11 +25,11 @@ Targets per crop:
 - ``density (C, C)`` float32: markers per pixel, a unit-mass Gaussian (σ =
   ``DENSITY_SIGMA_PX``) at every stent marker's exact projected centre, rendered from the
   transformed centres (exact under every augmentation). Summed over a marker component
-  it counts the markers in it (:func:`stent_instantiation.detect.detector.extract_markers`).
+  it counts the markers in it (:func:`stent_instantiation.detect.extract_markers`).
 
 The network input is computed on the full frame with
-:func:`stent_instantiation.detect.detector.normalize_image` and
-:func:`stent_instantiation.detect.detector.network_input` before cropping, exactly as at
+:func:`stent_instantiation.detect.normalize_image` and
+:func:`stent_instantiation.detect.network_input` before cropping, exactly as at
 inference.
 """
 
@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TextIO
@@ -45,10 +44,11 @@ from typing import TextIO
 import cv2
 import numpy as np
 
-from stent_instantiation.detect.detector import network_input, normalize_image
+from stent_instantiation.detect import network_input, normalize_image
 from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.progress import progress
 from stent_instantiation.sim.background import BackgroundBank, load_bank
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import DISTRACTOR_LABEL_BASE, RenderOptions, Simulator
@@ -104,7 +104,7 @@ class SampleFrame:
     Attributes:
         image: ``(H, W)`` float32 normalised image.
         inputs: ``(H, W, C)`` float32 network input (channels last, for warping):
-            :func:`stent_instantiation.detect.detector.network_input` of ``image``.
+            :func:`stent_instantiation.detect.network_input` of ``image``.
         labels: ``(H, W)`` uint8: 0 background, 1 stent marker, 2 distractor.
         marker_uv: ``(N, 2)`` exact stent-marker centres, px.
         design: graft name.
@@ -192,17 +192,8 @@ def render_frames(
     log: TextIO | None = sys.stderr,
     label: str = "render",
 ) -> list[SampleFrame]:
-    """``n`` frames from ``source`` with a progress bar on ``log``."""
-    frames = []
-    t0 = time.perf_counter()
-    for k in range(n):
-        frames.append(source.draw(rng))
-        if log is not None:
-            bar = "#" * (30 * (k + 1) // n)
-            print(f"\r{label} [{bar:<30}] {k + 1}/{n}", end="", file=log, flush=True)
-    if log is not None:
-        print(f"  {time.perf_counter() - t0:.1f} s", file=log, flush=True)
-    return frames
+    """``n`` frames from ``source`` with a progress bar on ``log`` (None: quiet)."""
+    return [source.draw(rng) for _ in progress(range(n), desc=label, file=log, unit="frame")]
 
 
 def density_map(
@@ -251,8 +242,12 @@ class AugmentOptions:
 def sample_crop(
     frame: SampleFrame, rng: np.random.Generator, opts: AugmentOptions
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One augmented crop (side ``S``): network input ``(K, S, S)`` float32, ``labels
-    (S, S)`` uint8 (0/1/2), ``density (S, S)`` float32."""
+    """One augmented crop of side ``S`` (``opts.crop_px``) of ``frame``.
+
+    Returns:
+        ``(inputs (K, S, S) float32, labels (S, S) uint8 (0/1/2), density (S, S)
+        float32)``: the network input, the labels and the density target.
+    """
     h, w = frame.image.shape
     c = opts.crop_px
     if len(frame.marker_uv) and rng.random() < opts.p_near_marker:

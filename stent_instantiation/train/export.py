@@ -1,7 +1,7 @@
-"""ONNX export of a marker network for :class:`stent_instantiation.detect.detector.MarkerDetector`.
+"""ONNX export of a marker network for :class:`stent_instantiation.detect.MarkerDetector`.
 
 The exported graph takes ``image``: ``(1, C, H, W)`` float32, the network input
-(:func:`stent_instantiation.detect.detector.network_input`; ``C`` is the metadata
+(:func:`stent_instantiation.detect.network_input`; ``C`` is the metadata
 ``input_channels``), ``H, W`` any multiples of the network stride, and returns
 ``probability``: ``(1, 1, H, W)`` float32, the per-pixel marker probability (the sigmoid
 is inside the graph), and, for a network with the second head, ``density``:
@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from stent_instantiation.detect.detector import NORMALIZATION_ID
+from stent_instantiation.detect import NORMALIZATION_ID
 from stent_instantiation.train.losses import DENSITY_SCALE
 from stent_instantiation.train.onnx_metadata import set_metadata
 
@@ -35,9 +35,12 @@ OPSET = 17
 
 
 class ProbabilityHead(nn.Module):
-    """``net`` with its outputs made usable: a sigmoid on channel 0 (marker probability)
-    and, when ``density`` is true, channel 1 rectified and divided by
-    :data:`~stent_instantiation.train.losses.DENSITY_SCALE` (markers per pixel)."""
+    """``net`` with its outputs made usable, for export.
+
+    A sigmoid on channel 0 (marker probability) and, when ``density`` is true, channel 1
+    rectified and divided by :data:`~stent_instantiation.train.losses.DENSITY_SCALE`
+    (markers per pixel).
+    """
 
     def __init__(self, net: nn.Module, density: bool) -> None:
         super().__init__()

@@ -55,8 +55,11 @@ def weighted_ce(
     target: torch.Tensor,
     weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Mean of ``-w_y log(p_t)``; ``logits``, ``target`` (0/1 float) and ``weight``
-    ``(B, H, W)`` (None: the paper's 30 / 1 from the target)."""
+    """Mean of ``-w_y log(p_t)``, the paper's weighted cross-entropy.
+
+    ``logits``, ``target`` (0/1 float) and ``weight`` are ``(B, H, W)`` (``weight`` None:
+    the paper's 30 / 1 from the target).
+    """
     w = torch.where(target > 0.5, MARKER_WEIGHT, BACKGROUND_WEIGHT) if weight is None else weight
     return -(w * _log_pt(logits, target)).mean()
 
@@ -75,6 +78,9 @@ def focal_loss(
 
 
 def density_loss(pred: torch.Tensor, density: torch.Tensor) -> torch.Tensor:
-    """Mean squared error of the scaled density; ``pred`` is the head's raw output
-    ``(B, H, W)`` (already on the scaled density), ``density`` markers per pixel."""
+    """Mean squared error of the scaled density.
+
+    ``pred`` is the head's raw output ``(B, H, W)`` (already on the scaled density),
+    ``density`` the target in markers per pixel.
+    """
     return functional.mse_loss(pred, density * DENSITY_SCALE)

@@ -1,7 +1,7 @@
 """Marker segmentation networks: a U-Net built for CPU speed, and the standard U-Net.
 
 All networks map the network input ``(B, C, H, W)`` float32 (``C`` = 1: the normalised
-image; 2: plus its local contrast, :func:`stent_instantiation.detect.detector.network_input`) to
+image; 2: plus its local contrast, :func:`stent_instantiation.detect.network_input`) to
 per-pixel logits ``(B, out_channels, H, W)`` (marker, and optionally marker density);
 ``H`` and ``W`` must be multiples of :attr:`stride` (the detector pads to that).
 
@@ -84,7 +84,7 @@ class FastUNetConfig:
         merge: ``"concat"`` (U-Net skip: concatenate, then a 1 x 1 conv) or ``"add"``.
         out_channels: output logits per pixel (1: marker vs background).
         in_channels: input channels (1: the normalised image; 2: plus its local
-            contrast, :func:`stent_instantiation.detect.detector.network_input`).
+            contrast, :func:`stent_instantiation.detect.network_input`).
         refine: 0: the pixel-shuffle head gives the logits directly; ``n > 0``: it gives
             4 feature channels per pixel, which are concatenated with the input image and
             refined at full resolution by a 3 x 3 convolution with ``n`` channels (+ BN,

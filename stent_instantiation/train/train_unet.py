@@ -1,8 +1,8 @@
-"""Train the marker network with the paper's two-step schedule, and the weighted baseline.
+r"""Train the marker network with the paper's two-step schedule, and the weighted baseline.
 
 Usage (the shipped model; see ``stent_instantiation/models/marker_unet.md``)::
 
-    nice -n 19 .venv/bin/python -m stent_instantiation.train.train_unet \\
+    nice -n 19 .venv/bin/python -m stent_instantiation.train.train_unet \
         --out runs/marker_unet --seed 0 --ship
 
 Steps (paper §II-D):
@@ -36,7 +36,6 @@ import copy
 import csv
 import json
 import math
-import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -48,11 +47,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from stent_instantiation.detect.detector import (
-    DEFAULT_MM_PER_PX,
-    DEFAULT_MODEL_PATH,
-    mm_per_px_at_isocenter,
-)
+from stent_instantiation.detect import mm_per_px_at_isocenter
+from stent_instantiation.progress import progress
 from stent_instantiation.train.data import (
     TRAIN_SEED_TAG,
     VAL_SEED_TAG,
@@ -77,14 +73,12 @@ from stent_instantiation.train.models import (
     ModelSpec,
     count_parameters,
 )
+from stent_instantiation.train.ship import ship
 from stent_instantiation.train.thresholds import (
     DEFAULT_VAL_FRAMES,
     THRESHOLDS,
     select_thresholds,
 )
-
-#: The package folder the shipped models go to.
-SHIP_DIR = DEFAULT_MODEL_PATH.parent
 
 
 @dataclass
@@ -145,34 +139,6 @@ class TrainConfig:
 # ---------------------------------------------------------------------- helpers
 
 
-class Progress:
-    """A one-line progress bar with the running loss and an ETA (on ``stream``)."""
-
-    def __init__(self, total: int, label: str, stream: TextIO | None = sys.stderr) -> None:
-        self.total, self.label, self.stream = total, label, stream
-        self.t0 = time.perf_counter()
-
-    def update(self, done: int, **values: float) -> None:
-        """Redraw after ``done`` of ``total`` steps."""
-        if self.stream is None:
-            return
-        el = time.perf_counter() - self.t0
-        eta = el / max(done, 1) * (self.total - done)
-        bar = "#" * (25 * done // self.total)
-        vals = " ".join(f"{k} {v:.4f}" for k, v in values.items())
-        print(
-            f"\r{self.label} [{bar:<25}] {done}/{self.total} {vals} {el:.0f}s eta {eta:.0f}s ",
-            end="",
-            file=self.stream,
-            flush=True,
-        )
-
-    def close(self) -> None:
-        """End the line."""
-        if self.stream is not None:
-            print("", file=self.stream, flush=True)
-
-
 def lr_at(step: int, total: int, peak: float, warmup: int) -> float:
     """Linear warm-up over ``warmup`` steps, then cosine decay to 2 % of ``peak``."""
     if step < warmup:
@@ -208,8 +174,10 @@ def train_step(
     density_weight: float,
     weight: torch.Tensor | None = None,
 ) -> tuple[float, float]:
-    """One optimiser step; returns (segmentation loss, density loss). ``weight``: per-pixel
-    ``w_y`` (None: the paper's 30 / 1 from the target)."""
+    """One optimiser step; returns (segmentation loss, density loss).
+
+    ``weight``: per-pixel ``w_y`` (None: the paper's 30 / 1 from the target).
+    """
     net.train()
     y = net(x)
     ls = seg_loss(y[:, 0], target, weight)
@@ -223,8 +191,11 @@ def train_step(
 
 @torch.no_grad()
 def predict(net: nn.Module, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """Probability and density ``(H, W)`` of a network input ``(C, H, W)`` (H, W multiples
-    of the stride)."""
+    """Probability and density ``(H, W)`` of a network input ``(C, H, W)``.
+
+    ``H`` and ``W`` must be multiples of the network's stride; density None without a
+    density head.
+    """
     net.eval()
     y = net(torch.from_numpy(np.ascontiguousarray(inputs))[None])[0]
     prob = torch.sigmoid(y[0]).numpy()
@@ -235,9 +206,12 @@ def predict(net: nn.Module, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray 
 def validate(
     net: nn.Module, frames: Sequence[SampleFrame], thresholds: Sequence[float] = THRESHOLDS
 ) -> dict[str, Any]:
-    """Validation of ``net`` over full frames (:func:`~stent_instantiation.train.thresholds.
-    select_thresholds`: the mask threshold with the highest mean IoU, the detection
-    threshold and counting rule with the highest F2 within 1 mm)."""
+    """Validation of ``net`` over full frames.
+
+    :func:`~stent_instantiation.train.thresholds.select_thresholds`: the mask threshold
+    with the highest mean IoU, the detection threshold and counting rule with the highest
+    F2 within 1 mm.
+    """
     return select_thresholds(lambda x: predict(net, x), frames, thresholds)
 
 
@@ -317,94 +291,128 @@ class StageState:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
+@dataclass
+class _Run:
+    """What every stage of one training run shares."""
+
+    cfg: TrainConfig
+    source: FrameSource
+    val: Sequence[SampleFrame]
+    csv_log: CsvLog
+    t_start: float
+    log: TextIO | None
+
+
 def _run_stage(
+    run: _Run,
     states: Sequence[StageState],
-    cfg: TrainConfig,
-    source: FrameSource,
-    val: Sequence[SampleFrame],
     first_epoch: int,
     n_epochs: int,
     peak_lr: float,
     warmup: int,
-    csv_log: CsvLog,
-    t_start: float,
-    log: TextIO | None,
 ) -> None:
-    """Train ``states`` (one or several networks on the same batches) for ``n_epochs``."""
+    """Train ``states`` (one or several networks on the same batches) for ``n_epochs``.
+
+    Epoch ``e`` renders its frames from the stream ``[TRAIN_SEED_TAG, seed, e]`` and
+    draws its batches from ``[TRAIN_SEED_TAG, seed, e, 1]``; the learning rate follows
+    :func:`lr_at` over the stage's steps. After each epoch every network is validated,
+    logged and checkpointed.
+    """
+    cfg = run.cfg
     total = n_epochs * cfg.steps_per_epoch
     step = 0
     for e in range(first_epoch, first_epoch + n_epochs):
         frames = render_frames(
-            source,
+            run.source,
             np.random.default_rng([TRAIN_SEED_TAG, cfg.seed, e]),
             cfg.frames_per_epoch,
-            log,
+            run.log,
             label=f"epoch {e + 1:2d} render",
         )
         cache = FrameCache(frames, cfg.augment)
         brng = np.random.default_rng([TRAIN_SEED_TAG, cfg.seed, e, 1])
         names = "+".join(s.name for s in states)
-        bar = Progress(cfg.steps_per_epoch, f"epoch {e + 1:2d} {names}", log)
+        bar = progress(
+            total=cfg.steps_per_epoch, desc=f"epoch {e + 1:2d} {names}", file=run.log, unit="step"
+        )
         for s in states:
             s.seg.clear()
             s.dens.clear()
         lr = peak_lr
-        for k in range(cfg.steps_per_epoch):
+        for _ in range(cfg.steps_per_epoch):
             lr = lr_at(step, total, peak_lr, warmup)
-            x, target, density, weight = _tensors(
-                cache.batch(brng, cfg.batch), cfg.distractor_weight
-            )
-            for s in states:
-                for g in s.opt.param_groups:
-                    g["lr"] = lr
-                ls, ld = train_step(
-                    s.net, s.opt, x, target, density, s.loss, cfg.density_weight, weight
-                )
-                s.seg.append(ls)
-                s.dens.append(ld)
+            _step_all(states, cfg, cache.batch(brng, cfg.batch), lr)
             step += 1
-            bar.update(k + 1, **{f"{s.name}": float(np.mean(s.seg[-50:])) for s in states})
+            running = {s.name: f"{float(np.mean(s.seg[-50:])):.4f}" for s in states}
+            bar.set_postfix(running, refresh=False)
+            bar.update(1)
         bar.close()
         for s in states:
-            v = validate(s.net, val)
-            s.history.append(v)
-            b = v["best"]
-            csv_log.row(
-                stage=s.name,
-                epoch=e + 1,
-                step=step,
-                wall_s=time.perf_counter() - t_start,
-                lr=lr,
-                seg_loss=float(np.mean(s.seg)),
-                density_loss=float(np.mean(s.dens)),
-                **{"val_iou_at_0.5": v["iou_by_threshold"][0.5]},
-                val_iou_best=b["iou"],
-                val_mask_threshold=float(v["mask_threshold"]),
-                val_detection=f"{v['detection_threshold']}/{v['count_by']}",
-                val_recall_1mm=b["recall"],
-                val_precision_1mm=b["precision"],
-                val_fp_per_frame=b["fp_per_frame"],
-                val_center_err_px_median=b["center_err_px_median"],
-            )
-            extra = {"stage": s.name, "epoch": e + 1, "validation": v}
-            ck = Path(cfg.out) / "checkpoints"
-            save_checkpoint(ck / f"{s.name}_epoch{e + 1:02d}.pt", s.net, cfg, extra)
-            save_checkpoint(ck / f"{s.name}_last.pt", s.net, cfg, extra)
-            if log is not None:
-                print(
-                    f"  {s.name}: val IoU {b['iou']:.3f} @ {v['mask_threshold']:.1f} "
-                    f"(@0.5 {v['iou_by_threshold'][0.5]:.3f}), recall {b['recall']:.4f} "
-                    f"@ {v['detection_threshold']:.1f}/{v['count_by']}, "
-                    f"FP/frame {b['fp_per_frame']:.2f}, "
-                    f"centre err {b['center_err_px_median']:.3f} px",
-                    file=log,
-                    flush=True,
-                )
+            _end_of_epoch(run, s, e, step, lr)
+
+
+def _step_all(
+    states: Sequence[StageState],
+    cfg: TrainConfig,
+    batch: tuple[np.ndarray, np.ndarray, np.ndarray],
+    lr: float,
+) -> None:
+    """One optimiser step of every network of ``states`` on ``batch``, at ``lr``."""
+    x, target, density, weight = _tensors(batch, cfg.distractor_weight)
+    for s in states:
+        for g in s.opt.param_groups:
+            g["lr"] = lr
+        ls, ld = train_step(s.net, s.opt, x, target, density, s.loss, cfg.density_weight, weight)
+        s.seg.append(ls)
+        s.dens.append(ld)
+
+
+def _end_of_epoch(run: _Run, s: StageState, e: int, step: int, lr: float) -> None:
+    """Validate ``s`` after epoch ``e``, log the row, save the checkpoints, report."""
+    cfg = run.cfg
+    v = validate(s.net, run.val)
+    s.history.append(v)
+    b = v["best"]
+    run.csv_log.row(
+        stage=s.name,
+        epoch=e + 1,
+        step=step,
+        wall_s=time.perf_counter() - run.t_start,
+        lr=lr,
+        seg_loss=float(np.mean(s.seg)),
+        density_loss=float(np.mean(s.dens)),
+        **{"val_iou_at_0.5": v["iou_by_threshold"][0.5]},
+        val_iou_best=b["iou"],
+        val_mask_threshold=float(v["mask_threshold"]),
+        val_detection=f"{v['detection_threshold']}/{v['count_by']}",
+        val_recall_1mm=b["recall"],
+        val_precision_1mm=b["precision"],
+        val_fp_per_frame=b["fp_per_frame"],
+        val_center_err_px_median=b["center_err_px_median"],
+    )
+    extra = {"stage": s.name, "epoch": e + 1, "validation": v}
+    ck = Path(cfg.out) / "checkpoints"
+    save_checkpoint(ck / f"{s.name}_epoch{e + 1:02d}.pt", s.net, cfg, extra)
+    save_checkpoint(ck / f"{s.name}_last.pt", s.net, cfg, extra)
+    if run.log is not None:
+        print(
+            f"  {s.name}: val IoU {b['iou']:.3f} @ {v['mask_threshold']:.1f} "
+            f"(@0.5 {v['iou_by_threshold'][0.5]:.3f}), recall {b['recall']:.4f} "
+            f"@ {v['detection_threshold']:.1f}/{v['count_by']}, "
+            f"FP/frame {b['fp_per_frame']:.2f}, "
+            f"centre err {b['center_err_px_median']:.3f} px",
+            file=run.log,
+            flush=True,
+        )
 
 
 def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
-    """Run the whole schedule; returns ``{"focal": {...}, "weighted": {...}, ...}`` with
-    the exported model paths, their thresholds and the last validation."""
+    """Run the whole schedule (``log``: progress and messages; None: quiet).
+
+    Returns:
+        ``{"focal": {...}, "weighted": {...}, ...}`` with the exported model paths,
+        their thresholds and the last validation.
+    """
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
@@ -421,218 +429,88 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
     net = FastMarkerUNet(net_cfg)
     if log is not None:
         print(f"network: {count_parameters(net):,} parameters, {net_cfg}", file=log)
-    csv_log = CsvLog(out / "log.csv")
+    run = _Run(cfg, source, val, CsvLog(out / "log.csv"), t_start, log)
 
     def adamw(m: nn.Module) -> torch.optim.Optimizer:
         return torch.optim.AdamW(m.parameters(), lr=cfg.lr_weighted, weight_decay=cfg.weight_decay)
 
     step1 = StageState("weighted_step1", net, adamw(net), weighted_ce)
     warm = min(200, cfg.epochs_weighted * cfg.steps_per_epoch // 10 + 1)
-    _run_stage(
-        [step1],
-        cfg,
-        source,
-        val,
-        0,
-        cfg.epochs_weighted,
-        cfg.lr_weighted,
-        warm,
-        csv_log,
-        t_start,
-        log,
-    )
+    _run_stage(run, [step1], 0, cfg.epochs_weighted, cfg.lr_weighted, warm)
     focal_net = copy.deepcopy(net)
     states = [StageState("focal", focal_net, adamw(focal_net), focal_loss)]
     if cfg.baseline:
         base_net = copy.deepcopy(net)
         states.append(StageState("weighted", base_net, adamw(base_net), weighted_ce))
     if cfg.epochs_focal > 0:
-        _run_stage(
-            states,
-            cfg,
-            source,
-            val,
-            cfg.epochs_weighted,
-            cfg.epochs_focal,
-            cfg.lr_focal,
-            1,
-            csv_log,
-            t_start,
-            log,
-        )
+        _run_stage(run, states, cfg.epochs_weighted, cfg.epochs_focal, cfg.lr_focal, 1)
     result: dict[str, Any] = {
         "config": cfg.to_dict(),
         "network": net_cfg.to_dict(),
         "parameters": count_parameters(net),
         "mm_per_px_at_isocenter": mm_per_px_at_isocenter(source.carm),
     }
-    names = {"focal": "marker_unet.onnx", "weighted": "marker_unet_weighted.onnx"}
     for s in states:
-        v = s.history[-1] if s.history else validate(s.net, val)
-        thr = float(v["mask_threshold"])
-        path = export_onnx(
-            s.net,
-            out / names[s.name],
-            stride=s.net.stride,  # type: ignore[arg-type]
-            threshold=thr,
-            metadata={
-                "detection_threshold": f"{v['detection_threshold']:g}",
-                "count_by": v["count_by"],
-                "description": f"stent marker U-Net ({s.name} loss), stent_instantiation",
-                "loss": s.name,
-                "seed": cfg.seed,
-                "network": net_cfg.to_dict(),
-                "conditions": asdict(cfg.conditions),
-                "mm_per_px_at_isocenter": f"{mm_per_px_at_isocenter(source.carm):.9g}",
-            },
-        )
-        result[s.name] = {
-            "onnx": str(path),
-            "threshold": thr,
-            "detection_threshold": v["detection_threshold"],
-            "count_by": v["count_by"],
-            "validation": v,
-            "size_bytes": path.stat().st_size,
-        }
+        result[s.name] = _export(run, s, net_cfg)
     result["wall_s"] = time.perf_counter() - t_start
     (out / "result.json").write_text(json.dumps(result, indent=1, default=str) + "\n", "utf-8")
     return result
 
 
-def ship(result: dict[str, Any], command: str, dest: Path = SHIP_DIR, eval_seed: int = 0) -> dict:
-    """Copy the exported models into the package, evaluate them on the held-out set and
-    write the model card ``marker_unet.md``; returns the evaluation results."""
-    from stent_instantiation.evaluation.detection import evaluate_detector, heldout_frames
-
-    dest.mkdir(parents=True, exist_ok=True)
-    out = Path(result["config"]["out"])
-    kinds = {
-        "focal": ("onnx", "marker_unet.onnx"),
-        "weighted": ("weighted", "marker_unet_weighted.onnx"),
-    }
-    frames = list(heldout_frames(eval_seed))
-    evals = {}
-    for stage, (kind, name) in kinds.items():
-        if stage not in result:
-            continue
-        shutil.copyfile(result[stage]["onnx"], dest / name)
-        evals[kind] = evaluate_detector(
-            kind, out / "eval", eval_seed, model_path=dest / name, frames=frames
-        )
-    evals["classical"] = evaluate_detector("classical", out / "eval", eval_seed, frames=frames)
-    card = model_card(result, command, evals)
-    (dest / "marker_unet.md").write_text(card, "utf-8")
-    (out / "marker_unet.md").write_text(card, "utf-8")
-    return evals
+#: The exported model file of each stage that is shipped.
+ONNX_NAMES = {"focal": "marker_unet.onnx", "weighted": "marker_unet_weighted.onnx"}
 
 
-def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> str:
-    """The Markdown model card of a training result and its held-out evaluation."""
-    from stent_instantiation.evaluation.detection import report_markdown
+def _export(run: _Run, s: StageState, net_cfg: FastUNetConfig) -> dict[str, Any]:
+    """Export ``s``'s network to ONNX with its chosen thresholds; its entry of the result.
 
-    cfg = result["config"]
-    f = result["focal"]
-    cond = cfg["conditions"]
-    gw = cond.get("graft_weights")
-    grafts = "uniformly" if not gw else "probabilities " + ", ".join(f"{w:g}" for w in gw)
-    stride = 2 ** len(result["network"]["widths"])
-    motion_recall = evals["onnx"]["motion"]["recall_1mm"] if "onnx" in evals else math.nan
-    lines = [
-        "# marker_unet.onnx — Focal U-Net stent-marker segmentation",
-        "",
-        "Model card (written by `stent_instantiation.train.train_unet --ship`; details in "
-        "`docs/detection.md`).",
-        "",
-        "## What it is",
-        "",
-        f"- File: `marker_unet.onnx`, {f['size_bytes'] / 1e3:.0f} kB, "
-        f"{result['parameters']:,} parameters, ONNX opset 17, onnxruntime CPU.",
-        f"- Architecture: `FastMarkerUNet` {json.dumps(result['network'])}"
-        f" (2×2 space-to-depth stem, depthwise-separable levels at 1/2..1/{stride} "
-        "resolution, concatenated skips, pixel-shuffle head), output channels: marker "
-        "logit and marker density.",
-        f"- Input `image` (1, {result['network']['in_channels']}, H, W) float32, H and W "
-        f"multiples of {stride} (`detect.network_input`; the detector pads): channel 0 the "
-        "normalised frame "
-        "`x = (I - p50) / (p99.5 - p0.5)` (percentiles of `I[::4, ::4]`, brighter = more "
-        "attenuation), channel 1 its local contrast `x - opening11(x)` divided by 10 x its "
-        "noise level (MAD). Outputs `probability` (1, 1, H, W) = sigmoid(logit) and "
-        "`density` (1, 1, H, W), markers per pixel.",
-        f"- Pixel size {result.get('mm_per_px_at_isocenter', DEFAULT_MM_PER_PX):.3f} mm at "
-        "the isocentre (metadata `mm_per_px_at_isocenter`, the training frames'); frames "
-        "whose pixels differ by more than 1.2 x are resampled to it by the detector.",
-        f"- Detection threshold {f['detection_threshold']:.2f}, merged markers counted by "
-        f"`{f['count_by']}` (chosen on the validation frames for the highest F2).",
-        f"- Mask threshold (chosen on the validation frames for the highest IoU): "
-        f"{f['threshold']:.2f} (in the model metadata).",
-        "- Target: stent markers vs everything else; distractor markers (commercial gold "
-        "markers at the fenestrations) are background.",
-        "",
-        "## Training",
-        "",
-        f"- Command: `{command}`",
-        f"- Seed {cfg['seed']}; wall time {result['wall_s'] / 60:.1f} min on this project's "
-        "2-core CPU machine (no GPU, other jobs running).",
-        f"- Step 1: weighted cross-entropy (w = 30 markers, 1 background), "
-        f"{cfg['epochs_weighted']} epochs x {cfg['steps_per_epoch']} steps, AdamW, peak lr "
-        f"{cfg['lr_weighted']:g}, warm-up then cosine.",
-        f"- Step 2: focal loss (γ = 2, same weights) from step 1, {cfg['epochs_focal']} epochs "
-        f"x {cfg['steps_per_epoch']} steps, peak lr {cfg['lr_focal']:g}, cosine. The weighted "
-        "baseline (`marker_unet_weighted.onnx`) continues step 1 with the weighted loss on "
-        "the same batches.",
-        f"- Density head: MSE on the density scaled to a unit peak, weight "
-        f"{cfg['density_weight']:g}.",
-        f"- Batches of {cfg['batch']} crops of {cfg['augment']['crop_px']} px; "
-        f"{cfg['frames_per_epoch']} new simulated frames per epoch "
-        f"({(cfg['epochs_weighted'] + cfg['epochs_focal']) * cfg['frames_per_epoch']} in all): "
-        f"iliac / fenestrated / thoracic grafts ({grafts}), primary -90..90°, secondary "
-        f"±25°, 'paper' or 'mild' deployments, {cond['quanta'][0]:g}-{cond['quanta'][1]:g} "
-        "quanta/px (log-uniform), distractors on "
-        f"{100 * cond['p_distractors']:.0f} % of the scenes (the fenestrated graft's), "
-        f"motion 1-6 px on {100 * cond['p_motion']:.0f} %, procedural background on "
-        f"{100 * cond['p_procedural']:.0f} % (else real anatomy), contrast on "
-        f"{100 * cond['p_contrast']:.0f} %, catheter on {100 * cond['p_catheter']:.0f} %; "
-        "rotations in 15° steps (oblique ones on 25 % of the crops) and flips.",
-        f"- Loss weights: markers 30, background 1, distractor pixels "
-        f"{cfg['distractor_weight']:g} (distractors are background for the target).",
-        "",
-        "## Validation (simulated, separate stream, during training)",
-        "",
-        "| network | threshold | IoU | recall ≤1 mm | FP / frame | centre err. median px |",
-        "|---|---|---|---|---|---|",
-    ]
-    for stage in ("focal", "weighted"):
-        if stage in result:
-            r = result[stage]
-            b = r["validation"]["best"]
-            lines.append(
-                f"| {stage} | {r['threshold']:.2f} | {b['iou']:.3f} | {100 * b['recall']:.2f} % | "
-                f"{b['fp_per_frame']:.2f} | {b['center_err_px_median']:.3f} |"
-            )
-    lines += ["", "## Held-out test set (the paper's 13-view protocol)", ""]
-    ordered = [evals[k] for k in ("onnx", "weighted", "classical") if k in evals]
-    body = report_markdown(
-        ordered, "python -m stent_instantiation.evaluation.detection --out runs/eval --seed 0"
+    The thresholds are those of its last validation (validated now if it has none).
+    """
+    cfg = run.cfg
+    v = s.history[-1] if s.history else validate(s.net, run.val)
+    thr = float(v["mask_threshold"])
+    path = export_onnx(
+        s.net,
+        Path(cfg.out) / ONNX_NAMES[s.name],
+        stride=s.net.stride,  # type: ignore[arg-type]
+        threshold=thr,
+        metadata={
+            "detection_threshold": f"{v['detection_threshold']:g}",
+            "count_by": v["count_by"],
+            "description": f"stent marker U-Net ({s.name} loss), stent_instantiation",
+            "loss": s.name,
+            "seed": cfg.seed,
+            "network": net_cfg.to_dict(),
+            "conditions": asdict(cfg.conditions),
+            "mm_per_px_at_isocenter": f"{mm_per_px_at_isocenter(run.source.carm):.9g}",
+        },
     )
-    lines += body.splitlines()[2:]
-    lines += [
-        "",
-        "## Limits",
-        "",
-        "- Trained and tested on simulated frames only (docs/simulator.md); real "
-        "fluoroscopy will differ in noise texture, anatomy, devices and marker shapes.",
-        "- Markers closer than about 1 mm in projection merge; they are counted and split, "
-        "but their split centres are less accurate.",
-        "- Distractor markers: with distractor pixels weighted as plain background this "
-        "model segments most of them as stent markers (the FP on the fenestrated graft); "
-        "the hard-negative variant trades that for recall (docs/detection.md).",
-        f"- Motion blur (5 px): recall {100 * motion_recall:.1f} % on those frames.",
-    ]
-    return "\n".join(lines) + "\n"
+    return {
+        "onnx": str(path),
+        "threshold": thr,
+        "detection_threshold": v["detection_threshold"],
+        "count_by": v["count_by"],
+        "validation": v,
+        "size_bytes": path.stat().st_size,
+    }
 
 
 def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]:
+    """The run's configuration and the parsed arguments of the command line ``argv``."""
     d = TrainConfig()
+    p = _parser(d)
+    a = p.parse_args(argv)
+    try:
+        quanta = tuple(float(q) for q in a.quanta.split(","))
+    except ValueError:
+        quanta = ()
+    if len(quanta) != 2 or not 0 < quanta[0] <= quanta[1] or not math.isfinite(quanta[1]):
+        p.error(f"--quanta must be LO,HI with 0 < LO <= HI, got {a.quanta!r}")
+    return _config(a, d.conditions, quanta), a
+
+
+def _parser(d: TrainConfig) -> argparse.ArgumentParser:
+    """The command line's parser, with ``d``'s values as the defaults."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=d.out, help="output folder")
     p.add_argument("--seed", type=int, default=d.seed)
@@ -675,14 +553,12 @@ def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]
     p.add_argument(
         "--ship", action="store_true", help="copy the models into the package, evaluate, card"
     )
-    a = p.parse_args(argv)
-    try:
-        quanta = tuple(float(q) for q in a.quanta.split(","))
-    except ValueError:
-        quanta = ()
-    if len(quanta) != 2 or not 0 < quanta[0] <= quanta[1] or not math.isfinite(quanta[1]):
-        p.error(f"--quanta must be LO,HI with 0 < LO <= HI, got {a.quanta!r}")
-    cfg = TrainConfig(
+    return p
+
+
+def _config(a: argparse.Namespace, dc: FrameConditions, quanta: tuple[float, ...]) -> TrainConfig:
+    """The :class:`TrainConfig` of parsed arguments ``a`` (``dc``: the default conditions)."""
+    return TrainConfig(
         out=a.out,
         seed=a.seed,
         epochs_weighted=a.epochs_weighted,
@@ -714,7 +590,6 @@ def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, argparse.Namespace]
             quanta=quanta,
         ),
     )
-    return cfg, a
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -12,11 +12,9 @@ from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, lo
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.sim.background import (
     DEFAULT_BANK_PATH,
-    PROCEDURAL_KINDS,
     Background,
     BackgroundBank,
     load_bank,
-    procedural_background,
     rescale_carm,
 )
 from stent_instantiation.sim.ct_bank import (
@@ -29,6 +27,7 @@ from stent_instantiation.sim.ct_bank import (
     render_drr_views,
     render_line_integrals,
 )
+from stent_instantiation.sim.procedural import PROCEDURAL_KINDS, procedural_background
 
 
 @pytest.fixture(scope="module")
