@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, CArm, load_carm
-from stent_instantiation.io.resources import config_dir
+from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, CArm
 from stent_instantiation.sim.background import (
     DEFAULT_BANK_PATH,
     Background,
@@ -28,12 +27,6 @@ from stent_instantiation.sim.ct_bank import (
     render_line_integrals,
 )
 from stent_instantiation.sim.procedural import PROCEDURAL_KINDS, procedural_background
-
-
-@pytest.fixture(scope="module")
-def carm() -> CArm:
-    return load_carm(config_dir() / "carm" / "flat_panel_512.yaml")
-
 
 # ---------------------------------------------------------------------- synthetic CT
 

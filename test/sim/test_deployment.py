@@ -5,17 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stent_instantiation.geometry.design import load_design
 from stent_instantiation.geometry.mesh import build_mesh
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.sim.deployment import DeploymentParams, deploy
 
 DESIGNS = config_dir() / "designs"
-
-
-@pytest.fixture(scope="module")
-def design():
-    return load_design(DESIGNS / "fenestrated.yaml")
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from stent_instantiation.cli.main import main
-from stent_instantiation.geometry.carm import CArm, load_carm
-from stent_instantiation.geometry.design import load_design
+from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.sim.deployment import DeploymentParams
 from stent_instantiation.sim.scene import SceneOptions
@@ -23,16 +22,6 @@ from stent_instantiation.sim.simulator import (
 )
 
 CONFIG = config_dir()
-
-
-@pytest.fixture(scope="module")
-def design():
-    return load_design(CONFIG / "designs" / "fenestrated.yaml")
-
-
-@pytest.fixture(scope="module")
-def carm() -> CArm:
-    return load_carm(CONFIG / "carm" / "flat_panel_512.yaml")
 
 
 def test_ground_truth_reprojects_exactly(design, carm) -> None:

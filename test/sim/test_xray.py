@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from stent_instantiation.errors import StentInstantiationError
-from stent_instantiation.geometry.carm import CArm, load_carm, project_points
-from stent_instantiation.io.resources import resolve_carm
+from stent_instantiation.geometry.carm import CArm, project_points
 from stent_instantiation.sim.materials import (
     MATERIALS,
     TABLES,
@@ -33,11 +32,6 @@ from stent_instantiation.sim.xray import (
 MONO = Spectrum.effective(60.0)
 #: No scatter, no blur, one energy: attenuation is exactly Σ μ L (pixel-averaged exp).
 IDEAL = XrayParams(spectrum=MONO, scatter_fraction=0.0, detector_blur_sigma_px=0.0)
-
-
-@pytest.fixture(scope="module")
-def carm() -> CArm:
-    return load_carm(resolve_carm("flat_panel_512"))
 
 
 def small_carm(size: int = 96) -> CArm:
