@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterable
-from typing import Any, TextIO, TypeVar
+from typing import Any, TypeVar
 
 from tqdm import tqdm
 
@@ -24,7 +24,7 @@ def progress(
     *,
     desc: str,
     total: int | float | None = None,
-    file: TextIO | None | Any = _DEFAULT,
+    file: Any = _DEFAULT,
     unit: str = "it",
     **kwargs: Any,
 ) -> tqdm:
