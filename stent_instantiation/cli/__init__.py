@@ -17,8 +17,9 @@ does not import its own module twice. The entry point is ``cli.main.main``
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from stent_instantiation.lazy_exports import lazy_exports
 
 #: Public name -> the module that defines it (imported lazily, PEP 562).
 _PUBLIC = {
@@ -49,17 +50,4 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from stent_instantiation.cli.main import build_parser
     from stent_instantiation.cli.solve import solve_files
 
-
-def __getattr__(name: str) -> Any:
-    """Import a public name on first use."""
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module 'stent_instantiation.cli' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    """The package's names, the lazy public ones included."""
-    return sorted(set(globals()) | set(_PUBLIC))
+__getattr__, __dir__ = lazy_exports(__name__, _PUBLIC)

@@ -23,8 +23,9 @@ does not import it twice (and ``import stent_instantiation.evaluation`` stays li
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from stent_instantiation.lazy_exports import lazy_exports
 
 #: Public name -> the module that defines it (imported lazily, PEP 562).
 _PUBLIC = {
@@ -75,17 +76,4 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     )
     from stent_instantiation.evaluation.report import summary_table, write_evaluation
 
-
-def __getattr__(name: str) -> Any:
-    """Import a public name on first use."""
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module 'stent_instantiation.evaluation' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    """The package's names, the lazy public ones included."""
-    return sorted(set(globals()) | set(_PUBLIC))
+__getattr__, __dir__ = lazy_exports(__name__, _PUBLIC)

@@ -14,8 +14,7 @@ light (the meshes need trimesh, about a second to import).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from stent_instantiation.lazy_exports import lazy_exports
 
 #: The public API: module of this package -> the names it exports.
 _EXPORTS: dict[str, tuple[str, ...]] = {
@@ -43,21 +42,8 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     ),
     "mesh_distance": ("MeshDistance", "closest_points_on_triangles", "point_to_mesh_distance"),
 }
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+_MODULE_OF = {name: f"{__name__}.{module}" for module, names in _EXPORTS.items() for name in names}
 
 __all__ = sorted(_MODULE_OF)  # derived from _EXPORTS, the one declaration
 
-
-def __getattr__(name: str) -> Any:
-    """Import a public name from its module on first use."""
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    """The package's names, the lazily loaded ones included."""
-    return sorted(set(globals()) | set(_MODULE_OF))
+__getattr__, __dir__ = lazy_exports(__name__, _MODULE_OF)

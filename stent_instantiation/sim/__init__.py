@@ -28,8 +28,9 @@ The names below are loaded on first use (PEP 562): importing one module of the p
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from stent_instantiation.lazy_exports import lazy_exports
 
 #: Public name -> the module that defines it (imported lazily).
 _EXPORTS = {
@@ -146,17 +147,4 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         move_scene,
     )
 
-
-def __getattr__(name: str) -> Any:
-    """Import a public name of the package on first use."""
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'stent_instantiation.sim' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    """The module's names, the lazy public names included."""
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

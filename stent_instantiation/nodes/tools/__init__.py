@@ -12,35 +12,40 @@ May import: the core, ``msg_adapters``, ``stent_instantiation.nodes``, rclpy, ro
 this package imports it but the command line (lazily), tests and benchmarks.
 """
 
-from stent_instantiation.nodes.tools.bag_play import (
-    BagPlayer,
-    BagPlayError,
-    PlayOptions,
-    PlayStats,
-    add_play_arguments,
-    message_class,
-    open_bag,
-    run_play,
-)
-from stent_instantiation.nodes.tools.bag_record import (
-    TOPICS,
-    BagRecordError,
-    RecordResult,
-    add_record_sim_arguments,
-    camera_info_msg,
-    frame_stamp_ns,
-    record_sim,
-    run_record_sim,
-)
-from stent_instantiation.nodes.tools.demo_job import run_demo_job
-from stent_instantiation.nodes.tools.graph_accuracy import FrameAccuracy, frame_accuracy
-from stent_instantiation.nodes.tools.graph_run import (
-    BagFrame,
-    FrameOutputs,
-    GraphHarness,
-    read_bag_frames,
-    stamp_key,
-)
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from stent_instantiation.lazy_exports import lazy_exports
+
+#: Public name -> the module that defines it (imported on first use, PEP 562): importing
+#: one tool or node module does not load the whole graph.
+_PUBLIC = {
+    "BagPlayer": "stent_instantiation.nodes.tools.bag_play",
+    "BagPlayError": "stent_instantiation.nodes.tools.bag_play",
+    "PlayOptions": "stent_instantiation.nodes.tools.bag_play",
+    "PlayStats": "stent_instantiation.nodes.tools.bag_play",
+    "add_play_arguments": "stent_instantiation.nodes.tools.bag_play",
+    "message_class": "stent_instantiation.nodes.tools.bag_play",
+    "open_bag": "stent_instantiation.nodes.tools.bag_play",
+    "run_play": "stent_instantiation.nodes.tools.bag_play",
+    "TOPICS": "stent_instantiation.nodes.tools.bag_record",
+    "BagRecordError": "stent_instantiation.nodes.tools.bag_record",
+    "RecordResult": "stent_instantiation.nodes.tools.bag_record",
+    "add_record_sim_arguments": "stent_instantiation.nodes.tools.bag_record",
+    "camera_info_msg": "stent_instantiation.nodes.tools.bag_record",
+    "frame_stamp_ns": "stent_instantiation.nodes.tools.bag_record",
+    "record_sim": "stent_instantiation.nodes.tools.bag_record",
+    "run_record_sim": "stent_instantiation.nodes.tools.bag_record",
+    "run_demo_job": "stent_instantiation.nodes.tools.demo_job",
+    "FrameAccuracy": "stent_instantiation.nodes.tools.graph_accuracy",
+    "frame_accuracy": "stent_instantiation.nodes.tools.graph_accuracy",
+    "BagFrame": "stent_instantiation.nodes.tools.graph_run",
+    "FrameOutputs": "stent_instantiation.nodes.tools.graph_run",
+    "GraphHarness": "stent_instantiation.nodes.tools.graph_run",
+    "read_bag_frames": "stent_instantiation.nodes.tools.graph_run",
+    "stamp_key": "stent_instantiation.nodes.tools.graph_run",
+}
 
 __all__ = [
     "TOPICS",
@@ -68,3 +73,36 @@ __all__ = [
     "run_record_sim",
     "stamp_key",
 ]
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from stent_instantiation.nodes.tools.bag_play import (
+        BagPlayer,
+        BagPlayError,
+        PlayOptions,
+        PlayStats,
+        add_play_arguments,
+        message_class,
+        open_bag,
+        run_play,
+    )
+    from stent_instantiation.nodes.tools.bag_record import (
+        TOPICS,
+        BagRecordError,
+        RecordResult,
+        add_record_sim_arguments,
+        camera_info_msg,
+        frame_stamp_ns,
+        record_sim,
+        run_record_sim,
+    )
+    from stent_instantiation.nodes.tools.demo_job import run_demo_job
+    from stent_instantiation.nodes.tools.graph_accuracy import FrameAccuracy, frame_accuracy
+    from stent_instantiation.nodes.tools.graph_run import (
+        BagFrame,
+        FrameOutputs,
+        GraphHarness,
+        read_bag_frames,
+        stamp_key,
+    )
+
+__getattr__, __dir__ = lazy_exports(__name__, _PUBLIC)
