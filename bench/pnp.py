@@ -344,7 +344,7 @@ def planarity_analysis(args: argparse.Namespace) -> list[list[str]]:
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(
         description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
@@ -369,12 +369,10 @@ def main(argv: list[str] | None = None) -> int:
         help="stent sets: least RMS distance of the markers from their best-fit plane",
     )
     ap.add_argument("--no-poselib", action="store_true", help="skip PoseLib even if present")
-    args = ap.parse_args(argv)
-    global poselib
-    if args.no_poselib:
-        poselib = None
+    return ap.parse_args(argv)
 
-    meths = methods()
+
+def print_header() -> None:
     print("## PnP benchmark\n")
     print(f"command: `{' '.join(['.venv/bin/python', 'bench/pnp.py', *sys.argv[1:]])}`  ")
     print(
@@ -394,17 +392,9 @@ def main(argv: list[str] | None = None) -> int:
             else "PoseLib: not installed, skipped."
         )
     )
-    results = accuracy(args, meths)
-    print_accuracy(args, meths, results)
 
-    tim = timing(args, meths)
-    print(
-        f"\n### single-call median time (µs), stent sets, σ = 0.5 px, {args.timing_calls} calls\n"
-    )
-    rows = [[str(n), *[f"{tim[n, name]:.0f}" for name in meths]] for n in args.n]
-    print(md_table(["n", *meths], rows))
 
-    thr = throughput(args)
+def print_throughput(args: argparse.Namespace, thr: dict) -> None:
     print("\n### batched throughput at n = 5 (problems/s, best of repeats)\n")
     rows = []
     for B in args.batch:
@@ -413,17 +403,16 @@ def main(argv: list[str] | None = None) -> int:
     header = ["B", "rpnp_batch", "rpnp_batch (no GN)", "cv2 SQPnP loop", "ratio (with GN)"]
     print(md_table(header, rows))
 
-    print("\n### acceptance targets\n")
-    print(
-        "RPnP = the default (with the Gauss-Newton refinement); the paper's algorithm alone "
-        "(refine=False) is shown beside it.\n"
-    )
-    variants = ("RPnP", "RPnP (paper, no GN)")
+
+VARIANTS = ("RPnP", "RPnP (paper, no GN)")
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def accuracy_targets(args: argparse.Namespace, results: dict) -> list[list[str]]:
     rows = []
-
-    def verdict(ok: bool) -> str:
-        return "met" if ok else "NOT met"
-
     noisy = [s for s in args.sigma if s > 0]
     if 5 in args.n:
         for s in noisy:
@@ -431,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
             sqp = results["stent", 5, s, "cv2 SQPnP"]["median"]
             r1 = [f"stent n=5 σ={s:g}: median rotation error <= cv2 EPnP ({epnp:.3f}°)"]
             r2 = [f"stent n=5 σ={s:g}: median within 15 % of cv2 SQPnP ({sqp:.3f}°)"]
-            for v in variants:
+            for v in VARIANTS:
                 ours = results["stent", 5, s, v]["median"]
                 r1 += [f"{ours:.3f}°", verdict(ours <= epnp)]
                 r2 += [
@@ -451,10 +440,15 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             what = "n >= 5, σ <= 1 px" if n_min == 5 else "n = 4, σ <= 0.5 px"
             row = [f"{kind}: no failure (> 10°) at {what} ({len(cells) * args.trials} problems)"]
-            for v in variants:
+            for v in VARIANTS:
                 fails = sum(results[kind, n, s, v]["fails"] for n, s in cells)
                 row += [f"{fails} failure{'' if fails == 1 else 's'}", verdict(fails == 0)]
             rows.append(row)
+    return rows
+
+
+def speed_targets(args: argparse.Namespace, tim: dict, thr: dict) -> list[list[str]]:
+    rows = []
     for B in args.batch:
         row = [f"batched throughput n=5, B={B} >= cv2 SQPnP loop"]
         for refine in (True, False):
@@ -463,10 +457,40 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
     if 5 in args.n:
         row = ["single rpnp call (n=5, median) well under 0.5 ms"]
-        for v in variants:
+        for v in VARIANTS:
             us = tim[5, v]
             row += [f"{us:.0f} µs", verdict(us < 500)]
         rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    global poselib
+    if args.no_poselib:
+        poselib = None
+
+    meths = methods()
+    print_header()
+    results = accuracy(args, meths)
+    print_accuracy(args, meths, results)
+
+    tim = timing(args, meths)
+    print(
+        f"\n### single-call median time (µs), stent sets, σ = 0.5 px, {args.timing_calls} calls\n"
+    )
+    rows = [[str(n), *[f"{tim[n, name]:.0f}" for name in meths]] for n in args.n]
+    print(md_table(["n", *meths], rows))
+
+    thr = throughput(args)
+    print_throughput(args, thr)
+
+    print("\n### acceptance targets\n")
+    print(
+        "RPnP = the default (with the Gauss-Newton refinement); the paper's algorithm alone "
+        "(refine=False) is shown beside it.\n"
+    )
+    rows = accuracy_targets(args, results) + speed_targets(args, tim, thr)
     print(md_table(["target", "RPnP", "status", "RPnP (paper, no GN)", "status"], rows))
 
     if args.analysis_trials > 0:

@@ -20,7 +20,8 @@ from stent_instantiation.classify.config import ClassifierConfig
 from stent_instantiation.classify.costs import _Prior
 from stent_instantiation.classify.frame import _Frame
 from stent_instantiation.classify.matching import _Match, _match
-from stent_instantiation.classify.poses import _rodrigues
+from stent_instantiation.classify.poses import _SMALL_ANGLE_RAD
+from stent_instantiation.pose import so3
 
 #: One growth request: (chain, direction ±1, chain position, predicted R, predicted t).
 _Request = tuple[int, int, int, np.ndarray, np.ndarray]
@@ -101,15 +102,7 @@ def _normalise_depth(frame: _Frame, chain: _Chain) -> None:
 
 def _rot_power(Q: np.ndarray, f: float) -> np.ndarray:
     """``Q ** f`` for a rotation ``Q (3, 3)`` (same axis, angle scaled by ``f``)."""
-    c = float(np.clip(0.5 * (np.trace(Q) - 1.0), -1.0, 1.0))
-    ang = math.acos(c)
-    if ang < 1e-9:
-        return np.eye(3)
-    axis = np.array([Q[2, 1] - Q[1, 2], Q[0, 2] - Q[2, 0], Q[1, 0] - Q[0, 1]])
-    nrm = float(np.linalg.norm(axis))
-    if nrm < 1e-12:
-        return np.eye(3) if f == 0 else Q
-    return _rodrigues((axis / nrm * ang * f)[None])[0]
+    return so3.power(Q, f, _SMALL_ANGLE_RAD)
 
 
 def _extrapolate(

@@ -162,7 +162,7 @@ def _exp_rotation(w: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``w (..., 3)`` (Rodrigues).
 
     Below an angle of 1e-9 rad the coefficients are their limits (1 and 1/2). Kept
-    apart from :func:`stent_instantiation.classify.poses._rodrigues`, whose small-angle
+    apart from :func:`stent_instantiation.pose.so3.exp`, whose small-angle
     branch differs: sharing one would change the fits in their last digits.
     """
     th = np.sqrt(np.einsum("...i,...i->...", w, w))

@@ -73,11 +73,6 @@ class NeighbourPriorConfig:
                 )
 
 
-def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
-    return math.degrees(math.acos(min(1.0, max(-1.0, c))))
-
-
 def _prediction(
     i: int, good: np.ndarray, R: np.ndarray, t: np.ndarray, z: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -107,7 +102,8 @@ def check_weak_segments(
     """Re-solve weakly determined segments from their neighbours (module docstring).
 
     Args:
-        R, t: ``(n, 3, 3)``, ``(n, 3)`` segment poses (camera frame, mm).
+        R: ``(n, 3, 3)`` segment rotations, segment -> camera frame.
+        t: ``(n, 3)`` segment translations (camera frame, mm).
         markers_local: ``(n, m, 3)`` design markers in each segment's frame (mm).
         observed_xy: ``(n, m, 2)`` observed centres, normalised image coordinates.
         observed: ``(n, m)`` bool, which markers have a centre.

@@ -34,7 +34,23 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from stent_instantiation.errors import StentInstantiationError
-from stent_instantiation.pose.rpnp import rotations_from_vectors
+from stent_instantiation.pose.refine import LMOptions, ScalePrior, refine_poses
+
+#: The fit's step control: damping ``H_ii <- H_ii + 1e-9 (1 + H_ii)``, a step halved up
+#: to five times until the joint cost does not rise, stop when it falls by at most
+#: ``1e-7 E + 1e-15``; depths below 1e-6 mm are clamped and refused; singular normal
+#: equations raise (the poses are then kept).
+_FIT = LMOptions(
+    damping=1e-9,
+    damping_floor=1e-9,
+    stop_rtol=None,
+    converge_rtol=1e-7,
+    converge_atol=1e-15,
+    min_depth=1e-6,
+    halvings=5,
+    accept_ties=True,
+    pinv_fallback=False,
+)
 
 
 class RadialScaleError(StentInstantiationError):
@@ -120,35 +136,25 @@ class RadialScaleResult:
     marker_sigma_px: float = float("nan")
 
 
-def _skew_cross_jac(Y: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)``: column ``j`` is ``e_j x Y`` (derivative of ``exp([w]x) Y`` in ``w``)."""
-    J = np.zeros((*Y.shape[:-1], 3, 3))
-    J[..., 1, 0], J[..., 2, 0] = -Y[..., 2], Y[..., 1]
-    J[..., 0, 1], J[..., 2, 1] = Y[..., 2], -Y[..., 0]
-    J[..., 0, 2], J[..., 1, 2] = -Y[..., 1], Y[..., 0]
-    return J
-
-
-def _residuals(
-    R: np.ndarray,
-    t: np.ndarray,
-    ls: np.ndarray,
-    P: np.ndarray,
-    obs: np.ndarray,
-    w: np.ndarray,
-    f: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Weighted pixel residuals ``(B, m, 2)``, the points ``Y = R S P``, ``X = Y + t`` and
-    ``Q = dY/dlog s`` (all ``(B, m, 3)``)."""
-    s = np.exp(ls)[:, None, None]
-    SP = np.concatenate([P[..., :2] * s, P[..., 2:]], axis=-1)
-    Y = np.einsum("bij,bmj->bmi", R, SP)
-    Q = np.einsum("bij,bmj->bmi", R[:, :, :2], SP[..., :2])
-    X = Y + t[:, None, :]
-    Z = np.where(X[..., 2] > 1e-6, X[..., 2], 1e-6)
-    xy = X[..., :2] / Z[..., None]
-    r = (xy - obs) * f * w[..., None]
-    return r, Y, X, Q
+def _check_shapes(
+    R: np.ndarray, t: np.ndarray, P: np.ndarray, obs: np.ndarray, seen: np.ndarray
+) -> None:
+    """Raise :class:`RadialScaleError` unless the shapes of the inputs correspond."""
+    n = len(R)
+    if (
+        R.shape != (n, 3, 3)
+        or t.shape != (n, 3)
+        or P.ndim != 3
+        or P.shape[0] != n
+        or P.shape[2] != 3
+        or obs.shape != (*P.shape[:2], 2)
+        or seen.shape != P.shape[:2]
+    ):
+        raise RadialScaleError(
+            "estimate_radial_scale needs R (n, 3, 3), t (n, 3), markers_local (n, m, 3), "
+            f"observed_xy (n, m, 2), observed (n, m); got R {R.shape}, t {t.shape}, "
+            f"markers_local {P.shape}, observed_xy {obs.shape}, observed {seen.shape}"
+        )
 
 
 def estimate_radial_scale(
@@ -177,8 +183,8 @@ def estimate_radial_scale(
 
     Returns:
         :class:`RadialScaleResult`. Segments that are not usable or have fewer than
-        ``min_markers`` markers keep their pose and get the graft's scale. If the normal
-        equations are singular (a degenerate layout), every pose is returned unchanged
+        ``min_markers`` markers keep their pose and get the graft's scale. If the fit's
+        linear system is singular (a degenerate layout), every pose is returned unchanged
         with scale 1 and ``refined`` all False.
 
     Raises:
@@ -191,20 +197,7 @@ def estimate_radial_scale(
     obs = np.asarray(observed_xy, dtype=float)
     seen = np.asarray(observed, dtype=bool)
     n = len(R)
-    if (
-        R.shape != (n, 3, 3)
-        or t.shape != (n, 3)
-        or P.ndim != 3
-        or P.shape[0] != n
-        or P.shape[2] != 3
-        or obs.shape != (*P.shape[:2], 2)
-        or seen.shape != P.shape[:2]
-    ):
-        raise RadialScaleError(
-            "estimate_radial_scale needs R (n, 3, 3), t (n, 3), markers_local (n, m, 3), "
-            f"observed_xy (n, m, 2), observed (n, m); got R {R.shape}, t {t.shape}, "
-            f"markers_local {P.shape}, observed_xy {obs.shape}, observed {seen.shape}"
-        )
+    _check_shapes(R, t, P, obs, seen)
     if usable is None:
         usable = np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
     usable = np.asarray(usable, dtype=bool) & (seen.sum(axis=1) >= cfg.min_markers)
@@ -226,7 +219,7 @@ def estimate_radial_scale(
         cfg if cfg.marker_sigma_px is not None else replace(cfg, iterations=min(cfg.iterations, 2))
     )
     try:
-        Rb, tb, ls, g, r, H = _solve(
+        Rb, tb, ls, g, r, normal = _solve(
             R[idx], t[idx], np.zeros(len(idx)), 0.0, Pb, ob, sb, f, sigma, first
         )
         if cfg.marker_sigma_px is None:
@@ -234,7 +227,7 @@ def estimate_radial_scale(
             dof = 2 * int(sb.sum()) - 7 * len(idx)
             if dof > 0:
                 sigma = max(float(np.sqrt(np.sum(pix * pix) / dof)), cfg.min_marker_sigma_px)
-                Rb, tb, ls, g, r, H = _solve(Rb, tb, ls, g, Pb, ob, sb, f, sigma, cfg)
+                Rb, tb, ls, g, r, normal = _solve(Rb, tb, ls, g, Pb, ob, sb, f, sigma, cfg)
     except np.linalg.LinAlgError:
         # A degenerate marker layout (e.g. every centre merged into one): keep the RPnP
         # poses at the design radius rather than fail the frame.
@@ -244,7 +237,7 @@ def estimate_radial_scale(
     scale[:] = np.exp(g)
     scale[idx] = np.exp(ls)
     try:
-        cov = np.linalg.inv(H)
+        cov = np.linalg.inv(normal)
         sd[idx] = np.sqrt(np.maximum(cov[:, 6, 6], 0.0))
     except np.linalg.LinAlgError:
         pass
@@ -268,72 +261,42 @@ def _solve(
     sigma: float,
     cfg: RadialScaleConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
-    """Gauss-Newton with line search on the joint cost (module docstring) of the ``B``
-    usable segments; returns ``R, t, log s, log s_bar``, the weighted residuals and the
-    per-segment normal matrices ``(B, 7, 7)``."""
-    wb = sb.astype(float) / sigma
-    B = len(Rb)
-    lo, hi = np.log(cfg.min_scale), np.log(cfg.max_scale)
-    ps = 1.0 / cfg.segment_sigma**2
-    pg = 0.0 if cfg.graft_sigma is None else 1.0 / cfg.graft_sigma**2
+    """The joint fit (module docstring) of the ``B`` usable segments.
 
-    def total_cost(r: np.ndarray, ls_: np.ndarray, g_: float) -> float:
-        return float(np.sum(r * r) + ps * np.sum((ls_ - g_) ** 2) + pg * g_ * g_)
+    Args:
+        Rb: ``(B, 3, 3)`` initial rotations.
+        tb: ``(B, 3)`` initial translations (mm).
+        ls: ``(B,)`` initial ``log s``.
+        g: initial ``log s_bar``.
+        Pb: ``(B, m, 3)`` design markers (segment frame, mm).
+        ob: ``(B, m, 2)`` observed centres (normalised; 0 where not observed).
+        sb: ``(B, m)`` bool, observed.
+        f: ``(2,)`` focal lengths (px).
+        sigma: marker centre error (px).
+        cfg: the options (priors, bounds, iterations).
 
-    r, Y, X, Q = _residuals(Rb, tb, ls, Pb, ob, wb, f)
-    cost = total_cost(r, ls, g)
-    H = np.zeros((B, 7, 7))
-    for _ in range(cfg.iterations):
-        Z = np.where(X[..., 2] > 1e-6, X[..., 2], 1e-6)
-        x, y = X[..., 0] / Z, X[..., 1] / Z
-        # d(x, y)/dX for the perspective division: (B, m, 2, 3).
-        D = np.zeros((*Z.shape, 2, 3))
-        D[..., 0, 0] = 1.0 / Z
-        D[..., 0, 2] = -x / Z
-        D[..., 1, 1] = 1.0 / Z
-        D[..., 1, 2] = -y / Z
-        dX = np.concatenate(
-            [_skew_cross_jac(Y), np.broadcast_to(np.eye(3), (*Z.shape, 3, 3)), Q[..., None]],
-            axis=-1,
-        )  # (B, m, 3, 7): rotation, translation, log scale
-        J = (D @ dX) * (f[:, None] * wb[..., None, None])
-        J = J.reshape(B, -1, 7)
-        rr = r.reshape(B, -1)
-        H = np.swapaxes(J, 1, 2) @ J
-        gr = np.einsum("bki,bk->bi", J, rr)
-        # Prior ps (ls - g)^2: on ls (index 6) and the shared g.
-        H[:, 6, 6] += ps
-        gr[:, 6] += ps * (ls - g)
-        H[:, range(7), range(7)] += 1e-9 * (1.0 + H[:, range(7), range(7)])
-        Hgb = np.zeros((B, 7))
-        Hgb[:, 6] = -ps
-        Hgg = B * ps + pg
-        gg = -ps * np.sum(ls - g) + pg * g
-        # Schur complement on the shared unknown.
-        Hinv_hbg = np.linalg.solve(H, Hgb[..., None])[..., 0]
-        Hinv_gr = np.linalg.solve(H, gr[..., None])[..., 0]
-        s_gg = Hgg - np.einsum("bi,bi->", Hgb, Hinv_hbg)
-        s_rhs = gg - np.einsum("bi,bi->", Hgb, Hinv_gr)
-        dg = -s_rhs / s_gg if s_gg > 0 else 0.0
-        delta = -(Hinv_gr + Hinv_hbg * dg)
-        step = 1.0
-        improved = False
-        for _half in range(6):
-            Rn = rotations_from_vectors(step * delta[:, :3]) @ Rb
-            tn = tb + step * delta[:, 3:6]
-            lsn = np.clip(ls + step * delta[:, 6], lo, hi)
-            gn = float(np.clip(g + step * dg, lo, hi))
-            rn, Yn, Xn, Qn = _residuals(Rn, tn, lsn, Pb, ob, wb, f)
-            cn = total_cost(rn, lsn, gn)
-            if cn <= cost and (Xn[..., 2] > 1e-6).all():
-                improved = True
-                break
-            step *= 0.5
-        if not improved:
-            break
-        converged = cost - cn <= 1e-7 * cost + 1e-15
-        Rb, tb, ls, g, r, Y, X, Q, cost = Rn, tn, lsn, gn, rn, Yn, Xn, Qn, cn
-        if converged:
-            break
+    Returns:
+        ``R, t, log s, log s_bar``, the residuals ``(B, m, 2)`` in units of ``sigma``
+        and the per-segment normal matrices ``(B, 7, 7)`` of the last linearisation.
 
-    return Rb, tb, ls, g, r, H
+    Raises:
+        numpy.linalg.LinAlgError: a singular Gauss-Newton system (refine_poses).
+    """
+    prior = ScalePrior(
+        log_scale=ls,
+        log_graft_scale=g,
+        segment_sigma=cfg.segment_sigma,
+        graft_sigma=cfg.graft_sigma,
+        log_bounds=(float(np.log(cfg.min_scale)), float(np.log(cfg.max_scale))),
+    )
+    res = refine_poses(
+        Rb,
+        tb,
+        Pb,
+        ob,
+        weights=sb.astype(float) / sigma,
+        focal=f,
+        scale=prior,
+        options=replace(_FIT, iterations=cfg.iterations),
+    )
+    return res.R, res.t, res.log_scale, res.log_graft_scale, res.residuals, res.normal_matrix

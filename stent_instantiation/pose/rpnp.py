@@ -1,5 +1,7 @@
-"""RPnP: Li, Xu & Xie, "A Robust O(n) Solution to the Perspective-n-Point Problem",
-IEEE TPAMI 34(7), 2012 — single and batched (vectorised over problems) solvers.
+"""RPnP (Li, Xu & Xie 2012): single, batched and per-list Perspective-n-Point solvers.
+
+The method of "A Robust O(n) Solution to the Perspective-n-Point Problem", IEEE TPAMI
+34(7), 2012; the solvers are vectorised over problems.
 
 Contract (DESIGN.md): ``p_camera = R @ p_object + t``; image points are *normalised*
 image coordinates (focal length 1, principal point 0), i.e. ``x = X / Z, y = Y / Z`` of
@@ -44,7 +46,7 @@ derivation is Li et al. 2012 §3 with the P3P of Li & Xu 2011):
    the projection equations ``x_j (r_3·(R_z Q_j) + t_z) = r_1·(R_z Q_j) + t_x`` (and
    ``y_j`` with ``r_2``) are linear in ``(c, s, t_x, t_y, t_z) = (cos α, sin α, t)``:
    ``[A_{2n×2} B_{2n×4}] [c s t_x t_y t_z 1]^T = 0``, solved by linear least squares
-   in the five unknowns (normal equations, the translation block eliminated exactly;
+   in the five unknowns (its 5 × 5 system N w = g, the translation block eliminated exactly;
    no regularisation, which would bias ``t_z``); ``(c, s)`` is then scaled onto the unit
    circle, giving the rigid pose ``R_0 = R_c R_z(α) R_o^T``, ``t_0 = t - R_0 P_0``.
 7. **Candidate selection.** Steps 5-6 run for every local minimum of step 4; the pose
@@ -60,7 +62,9 @@ derivation is Li et al. 2012 §3 with the P3P of Li & Xu 2011):
 9. **Refinement (beyond the paper; on by default, ``refine=False`` turns it off).** A few
    damped Gauss-Newton (Levenberg-Marquardt with fixed damping 1e-6) steps minimising
    the same reprojection error over the six pose parameters, rotation as a
-   left-multiplied exponential map, from the step-8 pose; see :func:`_refine`. RPnP's
+   left-multiplied exponential map, from the step-8 pose: the package's one pose
+   refinement, :func:`~stent_instantiation.pose.refine.refine_poses` with its default
+   :class:`~stent_instantiation.pose.refine.LMOptions`. RPnP's
    closed form is exact on noise-free data (about 1e-12° here) but with noise it
    minimises algebraic residuals, not the image error: its median errors are 1-25 %
    above those of the maximum-likelihood pose this step converges to, and it has rare
@@ -68,32 +72,41 @@ derivation is Li et al. 2012 §3 with the P3P of Li & Xu 2011):
    1 px; docs/pose.md has the numbers). That failure is why the step is on by default.
 
 Implementation notes: the pair search of step 2 tests all pairs (O(n²) distances,
-deterministic; negligible for the n <= 20 of marker sets); ``rpnp`` runs the same
-steps on Python floats (:mod:`~stent_instantiation.pose.rpnp_scalar`) for
-``n <= 12``, several times faster than NumPy for one small problem, and the vectorised
-:func:`rpnp_batch` path above that; the tests check that the two agree.
+deterministic; negligible for the n <= 20 of marker sets). Steps 1-8 are written twice:
+vectorised over problems (:mod:`~stent_instantiation.pose.rpnp_batched`, the path of
+:func:`rpnp_batch`) and on Python floats (:mod:`~stent_instantiation.pose.rpnp_scalar`),
+which ``rpnp`` runs for ``n <= SCALAR_MAX_POINTS`` (12), several times faster than NumPy
+for one small problem; step 9 is the same batched
+refinement on both paths. :func:`rpnp_each` solves a list of problems of varying ``n``
+the fastest way (the scalar path for a lone problem, one batch per ``n`` otherwise).
+The tests check that the paths agree.
 
 Failure handling: :func:`rpnp` raises :class:`~stent_instantiation.errors.PoseError`
-naming the argument and the problem; :func:`rpnp_batch` returns a per-problem
-:class:`PnPStatus` and NaN ``R, t`` for every problem that is not ``OK``.
+naming the argument and the problem; :func:`rpnp_batch` and :func:`rpnp_each` return a
+per-problem :class:`PnPStatus` and NaN ``R, t`` for every problem that is not ``OK``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from stent_instantiation.errors import PoseError
+from stent_instantiation.pose import rpnp_batched as _rpnp_batched
 from stent_instantiation.pose import rpnp_scalar as _rpnp_scalar
+from stent_instantiation.pose.refine import LMOptions, project, refine_poses
 from stent_instantiation.pose.solver_status import PnPStatus
 
 __all__ = [
     "DEGENERACY_RTOL",
+    "SCALAR_MAX_POINTS",
     "PnPStatus",
     "RPnPBatchResult",
     "rpnp",
     "rpnp_batch",
+    "rpnp_each",
 ]
 
 #: A point set (object or image) whose second largest principal spread is below this
@@ -104,6 +117,11 @@ DEGENERACY_RTOL = 1e-4
 COINCIDENT_RTOL = 1e-12
 #: Default maximum number of Gauss-Newton steps of the refinement (step 9).
 REFINE_ITERATIONS = 5
+#: Largest ``n`` for which :func:`rpnp` runs steps 1-8 on Python floats.
+SCALAR_MAX_POINTS = _rpnp_scalar.SCALAR_MAX_POINTS
+#: Step 9: the refinement's options (those of :class:`LMOptions`, damping 1e-6, stop
+#: on a predicted decrease below ``1e-8 E + n 1e-30``).
+_REFINE = LMOptions(iterations=REFINE_ITERATIONS)
 
 
 @dataclass(frozen=True)
@@ -133,424 +151,53 @@ class RPnPBatchResult:
         return int(self.status.shape[0])
 
 
-# ----------------------------------------------------------------------------- helpers
-
-# D7[k] = Σ_{i + j = k} G[i, j] with G = Σ_j f (outer) f' (f: 5 coefficients, f': 4).
-_CONV_5x4 = np.zeros((20, 8))
-for _i in range(5):
-    for _j in range(4):
-        _CONV_5x4[_i * 4 + _j, _i + _j] = 1.0
-_FP_SCALE = np.array([4.0, 3.0, 2.0, 1.0])
-_D7_SCALE = np.arange(7, 0, -1, dtype=float)  # derivative of a degree-7 polynomial
-_EYE3 = np.eye(3)
-_SUBDIAG7 = (np.arange(1, 7), np.arange(6))
-_C1 = [1, 2, 0]
-_C2 = [2, 0, 1]
-# [w]x = w[..., _SKEW_IDX] * _SKEW_SIGN (the cross-product matrix of w).
-_SKEW_IDX = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])
-_SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+def _refine_options(iterations: int) -> LMOptions:
+    """Step 9's options with at most ``iterations`` steps."""
+    return _REFINE if iterations == REFINE_ITERATIONS else replace(_REFINE, iterations=iterations)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (broadcasting; cheaper than np.cross)."""
-    return a[..., _C1] * b[..., _C2] - a[..., _C2] * b[..., _C1]
-
-
-def _frame_with_z(z: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` right-handed rotations whose third column is the unit ``z (..., 3)``."""
-    helper = _EYE3[np.argmin(np.abs(z), axis=-1)]
-    x = _cross(helper, z)
-    x /= np.sqrt(np.einsum("...i,...i->...", x, x))[..., None]
-    return np.stack([x, _cross(z, x), z], axis=-1)
-
-
-def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched ``A x = b`` for ``A (..., k, k)``, ``b (..., k)``; pseudo-inverse if singular."""
-    try:
-        return np.linalg.solve(A, b[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        return (np.linalg.pinv(A) @ b[..., None])[..., 0]
-
-
-def _project(R: np.ndarray, t: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Camera points ``(..., n, 3)`` and their normalised projections ``(..., n, 2)``."""
-    X = P @ np.swapaxes(R, -1, -2) + t[..., None, :]
-    return X, X[..., :2] / X[..., 2:3]
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(M, 3, 3)`` of rotation vectors ``w (M, 3)``."""
-    theta2 = np.einsum("mi,mi->m", w, w)
-    theta = np.sqrt(theta2)
-    small = theta < 1e-4
-    safe = np.where(small, 1.0, theta)
-    # Series below 1e-4 rad: the neglected terms are < 1e-17.
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    Kx = w[:, _SKEW_IDX] * _SKEW_SIGN
-    return _EYE3 + a[:, None, None] * Kx + b[:, None, None] * (Kx @ Kx)
-
-
-def _align(Pc: np.ndarray, mu_p: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Umeyama alignment of centred object points ``Pc (B, n, 3)`` (centroid ``mu_p``)
-    onto camera points ``X (B, n, 3)`` -> ``R (B, 3, 3)``, ``t (B, 3)``.
-
-    The maths of :func:`~stent_instantiation.pose.rigid_align.rigid_align` (SVD of the
-    cross-covariance, the smallest singular direction flipped when ``det(U V^T) < 0``),
-    with the determinant taken by a triple product.
-    """
-    mu_x = X.mean(axis=1)
-    cov = np.swapaxes(X - mu_x[:, None, :], 1, 2) @ Pc  # (B, 3, 3)
-    U, _, Vt = np.linalg.svd(cov)
-    R = U @ Vt
-    det = np.einsum("bi,bi->b", R[:, 0, :], _cross(R[:, 1, :], R[:, 2, :]))
-    # det(U V^T) < 0: R = U diag(1, 1, -1) V^T = U V^T - 2 u_3 v_3^T.
-    flip = np.where(det < 0.0, 2.0, 0.0)[:, None, None]
-    R = R - flip * (U[:, :, 2:3] * Vt[:, 2:3, :])
-    t = mu_x - np.einsum("bij,bj->bi", R, mu_p)
-    return R, t
-
-
-def _refine(
-    R: np.ndarray, t: np.ndarray, P: np.ndarray, m: np.ndarray, iterations: int
+def _refined(
+    R: np.ndarray, t: np.ndarray, P: np.ndarray, m: np.ndarray, cost: np.ndarray, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Damped Gauss-Newton on the reprojection error, vectorised over problems.
-
-    Minimises ``E = Σ_j |π(R P_j + t) - m_j|²`` over ``(ω, δt)`` with the update
-    ``R <- exp([ω]×) R``, ``t <- t + δt`` and ``(H + 1e-6 diag H) δ = -g``, ``H = J^T J``,
-    ``g = J^T r`` (a Levenberg-Marquardt step with a fixed small damping). A problem
-    stops when the model's predicted decrease ``-g·δ`` is below ``1e-8 E + n 1e-30``
-    (the remaining error is then far below the estimate's own uncertainty; noise-free
-    problems stop at machine precision), when a step does not lower ``E`` or would put
-    a point behind the camera (that step is not taken), or after ``iterations`` steps.
-
-    Args:
-        R: ``(M, 3, 3)``, t: ``(M, 3)`` initial poses.
-        P: ``(M, n, 3)`` object points; m: ``(M, n, 2)`` normalised image points.
-        iterations: maximum number of steps.
-
-    Returns:
-        refined ``R``, ``t`` and the final ``E`` ``(M,)``.
-    """
-    M, n, _ = P.shape
-    X, proj = _project(R, t, P)
-    r = proj - m
-    cost = np.einsum("mni,mni->m", r, r)
-    R, t = R.copy(), t.copy()
-    active = np.arange(M)
-    Ra, ta, Pa, ma, Xa, pa, ra, ca = R, t, P, m, X, proj, r, cost
-    diag = np.arange(6)
-    for _ in range(iterations):
-        Y = Xa - ta[:, None, :]  # R P
-        Yx, Yy, Yz = Y[..., 0], Y[..., 1], Y[..., 2]
-        iz = 1.0 / Xa[..., 2]
-        px, py = pa[..., 0] * iz, pa[..., 1] * iz  # p / Z
-        # d proj / d ω = (1/Z) [I | -p] (-[Y]x), d proj / d δt = (1/Z) [I | -p]:
-        # u row (-x Yy, Yz + x Yx, -Yy, 1, 0, -x) / Z, v row (-Yz - y Yy, y Yx, Yx, 0, 1, -y) / Z.
-        J = np.empty((*iz.shape, 2, 6))
-        J[..., 0, 0] = -px * Yy
-        J[..., 0, 1] = Yz * iz + px * Yx
-        J[..., 0, 2] = -Yy * iz
-        J[..., 0, 3] = iz
-        J[..., 0, 4] = 0.0
-        J[..., 0, 5] = -px
-        J[..., 1, 0] = -Yz * iz - py * Yy
-        J[..., 1, 1] = py * Yx
-        J[..., 1, 2] = Yx * iz
-        J[..., 1, 3] = 0.0
-        J[..., 1, 4] = iz
-        J[..., 1, 5] = -py
-        J = J.reshape(-1, 2 * n, 6)
-        JT = np.swapaxes(J, 1, 2)
-        H = JT @ J
-        g = (JT @ ra.reshape(-1, 2 * n, 1))[..., 0]
-        H[:, diag, diag] *= 1.0 + 1e-6
-        H[:, diag, diag] += 1e-300
-        delta = _solve(H, -g)
-        go = -np.einsum("mi,mi->m", g, delta) > 1e-8 * ca + n * 1e-30
-        if not go.all():
-            keep = np.flatnonzero(go)
-            if keep.size == 0:
-                break
-            active, Ra, ta, Pa, ma, ca = (
-                active[keep],
-                Ra[keep],
-                ta[keep],
-                Pa[keep],
-                ma[keep],
-                ca[keep],
-            )
-            delta = delta[keep]
-        R_new = _rodrigues(delta[:, :3]) @ Ra
-        t_new = ta + delta[:, 3:]
-        X_new, p_new = _project(R_new, t_new, Pa)
-        r_new = p_new - ma
-        c_new = np.einsum("mni,mni->m", r_new, r_new)
-        better = (c_new < ca) & (X_new[..., 2] > 0.0).all(axis=-1)
-        if not better.all():
-            keep = np.flatnonzero(better)
-            if keep.size == 0:
-                break
-            active, Pa, ma = active[keep], Pa[keep], ma[keep]
-            R_new, t_new, X_new, p_new = R_new[keep], t_new[keep], X_new[keep], p_new[keep]
-            r_new, c_new = r_new[keep], c_new[keep]
-        Ra, ta, Xa, pa, ra, ca = R_new, t_new, X_new, p_new, r_new, c_new
-        R[active], t[active], cost[active] = Ra, ta, ca
+    """Step 9 on the problems with a finite cost (the package's one refinement)."""
+    opts = _refine_options(iterations)
+    sel = np.flatnonzero(np.isfinite(cost))
+    if sel.size == len(cost):
+        res = refine_poses(R, t, P, m, options=opts)
+        return res.R, res.t, res.cost
+    if sel.size:
+        res = refine_poses(R[sel], t[sel], P[sel], m[sel], options=opts)
+        R[sel], t[sel], cost[sel] = res.R, res.t, res.cost
     return R, t, cost
-
-
-def _solve_eq3(
-    a00: np.ndarray,
-    a01: np.ndarray,
-    a11: np.ndarray,
-    C0: np.ndarray,
-    C1: np.ndarray,
-    tn: np.ndarray,
-    su: np.ndarray,
-    sv: np.ndarray,
-    tuv: np.ndarray,
-    g0: np.ndarray,
-    g1: np.ndarray,
-    gt: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the 5 × 5 normal equations of eq. 3 by eliminating the translation block.
-
-    ``N = [[A, C^T], [C, T]]`` with ``A = [[a00, a01], [a01, a11]]`` (the (c, s) block),
-    ``C = [C0 C1]`` (3 × 2) and ``T = [[tn, 0, -su], [0, tn, -sv], [-su, -sv, tuv]]``;
-    then ``(A - C^T T⁻¹ C) (c, s) = g_cs - C^T T⁻¹ g_t`` and ``t = T⁻¹ (g_t - C (c, s))``,
-    the same solution as ``N w = g``. Arrays broadcast over leading axes; returns
-    ``w (..., 5)`` and a bool mask of the systems that were non-singular.
-    """
-    c00 = tn * tuv - sv * sv  # cofactors of the symmetric T
-    c01 = su * sv
-    c02 = su * tn
-    c11 = tn * tuv - su * su
-    c12 = sv * tn
-    c22 = tn * tn
-    det = tn * c00 - su * c02
-    ok = det > 0.0
-    inv = 1.0 / np.where(ok, det, 1.0)
-    c00, c01, c02, c11, c12, c22 = np.broadcast_arrays(c00, c01, c02, c11, c12, c22)
-    Ti = (
-        np.stack(
-            [
-                np.stack([c00, c01, c02], -1),
-                np.stack([c01, c11, c12], -1),
-                np.stack([c02, c12, c22], -1),
-            ],
-            -2,
-        )
-        * inv[..., None, None]
-    )  # (..., 3, 3)
-    Ti = np.broadcast_to(Ti, (*C0.shape, 3))
-    TC0 = np.einsum("...ij,...j->...i", Ti, C0)
-    TC1 = np.einsum("...ij,...j->...i", Ti, C1)
-    Tg = np.einsum("...ij,...j->...i", Ti, gt)
-    s00 = a00 - np.einsum("...i,...i->...", C0, TC0)
-    s01 = a01 - np.einsum("...i,...i->...", C0, TC1)
-    s11 = a11 - np.einsum("...i,...i->...", C1, TC1)
-    r0 = g0 - np.einsum("...i,...i->...", C0, Tg)
-    r1 = g1 - np.einsum("...i,...i->...", C1, Tg)
-    sdet = s00 * s11 - s01 * s01
-    ok = ok & (sdet > 0.0)
-    isd = 1.0 / np.where(ok, sdet, 1.0)
-    c = (s11 * r0 - s01 * r1) * isd
-    s = (s00 * r1 - s01 * r0) * isd
-    t = Tg - TC0 * c[..., None] - TC1 * s[..., None]
-    return np.concatenate([c[..., None], s[..., None], t], axis=-1), ok
-
-
-# ----------------------------------------------------------------------------- solver
 
 
 def _solve_valid(
     P: np.ndarray, m: np.ndarray, refine: bool, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """RPnP on ``B`` finite, non-degenerate problems.
+    """RPnP (steps 1-9 of the module docstring) on ``B`` finite, non-degenerate problems.
 
     Args:
-        P: ``(B, n, 3)`` object points; m: ``(B, n, 2)`` normalised image points.
-        refine: run step 9; iterations: its maximum number of iterations.
+        P: ``(B, n, 3)`` object points.
+        m: ``(B, n, 2)`` normalised image points.
+        refine: run step 9.
+        iterations: its maximum number of iterations.
 
     Returns:
         ``R (B, 3, 3)``, ``t (B, 3)``, cost ``(B,)`` (sum of squared reprojection
         distances, inf where no pose) and status ``(B,)`` (OK, BEHIND_CAMERA or
         NO_SOLUTION).
     """
-    B, n, _ = P.shape
-    b1 = np.arange(B)
-    bb = b1[:, None]
+    B = len(P)
     status = np.zeros(B, dtype=np.int8)
-
-    # Step 2: the longest projected edge (i1, i2) over all pairs; the points are
-    # reordered as [i1, i2, others...] (the pose does not depend on the order).
-    diff = m[:, :, None, :] - m[:, None, :, :]
-    flat = np.argmax(np.einsum("bijk,bijk->bij", diff, diff).reshape(B, n * n), axis=1)
-    key = np.broadcast_to(np.arange(n), (B, n)).copy()
-    key[b1, flat // n] = -2
-    key[b1, flat % n] = -1
-    perm = np.argsort(key, axis=1)
-    P = P[bb, perm]
-    m = m[bb, perm]
-
-    # Step 1: unit rays.
-    mh = np.ones((B, n, 3))
-    mh[..., :2] = m
-    v = mh / np.sqrt(np.einsum("bni,bni->bn", mh, mh))[..., None]
-
-    # Step 3: P3P quartic coefficients of the n - 2 triangles (eq. 1-2). Column j of
-    # the (B, n) arrays is point j; columns 0, 1 (the axis points) are not used.
-    cos_ = v @ np.swapaxes(v[:, :2], 1, 2)  # (B, n, 2): v_j . v_i1, v_j . v_i2
-    c1 = _cross(v[:, :1], v)  # v_i1 x v_j
-    c2 = _cross(v[:, 1:2], v)  # v_i2 x v_j
-    sin2 = np.einsum("bni,bni->bn", c1, c1)  # sin² of the angle between v_i1 and v_j
-    l1 = cos_[:, 1:2, 0]  # cos γ1   (B, 1)
-    C1s = sin2[:, 1:2]  # sin² γ1
-    l2 = cos_[:, 2:, 0]  # cos γ2   (B, n - 2)
-    A5 = cos_[:, 2:, 1]  # cos γ3
-    C2s = sin2[:, 2:]  # sin² γ2
-    A3 = -np.einsum("bni,bni->bn", c1[:, 2:], c2[:, 2:])  # = l2 A5 - l1
-    A4 = np.einsum("bi,bni->bn", c1[:, 1], c2[:, 2:])  # = l1 A5 - l2
-    e12 = P[:, 1] - P[:, 0]
-    D1s = np.einsum("bi,bi->b", e12, e12)  # D1²
-    axis_ok = D1s > 0.0  # else the data are inconsistent (one object point, two images)
-    if not axis_ok.all():
-        D1s = np.where(axis_ok, D1s, 1.0)
-        e12[~axis_ok] = (0.0, 0.0, 1.0)
-    dP = P[:, 2:, None, :] - P[:, None, :2, :]  # (B, n - 2, 2, 3)
-    dist2 = np.einsum("bmki,bmki->bmk", dP, dP) / D1s[:, None, None]
-    A1 = dist2[..., 0]  # k² = (D2 / D1)²
-    A2 = A1 * C1s - C2s
-    A6 = 0.5 * (dist2[..., 1] - 1.0 - A1)
-    A7 = C1s * (1.0 + A6) + l2 * A4
-    A4A5 = A4 * A5
-    f = np.stack(
-        [
-            A6 * A6 - A1 * A5 * A5,
-            2.0 * (A3 * A6 - A1 * A4A5),
-            A3 * A3 + 2.0 * A6 * A7 - A1 * A4 * A4 - A2 * A5 * A5,
-            2.0 * (A3 * A7 - A2 * A4A5),
-            A7 * A7 - A2 * A4 * A4,
-        ],
-        axis=-1,
-    )  # (B, n - 2, 5), highest power first
-
-    # Step 4: F'(x) / 2 = Σ_j f_j f_j' (degree 7), its real roots with F''(x) > 0.
-    G = np.swapaxes(f, 1, 2) @ (f[..., :4] * _FP_SCALE)  # (B, 5, 4)
-    D7 = G.reshape(B, 20) @ _CONV_5x4  # (B, 8)
-    scale = np.abs(D7).max(axis=1)
-    poly_ok = axis_ok & (scale > 0.0) & np.isfinite(scale)
-    if not poly_ok.all():
-        D7[~poly_ok] = (1.0, 0, 0, 0, 0, 0, 0, 0)  # placeholder x^7, never a candidate
-        scale = np.where(poly_ok, scale, 1.0)
-    D7 /= scale[:, None]
-    comp = np.zeros((B, 7, 7))
-    comp[:, 0, :] = D7[:, 1:] / -np.maximum(D7[:, :1], 1e-13)  # lead 4 Σ a_j² >= 0
-    comp[:, _SUBDIAG7[0], _SUBDIAG7[1]] = 1.0
-    roots = np.linalg.eigvals(comp)  # (B, 7)
-    x = roots.real
-    real_ok = np.abs(roots.imag) <= 1e-3 * np.abs(x).max(axis=1, keepdims=True)
-    D6 = D7[:, :7] * _D7_SCALE  # F''/2
-    # One Newton step on F' (Horner for F' and F''), then F'' at the polished roots.
-    fx = np.broadcast_to(D7[:, :1], x.shape)
-    dfx = np.broadcast_to(D6[:, :1], x.shape)
-    for k in range(1, 7):
-        fx = fx * x + D7[:, k : k + 1]
-        dfx = dfx * x + D6[:, k : k + 1]
-    x = x - (fx * x + D7[:, 7:8]) / dfx
-    ddf = np.broadcast_to(D6[:, :1], x.shape)
-    for k in range(1, 7):
-        ddf = ddf * x + D6[:, k : k + 1]
-    valid = real_ok & (ddf > 0.0) & (x + l1 > 0.0) & np.isfinite(x) & poly_ok[:, None]
-    count = valid.sum(axis=1)
-    K = int(count.max())
-    if K == 0:
+    closed = _rpnp_batched.solve(P, m)
+    if closed is None:
         status[:] = PnPStatus.NO_SOLUTION
         return np.full((B, 3, 3), np.nan), np.full((B, 3), np.nan), np.full(B, np.inf), status
-    slot = np.argsort(~valid, axis=1, kind="stable")[:, :K]
-    valid = np.take_along_axis(valid, slot, axis=1)  # (B, K)
-    x = np.where(valid, np.take_along_axis(x, slot, axis=1), 0.0)
-
-    # Step 5: depths of the axis points by similar triangles; axis in camera frame.
-    d1 = np.sqrt(D1s[:, None] / (x * x + C1s))  # (B, K)
-    d2 = d1 * (x + l1)
-    zc = d2[..., None] * v[:, None, 1] - d1[..., None] * v[:, None, 0]
-    zc /= np.sqrt(np.einsum("bki,bki->bk", zc, zc))[..., None]
-    Rc = _frame_with_z(zc)  # (B, K, 3, 3)
-    Ro = _frame_with_z(e12 / np.sqrt(D1s)[:, None])  # object axis frame O_a, (B, 3, 3)
-    P0 = 0.5 * (P[:, 0] + P[:, 1])
-    Q = (P - P0[:, None, :]) @ Ro  # rows Q_j = Ro^T (P_j - P0)
-
-    # Step 6: linear least squares in w = (c, s, tx, ty, tz) (eq. 3). Rows (u, v) of
-    # point j: a_k . (c qx - s qy, s qx + c qy, qz) + t_k - m_jk t_z = 0 with
-    # a_k = Rc[k] - m_jk Rc[2], i.e. the row (al, be, 1, 0, -u | -a_2 qz) for u and
-    # (ga, de, 0, 1, -v | -b_2 qz) for v (a = ua, b = va below). The normal equations
-    # N w = g are summed directly and solved by eliminating the translation block.
-    u, vv = m[:, None, :, 0], m[:, None, :, 1]  # (B, 1, n)
-    qx, qy, qz = Q[:, None, :, 0], Q[:, None, :, 1], Q[:, None, :, 2]
-    Rk = Rc[..., None, :, :]  # (B, K, 1, 3, 3)
-    ua0 = Rk[..., 0, 0] - u * Rk[..., 2, 0]
-    ua1 = Rk[..., 0, 1] - u * Rk[..., 2, 1]
-    ua2 = Rk[..., 0, 2] - u * Rk[..., 2, 2]
-    va0 = Rk[..., 1, 0] - vv * Rk[..., 2, 0]
-    va1 = Rk[..., 1, 1] - vv * Rk[..., 2, 1]
-    va2 = Rk[..., 1, 2] - vv * Rk[..., 2, 2]
-    al, be = ua0 * qx + ua1 * qy, ua1 * qx - ua0 * qy  # (B, K, n)
-    ga, de = va0 * qx + va1 * qy, va1 * qx - va0 * qy
-    ru, rv = -ua2 * qz, -va2 * qz
-    n00 = (al * al + ga * ga).sum(-1)
-    n01 = (al * be + ga * de).sum(-1)
-    n11 = (be * be + de * de).sum(-1)
-    C0 = np.stack([al.sum(-1), ga.sum(-1), -(al * u + ga * vv).sum(-1)], axis=-1)  # (B, K, 3)
-    C1 = np.stack([be.sum(-1), de.sum(-1), -(be * u + de * vv).sum(-1)], axis=-1)
-    gcs0 = (al * ru + ga * rv).sum(-1)
-    gcs1 = (be * ru + de * rv).sum(-1)
-    gt = np.stack([ru.sum(-1), rv.sum(-1), -(u * ru + vv * rv).sum(-1)], axis=-1)
-    su, sv = u.sum(-1), vv.sum(-1)  # (B, 1)
-    suv = (u * u + vv * vv).sum(-1)
-    # No ridge: a singular system (det <= 0 in _solve_eq3) only invalidates its root.
-    w, solved = _solve_eq3(n00, n01, n11, C0, C1, float(n), su, sv, suv, gcs0, gcs1, gt)
-    valid &= solved
-    rho = np.hypot(w[..., 0], w[..., 1])
-    valid &= rho > 0.0
-    rho = np.where(rho > 0.0, rho, 1.0)
-    cs = w[..., :2] / rho[..., None]  # (cos α, sin α) on the unit circle
-    # R0 = Rc Rz(α) Ro^T: columns 0, 1 of Rc Rz are Rc[:, 0] c + Rc[:, 1] s and
-    # -Rc[:, 0] s + Rc[:, 1] c.
-    Rcz = np.empty_like(Rc)
-    Rcz[..., 0] = Rc[..., 0] * cs[..., None, 0] + Rc[..., 1] * cs[..., None, 1]
-    Rcz[..., 1] = Rc[..., 1] * cs[..., None, 0] - Rc[..., 0] * cs[..., None, 1]
-    Rcz[..., 2] = Rc[..., 2]
-    R0 = Rcz @ np.swapaxes(Ro, 1, 2)[:, None]
-    t0 = w[..., 2:] - np.einsum("bkij,bj->bki", R0, P0)
-
-    # Step 7: the root whose step-6 pose has the least reprojection error.
-    _, proj = _project(R0, t0, P[:, None])
-    r = proj - m[:, None]
-    cost = np.einsum("bkni,bkni->bk", r, r)
-    cost = np.where(valid & np.isfinite(cost), cost, np.inf)
-    best = np.argmin(cost, axis=1)
-    R0, t0 = R0[b1, best], t0[b1, best]
-
-    # Step 8 (on the selected pose): normalisation: the points on their observed rays
-    # at the step-6 depths, then least-squares rigid alignment (Umeyama) of the object
-    # points onto them.
-    Z = np.einsum("bj,bnj->bn", R0[:, 2, :], P) + t0[:, 2:3]  # (B, n)
-    mu_p = P.mean(axis=1)
-    R, t = _align(P - mu_p[:, None, :], mu_p, Z[..., None] * mh)
-    _, proj = _project(R, t, P)
-    r = proj - m
-    cost = np.where(np.isfinite(cost[b1, best]), np.einsum("bni,bni->b", r, r), np.inf)
-    cost = np.where(np.isfinite(cost), cost, np.inf)
-    # Step 9 (optional): refinement of the selected pose.
+    P, m, R, t, cost = closed
     if refine and iterations > 0:
-        sel = np.flatnonzero(np.isfinite(cost))
-        if sel.size == B:
-            R, t, cost = _refine(R, t, P, m, iterations)
-        elif sel.size:
-            R[sel], t[sel], cost[sel] = _refine(R[sel], t[sel], P[sel], m[sel], iterations)
+        R, t, cost = _refined(R, t, P, m, cost, iterations)
     status[~np.isfinite(cost)] = PnPStatus.NO_SOLUTION
-    Xf, _ = _project(R, t, P)
+    Xf, _ = project(R, t, P)
     behind = ~(Xf[..., 2] > 0.0).all(axis=-1)
     status[(status == PnPStatus.OK) & behind] = PnPStatus.BEHIND_CAMERA
     return R, t, cost, status
@@ -723,65 +370,111 @@ def rpnp(
         if not np.isfinite(arr).all():
             bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=-1))[0])
             raise PoseError(f"{name} contains non-finite values (NaN or inf) at point index {bad}")
-    if n <= _rpnp_scalar.SCALAR_MAX_POINTS:
-        # Scalar fast path (same algorithm, Python floats); see _rpnp_scalar.
-        deg_obj, deg_img = _rpnp_scalar.degenerate(
-            P.tolist(), m.tolist(), DEGENERACY_RTOL, COINCIDENT_RTOL
-        )
-        if deg_obj:
-            st = PnPStatus.DEGENERATE_OBJECT
-        elif deg_img:
-            st = PnPStatus.DEGENERATE_IMAGE
-        else:
-            try:
-                R, t, _, code = _rpnp_scalar.solve(P, m, refine, refine_iterations)
-                st = PnPStatus(code)
-            except (ZeroDivisionError, ValueError, OverflowError, np.linalg.LinAlgError):
-                # An exactly zero depth or length, or overflow: the vectorised path has
-                # NaN semantics and reports the status.
-                res = _run(P[None], m[None], refine, refine_iterations, finite_checked=True)
-                st = PnPStatus(int(res.status[0]))
-                R, t = res.R[0], res.t[0]
-    else:
-        res = _run(P[None], m[None], refine, refine_iterations, finite_checked=True)
-        st = PnPStatus(int(res.status[0]))
-        R, t = res.R[0], res.t[0]
+    R, t, _, st = _solve_one(P, m, refine, refine_iterations)
     if st != PnPStatus.OK:
         raise PoseError(f"rpnp: {_STATUS_MESSAGES.get(st, st.name)}")
     return R, t
 
 
-def refine_poses(
-    R: np.ndarray, t: np.ndarray, P: np.ndarray, m: np.ndarray, iterations: int = 10
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gauss-Newton refinement of given poses on the reprojection error (RPnP's step 9).
+def _solve_one(
+    P: np.ndarray, m: np.ndarray, refine: bool, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float, PnPStatus]:
+    """One finite problem of ``n >= 4`` points: ``R, t``, cost and status.
+
+    Steps 1-8 run on Python floats for ``n <= SCALAR_MAX_POINTS`` (the vectorised path
+    above that, or where the scalar one meets an exactly zero depth or length, or an
+    overflow: it has NaN semantics and reports the status); step 9 is the batched
+    refinement either way.
+    """
+    if P.shape[0] > SCALAR_MAX_POINTS:
+        return _solve_one_batched(P, m, refine, iterations)
+    deg_obj, deg_img = _rpnp_scalar.degenerate(
+        P.tolist(), m.tolist(), DEGENERACY_RTOL, COINCIDENT_RTOL
+    )
+    if deg_obj or deg_img:
+        st = PnPStatus.DEGENERATE_OBJECT if deg_obj else PnPStatus.DEGENERATE_IMAGE
+        return np.full((3, 3), np.nan), np.full(3, np.nan), np.inf, st
+    try:
+        R, t, cost, st = _rpnp_scalar.solve(P, m)
+    except (ZeroDivisionError, ValueError, OverflowError, np.linalg.LinAlgError):
+        return _solve_one_batched(P, m, refine, iterations)
+    if st == PnPStatus.NO_SOLUTION or not (refine and iterations > 0):
+        return R, t, cost, st
+    with np.errstate(all="ignore"):
+        res = refine_poses(R[None], t[None], P[None], m[None], options=_refine_options(iterations))
+        front = bool((project(res.R, res.t, P[None])[0][..., 2] > 0.0).all())
+    st = PnPStatus.OK if front else PnPStatus.BEHIND_CAMERA
+    return res.R[0], res.t[0], float(res.cost[0]), st
+
+
+def _solve_one_batched(
+    P: np.ndarray, m: np.ndarray, refine: bool, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float, PnPStatus]:
+    """:func:`_solve_one` by the vectorised path (a batch of one)."""
+    res = _run(P[None], m[None], refine, iterations, finite_checked=True)
+    st = PnPStatus(int(res.status[0]))
+    n = P.shape[0]
+    return res.R[0], res.t[0], float(res.reprojection_rms[0] ** 2 * n), st
+
+
+def rpnp_each(
+    points_object: Sequence[np.ndarray],
+    points_normalized: Sequence[np.ndarray],
+    *,
+    refine: bool = True,
+    refine_iterations: int = REFINE_ITERATIONS,
+) -> RPnPBatchResult:
+    """Solve ``B`` PnP problems of varying sizes, each the fastest way.
+
+    Problems are grouped by their number of points ``n``: a group of several goes
+    through :func:`rpnp_batch`; a lone problem with ``n <= SCALAR_MAX_POINTS`` through
+    the scalar path of :func:`rpnp` (its results are those of :func:`rpnp`), a larger one
+    through :func:`rpnp_batch`.
 
     Args:
-        R: ``(M, 3, 3)``, t: ``(M, 3)`` initial poses (``p_cam = R p + t``).
-        P: ``(M, n, 3)`` object points; m: ``(M, n, 2)`` normalised image points.
-        iterations: at most this many steps (0: just evaluate the error).
+        points_object: ``B`` arrays ``(n_b, 3)`` of object points (mm).
+        points_normalized: ``B`` arrays ``(n_b, 2)`` of normalised image coordinates.
+        refine: run the Gauss-Newton refinement (step 9).
+        refine_iterations: its maximum number of iterations.
 
     Returns:
-        refined ``R``, ``t`` and the final ``E = Σ_j |π(R P_j + t) - m_j|²`` ``(M,)``
-        (normalised units; ``inf`` where a point is behind the camera).
+        :class:`RPnPBatchResult` in the order of the problems (status per problem, NaN
+        pose where not OK).
+
+    Raises:
+        PoseError: a different number of object and image point sets, or arrays of the
+            wrong shape.
     """
-    R = np.asarray(R, dtype=float)
-    t = np.asarray(t, dtype=float)
-    P = np.asarray(P, dtype=float)
-    m = np.asarray(m, dtype=float)
-    X, proj = _project(R, t, P)
-    if not (X[..., 2] > 0.0).all():
-        bad = ~(X[..., 2] > 0.0).all(axis=-1)
-        r = proj - m
-        cost = np.where(bad, np.inf, np.einsum("mni,mni->m", r, r))
-        return R.copy(), t.copy(), cost
-    if iterations <= 0:
-        r = proj - m
-        return R.copy(), t.copy(), np.einsum("mni,mni->m", r, r)
-    return _refine(R, t, P, m, iterations)
-
-
-def rotations_from_vectors(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(M, 3, 3)`` of rotation vectors ``w (M, 3)`` (axis times angle,
-    rad; Rodrigues' formula with a series near 0)."""
-    return _rodrigues(np.asarray(w, dtype=float).reshape(-1, 3))
+    Ps = [np.asarray(p, dtype=float) for p in points_object]
+    ms = [np.asarray(q, dtype=float) for q in points_normalized]
+    if len(Ps) != len(ms):
+        raise PoseError(f"rpnp_each: {len(Ps)} object point sets but {len(ms)} image point sets")
+    for P, m in zip(Ps, ms, strict=True):
+        _check_shapes(P, m, batched=False)
+    B = len(Ps)
+    out = RPnPBatchResult(
+        np.full((B, 3, 3), np.nan),
+        np.full((B, 3), np.nan),
+        np.full(B, np.nan),
+        np.zeros(B, np.int8),
+    )
+    sizes = np.array([len(P) for P in Ps], dtype=int)
+    for n in np.unique(sizes):
+        rows = np.flatnonzero(sizes == n)
+        if len(rows) == 1 and 4 <= n <= SCALAR_MAX_POINTS:
+            r = rows[0]
+            if np.isfinite(Ps[r]).all() and np.isfinite(ms[r]).all():
+                R, t, cost, st = _solve_one(Ps[r], ms[r], refine, refine_iterations)
+                out.status[r] = st
+                if st == PnPStatus.OK:
+                    out.R[r], out.t[r], out.reprojection_rms[r] = R, t, np.sqrt(cost / n)
+                continue
+        res = rpnp_batch(
+            np.stack([Ps[r] for r in rows]),
+            np.stack([ms[r] for r in rows]),
+            refine=refine,
+            refine_iterations=refine_iterations,
+        )
+        out.R[rows], out.t[rows] = res.R, res.t
+        out.reprojection_rms[rows], out.status[rows] = res.reprojection_rms, res.status
+    return out

@@ -2,11 +2,13 @@
 
 For a handful of points NumPy's per-call overhead (about a microsecond per array
 operation) dominates; the same maths written on Python floats is several times faster
-for one problem. This is the algorithm of :mod:`stent_instantiation.pose.rpnp`, step
-by step, with the same formulas, tolerances, candidate selection and refinement (the
-step numbers are those of that module's docstring); the tests check that both agree.
-:func:`~stent_instantiation.pose.rpnp.rpnp` uses it for ``n <= SCALAR_MAX_POINTS`` and
-the vectorised solver above that.
+for one problem. This is steps 1-8 of the algorithm of :mod:`stent_instantiation.pose.rpnp`,
+with the same formulas, tolerances and candidate selection (the step numbers are those
+of that module's docstring); step 9, the refinement, is the package's one batched
+:func:`~stent_instantiation.pose.refine.refine_poses`, which
+:func:`~stent_instantiation.pose.rpnp.rpnp` runs on this module's pose. ``rpnp`` uses it
+for ``n <= SCALAR_MAX_POINTS`` and the vectorised solver above that; the tests check
+that both agree.
 """
 
 from __future__ import annotations
@@ -42,15 +44,6 @@ def _frame_with_z(z0: float, z1: float, z2: float) -> Mat:
     return [[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]]
 
 
-def _solve(A: Mat, b: Vec) -> Vec | None:
-    """``A x = b`` (LAPACK through NumPy); ``None`` if singular or not finite."""
-    try:
-        x = np.linalg.solve(np.array(A), np.array(b))
-    except np.linalg.LinAlgError:
-        return None
-    return x.tolist() if np.isfinite(x).all() else None
-
-
 def _solve_eq3(
     a00: float,
     a01: float,
@@ -63,7 +56,7 @@ def _solve_eq3(
     tuv: float,
     g: tuple,
 ) -> Vec | None:
-    """The 5 × 5 normal equations of eq. 3 by eliminating the translation block.
+    """The 5 × 5 least-squares system of eq. 3, solved by eliminating the translation block.
 
     ``N = [[A, C^T], [C, T]]`` with ``A = [[a00, a01], [a01, a11]]`` (the (c, s) block),
     ``C = [n0 n1]`` (3 × 2) and the translation block ``T = [[tn, 0, -su], [0, tn, -sv],
@@ -119,119 +112,6 @@ def _cost(R: Mat, t: Vec, P: list[Vec], m: list[Vec]) -> tuple[float, bool]:
     return cost, front
 
 
-def _rodrigues_times(w: Vec, R: Mat) -> Mat:
-    """``exp([w]×) @ R``."""
-    x, y, z = w
-    theta2 = x * x + y * y + z * z
-    if theta2 < 1e-8:
-        a = 1.0 - theta2 / 6.0
-        b = 0.5 - theta2 / 24.0
-    else:
-        theta = math.sqrt(theta2)
-        a = math.sin(theta) / theta
-        b = (1.0 - math.cos(theta)) / theta2
-    E = (
-        (1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z),
-        (a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z),
-        (-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)),
-    )
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-    return [
-        [
-            e0 * r00 + e1 * r10 + e2 * r20,
-            e0 * r01 + e1 * r11 + e2 * r21,
-            e0 * r02 + e1 * r12 + e2 * r22,
-        ]
-        for e0, e1, e2 in E
-    ]
-
-
-def _normal_equations(R: Mat, t: Vec, P: list[Vec], m: list[Vec]) -> tuple[Mat, Vec]:
-    """``J^T J`` (6 × 6) and ``J^T r`` of the reprojection residuals at ``(R, t)``."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-    tx, ty, tz = t
-    h = [0.0] * 20
-    g0 = g1 = g2 = g3 = g4 = g5 = 0.0
-    for (p0, p1, p2), (u, v) in zip(P, m, strict=True):
-        Yx = r00 * p0 + r01 * p1 + r02 * p2
-        Yy = r10 * p0 + r11 * p1 + r12 * p2
-        Yz = r20 * p0 + r21 * p1 + r22 * p2
-        iz = 1.0 / (Yz + tz)
-        x = (Yx + tx) * iz
-        y = (Yy + ty) * iz
-        ru = x - u
-        rv = y - v
-        # Rows of d proj / d(ω, δt) (see rpnp._refine); a3 = b4 = iz, a4 = b3 = 0.
-        a0 = -x * Yy * iz
-        a1 = (Yz + x * Yx) * iz
-        a2 = -Yy * iz
-        a5 = -x * iz
-        b0 = (-Yz - y * Yy) * iz
-        b1 = y * Yx * iz
-        b2 = Yx * iz
-        b5 = -y * iz
-        g0 += a0 * ru + b0 * rv
-        g1 += a1 * ru + b1 * rv
-        g2 += a2 * ru + b2 * rv
-        g3 += iz * ru
-        g4 += iz * rv
-        g5 += a5 * ru + b5 * rv
-        h[0] += a0 * a0 + b0 * b0
-        h[1] += a0 * a1 + b0 * b1
-        h[2] += a0 * a2 + b0 * b2
-        h[3] += a0 * iz
-        h[4] += b0 * iz
-        h[5] += a0 * a5 + b0 * b5
-        h[6] += a1 * a1 + b1 * b1
-        h[7] += a1 * a2 + b1 * b2
-        h[8] += a1 * iz
-        h[9] += b1 * iz
-        h[10] += a1 * a5 + b1 * b5
-        h[11] += a2 * a2 + b2 * b2
-        h[12] += a2 * iz
-        h[13] += b2 * iz
-        h[14] += a2 * a5 + b2 * b5
-        h[15] += iz * iz
-        h[16] += a5 * iz
-        h[17] += iz * iz
-        h[18] += b5 * iz
-        h[19] += a5 * a5 + b5 * b5
-    H = [
-        [h[0], h[1], h[2], h[3], h[4], h[5]],
-        [h[1], h[6], h[7], h[8], h[9], h[10]],
-        [h[2], h[7], h[11], h[12], h[13], h[14]],
-        [h[3], h[8], h[12], h[15], 0.0, h[16]],
-        [h[4], h[9], h[13], 0.0, h[17], h[18]],
-        [h[5], h[10], h[14], h[16], h[18], h[19]],
-    ]
-    return H, [g0, g1, g2, g3, g4, g5]
-
-
-def _refine(
-    R: Mat, t: Vec, P: list[Vec], m: list[Vec], cost: float, iterations: int
-) -> tuple[Mat, Vec, float]:
-    """Damped Gauss-Newton as ``rpnp._refine`` (same damping, acceptance and stop)."""
-    n = len(P)
-    for _ in range(iterations):
-        H, g = _normal_equations(R, t, P, m)
-        for i in range(6):
-            H[i][i] += 1e-6 * H[i][i] + 1e-300
-        delta = _solve(H, [-gi for gi in g])
-        if delta is None:
-            break
-        predicted = -(g[0] * delta[0] + g[1] * delta[1] + g[2] * delta[2])
-        predicted -= g[3] * delta[3] + g[4] * delta[4] + g[5] * delta[5]
-        if not predicted > 1e-8 * cost + n * 1e-30:
-            break
-        R_new = _rodrigues_times(delta[:3], R)
-        t_new = [t[0] + delta[3], t[1] + delta[4], t[2] + delta[5]]
-        c_new, front = _cost(R_new, t_new, P, m)
-        if not (c_new < cost and front):
-            break
-        R, t, cost = R_new, t_new, c_new
-    return R, t, cost
-
-
 def _spread_ratio(C: Mat) -> tuple[float, float]:
     """As ``rpnp._spread_ratio`` for one scatter matrix (2 × 2 or 3 × 3)."""
     d = len(C)
@@ -269,25 +149,12 @@ def degenerate(
     return obj, img
 
 
-def solve(
-    P_in: np.ndarray, m_in: np.ndarray, refine: bool, iterations: int
-) -> tuple[np.ndarray, np.ndarray, float, int]:
-    """RPnP on one finite, non-degenerate problem ``P (n, 3)``, ``m (n, 2)``.
+def _longest_edge_first(Pl: list[Vec], ml: list[Vec]) -> tuple[list[Vec], list[Vec]]:
+    """Step 2: the points reordered ``[i1, i2, others...]`` (longest projected edge first).
 
-    Returns ``R (3, 3)``, ``t (3,)``, the cost (sum of squared reprojection distances)
-    and a :class:`PnPStatus` code (OK, BEHIND_CAMERA or NO_SOLUTION).
+    ``(i1, i2)`` is the first maximum in row-major order, as ``np.argmax`` finds it.
     """
-    Pl: list[Vec] = P_in.tolist()
-    ml: list[Vec] = m_in.tolist()
     n = len(Pl)
-    no_solution = (
-        np.full((3, 3), np.nan),
-        np.full(3, np.nan),
-        math.inf,
-        int(PnPStatus.NO_SOLUTION),
-    )
-
-    # Step 2: longest projected edge (first maximum in row-major order, as np.argmax).
     best = -1.0
     i1, i2 = 0, 1
     for i in range(n):
@@ -299,17 +166,19 @@ def solve(
             if d > best:
                 best, i1, i2 = d, i, j
     order = [i1, i2] + [k for k in range(n) if k != i1 and k != i2]
-    P = [Pl[k] for k in order]
-    m = [ml[k] for k in order]
+    return [Pl[k] for k in order], [ml[k] for k in order]
 
-    # Step 1: unit rays.
-    v = []
-    for x, y in m:
-        s = 1.0 / math.sqrt(x * x + y * y + 1.0)
-        v.append((x * s, y * s, s))
+
+def _quartic_derivative(
+    P: list[Vec], v: list[tuple[float, float, float]]
+) -> tuple[Vec, float, float, float] | None:
+    """Steps 3-4: ``F'(x) / 2 = Σ_j f_j f_j'`` summed over the ``n - 2`` P3P quartics.
+
+    Returns its coefficients (degree 7, highest first; the quartics of eq. 1-2 are
+    accumulated as they are formed), ``l1 = cos γ1``, ``C1² = sin² γ1`` and ``D1²``;
+    None if the axis points coincide.
+    """
     (v10, v11, v12), (v20, v21, v22) = v[0], v[1]
-
-    # Step 3: the n - 2 P3P quartics (eq. 1-2).
     c0, c1, c2 = v11 * v22 - v12 * v21, v12 * v20 - v10 * v22, v10 * v21 - v11 * v20  # v1 × v2
     l1 = v20 * v10 + v21 * v11 + v22 * v12
     C1s = c0 * c0 + c1 * c1 + c2 * c2
@@ -317,9 +186,9 @@ def solve(
     e0, e1, e2 = p20 - p10, p21 - p11, p22 - p12
     D1s = e0 * e0 + e1 * e1 + e2 * e2
     if not D1s > 0.0:
-        return no_solution
+        return None
     D7 = [0.0] * 8
-    for j in range(2, n):
+    for j in range(2, len(P)):
         w0, w1, w2 = v[j]
         q0, q1, q2 = P[j]
         a0, a1, a2 = v11 * w2 - v12 * w1, v12 * w0 - v10 * w2, v10 * w1 - v11 * w0  # v1 × vj
@@ -351,11 +220,17 @@ def solve(
             D7[i + 1] += fi * fp[1]
             D7[i + 2] += fi * fp[2]
             D7[i + 3] += fi * fp[3]
+    return D7, l1, C1s, D1s
 
-    # Step 4: real roots of F' with F'' > 0 (companion matrix, one Newton step).
+
+def _minima(D7: Vec, l1: float) -> list[float]:
+    """Step 4: the real roots of ``F'`` with ``F'' > 0`` and ``x + l1 > 0``.
+
+    Eigenvalues of the companion matrix, each polished by one Newton step.
+    """
     scale = max(abs(c) for c in D7)
     if not scale > 0.0:
-        return no_solution
+        return []
     D7 = [c / scale for c in D7]
     lead = max(D7[0], 1e-13)
     comp = np.zeros((7, 7))
@@ -381,96 +256,128 @@ def solve(
             ddf = ddf * x + c
         if ddf > 0.0 and x + l1 > 0.0 and math.isfinite(x):
             xs.append(x)
-    if not xs:
-        return no_solution
+    return xs
 
-    # Object axis frame O_a and Q_j = Ro^T (P_j - P0).
-    D1 = math.sqrt(D1s)
-    (o00, o01, o02), (o10, o11, o12), (o20, o21, o22) = _frame_with_z(e0 / D1, e1 / D1, e2 / D1)
-    P00, P01, P02 = 0.5 * (p10 + p20), 0.5 * (p11 + p21), 0.5 * (p12 + p22)
-    Q = []
-    su = sv = suv = 0.0
-    for (q0, q1, q2), (u, vv) in zip(P, m, strict=True):
-        d0, d1, d2 = q0 - P00, q1 - P01, q2 - P02
-        Q.append(
-            (
-                d0 * o00 + d1 * o10 + d2 * o20,
-                d0 * o01 + d1 * o11 + d2 * o21,
-                d0 * o02 + d1 * o12 + d2 * o22,
+
+class _ObjectAxis:
+    """The object axis frame ``O_a`` and the points in it (steps 5-6).
+
+    ``o``: the rows of ``Ro``; ``P0``: its origin; ``Q``: ``Q_j = Ro^T (P_j - P0)``;
+    ``sums``: ``Σ u``, ``Σ v`` and ``Σ (u² + v²)`` of the image points (eq. 3).
+    """
+
+    def __init__(self, P: list[Vec], m: list[Vec], D1s: float) -> None:
+        (p10, p11, p12), (p20, p21, p22) = P[0], P[1]
+        D1 = math.sqrt(D1s)
+        self.o = _frame_with_z((p20 - p10) / D1, (p21 - p11) / D1, (p22 - p12) / D1)
+        (o00, o01, o02), (o10, o11, o12), (o20, o21, o22) = self.o
+        self.P0 = (0.5 * (p10 + p20), 0.5 * (p11 + p21), 0.5 * (p12 + p22))
+        P00, P01, P02 = self.P0
+        self.Q = []
+        su = sv = suv = 0.0
+        for (q0, q1, q2), (u, vv) in zip(P, m, strict=True):
+            d0, d1, d2 = q0 - P00, q1 - P01, q2 - P02
+            self.Q.append(
+                (
+                    d0 * o00 + d1 * o10 + d2 * o20,
+                    d0 * o01 + d1 * o11 + d2 * o21,
+                    d0 * o02 + d1 * o12 + d2 * o22,
+                )
             )
-        )
-        su += u
-        sv += vv
-        suv += u * u + vv * vv
-    fn = float(n)
+            su += u
+            sv += vv
+            suv += u * u + vv * vv
+        self.sums = (su, sv, suv)
 
-    # Steps 5, 6 and 7 for every root: axis, eq. 3, step-6 reprojection error.
-    best_cost = math.inf
-    best_pose: tuple[Mat, Vec] | None = None
-    for x in xs:
-        # Step 5: depths of the axis points by similar triangles.
-        d1 = math.sqrt(D1s / (x * x + C1s))
-        d2 = d1 * (x + l1)
-        z0, z1, z2 = d2 * v20 - d1 * v10, d2 * v21 - d1 * v11, d2 * v22 - d1 * v12
-        s = 1.0 / math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
-        Rc = _frame_with_z(z0 * s, z1 * s, z2 * s)
-        (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = Rc
-        # Step 6: normal equations of eq. 3 in w = (c, s, tx, ty, tz).
-        n00 = n01 = n02 = n03 = n04 = n11 = n12 = n13 = n14 = 0.0
-        g0 = g1 = g2 = g3 = g4 = 0.0
-        for (qx, qy, qz), (u, vv) in zip(Q, m, strict=True):
-            a0, a1, a2 = k00 - u * k20, k01 - u * k21, k02 - u * k22
-            b0, b1, b2 = k10 - vv * k20, k11 - vv * k21, k12 - vv * k22
-            al = a0 * qx + a1 * qy
-            be = a1 * qx - a0 * qy
-            ga = b0 * qx + b1 * qy
-            de = b1 * qx - b0 * qy
-            rho_u = -a2 * qz
-            rho_v = -b2 * qz
-            n00 += al * al + ga * ga
-            n01 += al * be + ga * de
-            n02 += al
-            n03 += ga
-            n04 -= al * u + ga * vv
-            n11 += be * be + de * de
-            n12 += be
-            n13 += de
-            n14 -= be * u + de * vv
-            g0 += al * rho_u + ga * rho_v
-            g1 += be * rho_u + de * rho_v
-            g2 += rho_u
-            g3 += rho_v
-            g4 -= u * rho_u + vv * rho_v
-        w = _solve_eq3(
-            n00, n01, n11, (n02, n03, n04), (n12, n13, n14), fn, su, sv, suv, (g0, g1, g2, g3, g4)
-        )
-        if w is None:
-            continue
-        rho = math.hypot(w[0], w[1])
-        if not rho > 0.0:
-            continue
-        c, s = w[0] / rho, w[1] / rho
-        # R0 = Rc Rz(α) Ro^T, t0 = t - R0 P0.
-        Rcz = [(r0 * c + r1 * s, r1 * c - r0 * s, r2) for r0, r1, r2 in Rc]
-        R0 = [
-            [
-                a * o00 + b * o01 + cc * o02,
-                a * o10 + b * o11 + cc * o12,
-                a * o20 + b * o21 + cc * o22,
-            ]
-            for a, b, cc in Rcz
+
+def _pose_of_root(
+    x: float,
+    v: list[tuple[float, float, float]],
+    m: list[Vec],
+    ax: _ObjectAxis,
+    l1: float,
+    C1s: float,
+    D1s: float,
+) -> tuple[Mat, Vec] | None:
+    """Steps 5-6 for one root ``x``: the rigid pose ``R0 = Rc Rz(α) Ro^T``, ``t0``.
+
+    Returns None if the least-squares system of eq. 3 is singular.
+    """
+    (v10, v11, v12), (v20, v21, v22) = v[0], v[1]
+    # Step 5: depths of the axis points by similar triangles.
+    d1 = math.sqrt(D1s / (x * x + C1s))
+    d2 = d1 * (x + l1)
+    z0, z1, z2 = d2 * v20 - d1 * v10, d2 * v21 - d1 * v11, d2 * v22 - d1 * v12
+    s = 1.0 / math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+    Rc = _frame_with_z(z0 * s, z1 * s, z2 * s)
+    (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = Rc
+    # Step 6: the least-squares system N w = g of eq. 3 in w = (c, s, tx, ty, tz).
+    n00 = n01 = n02 = n03 = n04 = n11 = n12 = n13 = n14 = 0.0
+    g0 = g1 = g2 = g3 = g4 = 0.0
+    for (qx, qy, qz), (u, vv) in zip(ax.Q, m, strict=True):
+        a0, a1, a2 = k00 - u * k20, k01 - u * k21, k02 - u * k22
+        b0, b1, b2 = k10 - vv * k20, k11 - vv * k21, k12 - vv * k22
+        al = a0 * qx + a1 * qy
+        be = a1 * qx - a0 * qy
+        ga = b0 * qx + b1 * qy
+        de = b1 * qx - b0 * qy
+        rho_u = -a2 * qz
+        rho_v = -b2 * qz
+        n00 += al * al + ga * ga
+        n01 += al * be + ga * de
+        n02 += al
+        n03 += ga
+        n04 -= al * u + ga * vv
+        n11 += be * be + de * de
+        n12 += be
+        n13 += de
+        n14 -= be * u + de * vv
+        g0 += al * rho_u + ga * rho_v
+        g1 += be * rho_u + de * rho_v
+        g2 += rho_u
+        g3 += rho_v
+        g4 -= u * rho_u + vv * rho_v
+    su, sv, suv = ax.sums
+    w = _solve_eq3(
+        n00,
+        n01,
+        n11,
+        (n02, n03, n04),
+        (n12, n13, n14),
+        float(len(m)),
+        su,
+        sv,
+        suv,
+        (g0, g1, g2, g3, g4),
+    )
+    if w is None:
+        return None
+    rho = math.hypot(w[0], w[1])
+    if not rho > 0.0:
+        return None
+    c, s = w[0] / rho, w[1] / rho
+    (o00, o01, o02), (o10, o11, o12), (o20, o21, o22) = ax.o
+    P00, P01, P02 = ax.P0
+    Rcz = [(r0 * c + r1 * s, r1 * c - r0 * s, r2) for r0, r1, r2 in Rc]
+    R0 = [
+        [
+            a * o00 + b * o01 + cc * o02,
+            a * o10 + b * o11 + cc * o12,
+            a * o20 + b * o21 + cc * o22,
         ]
-        t0 = [w[2 + i] - (R0[i][0] * P00 + R0[i][1] * P01 + R0[i][2] * P02) for i in range(3)]
-        # Step 7: the root whose step-6 pose has the least reprojection error.
-        cost, _ = _cost(R0, t0, P, m)
-        if cost < best_cost:
-            best_cost, best_pose = cost, (R0, t0)
-    if best_pose is None or not math.isfinite(best_cost):
-        return no_solution
+        for a, b, cc in Rcz
+    ]
+    t0 = [w[2 + i] - (R0[i][0] * P00 + R0[i][1] * P01 + R0[i][2] * P02) for i in range(3)]
+    return R0, t0
 
-    # Step 8: normalisation of the selected pose: points on their observed rays at the
-    # step-6 depths, least-squares rigid alignment (Umeyama) of the object points.
-    R0, t0 = best_pose
+
+def _normalise(R0: Mat, t0: Vec, P: list[Vec], m: list[Vec]) -> tuple[Mat, Vec]:
+    """Step 8: normalisation of the step-6 pose ``R0, t0``.
+
+    The points are placed on their observed rays at the step-6 depths and the object
+    points aligned onto them by least squares (Umeyama); returns ``R, t``.
+    """
+    n = len(P)
     r20, r21, r22 = R0[2]
     tz = t0[2]
     mp0 = sum(p[0] for p in P) / n
@@ -500,12 +407,44 @@ def solve(
         mx - (Ri[0] * mp0 + Ri[1] * mp1 + Ri[2] * mp2)
         for mx, Ri in zip((mx0, mx1, mx2), R, strict=True)
     ]
+    return R, t
+
+
+def solve(P_in: np.ndarray, m_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, PnPStatus]:
+    """RPnP steps 1-8 on one finite, non-degenerate problem ``P (n, 3)``, ``m (n, 2)``.
+
+    Returns:
+        ``R (3, 3)``, ``t (3,)``, the cost (sum of squared reprojection distances) and a
+        :class:`PnPStatus` (OK, BEHIND_CAMERA or NO_SOLUTION, with NaN ``R, t``).
+    """
+    no_solution = (np.full((3, 3), np.nan), np.full(3, np.nan), math.inf, PnPStatus.NO_SOLUTION)
+    P, m = _longest_edge_first(P_in.tolist(), m_in.tolist())
+    v = []  # step 1: unit rays
+    for x, y in m:
+        s = 1.0 / math.sqrt(x * x + y * y + 1.0)
+        v.append((x * s, y * s, s))
+    quartic = _quartic_derivative(P, v)
+    if quartic is None:
+        return no_solution
+    D7, l1, C1s, D1s = quartic
+    xs = _minima(D7, l1)
+    if not xs:
+        return no_solution
+    ax = _ObjectAxis(P, m, D1s)
+    # Steps 5, 6 and 7 for every root: axis, eq. 3, step-6 reprojection error.
+    best_cost = math.inf
+    best_pose: tuple[Mat, Vec] | None = None
+    for x in xs:
+        pose = _pose_of_root(x, v, m, ax, l1, C1s, D1s)
+        if pose is None:
+            continue
+        cost, _ = _cost(pose[0], pose[1], P, m)
+        if cost < best_cost:
+            best_cost, best_pose = cost, pose
+    if best_pose is None or not math.isfinite(best_cost):
+        return no_solution
+    R, t = _normalise(*best_pose, P, m)
     cost, front = _cost(R, t, P, m)
     if not math.isfinite(cost):
         return no_solution
-    # Step 9 (optional): refinement.
-    if refine and iterations > 0:
-        R, t, cost = _refine(R, t, P, m, cost, iterations)
-        _, front = _cost(R, t, P, m)
-    status = PnPStatus.OK if front else PnPStatus.BEHIND_CAMERA
-    return np.array(R), np.array(t), cost, int(status)
+    return np.array(R), np.array(t), cost, PnPStatus.OK if front else PnPStatus.BEHIND_CAMERA

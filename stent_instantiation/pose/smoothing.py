@@ -1,7 +1,8 @@
 """Short-window pose smoothing over a stream, with jump detection (pure numpy, no ROS).
 
 Per segment, the last ``window`` accepted poses are averaged (translation: mean;
-rotation: the chordal L2 mean, the SVD projection of the summed matrices). A pose that
+rotation: the chordal L2 mean, the SVD projection of the summed matrices,
+:func:`stent_instantiation.pose.so3.chordal_mean`). A pose that
 moved more than ``jump_mm`` or ``jump_deg`` from the previous frame's is a *jump*: it is
 flagged, the window of that segment restarts from it, and it is not averaged with the
 poses before it (a real move of the graft or a wrong classification must not be smeared
@@ -14,6 +15,8 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+
+from stent_instantiation.pose.so3 import chordal_mean
 
 
 @dataclass(frozen=True)
@@ -29,13 +32,6 @@ class SmoothedPoses:
     R: np.ndarray
     t: np.ndarray
     jump: np.ndarray
-
-
-def chordal_mean(R: np.ndarray) -> np.ndarray:
-    """The rotation closest (Frobenius) to the mean of ``R (k, 3, 3)``."""
-    U, _, Vt = np.linalg.svd(R.sum(axis=0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
 
 
 class PoseSmoother:

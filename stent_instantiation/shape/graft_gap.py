@@ -15,8 +15,9 @@ the paper:
   normal that is interpolated linearly from ``a``'s orientation to ``b``'s.
 
 The paper measures that rotation from a fixed initial normal; we measure it from ``n_a``
-(``Rot(n_a -> n(f))``, Rodrigues' formula), which gives the same interpolated circles
-without the paper's singularity when a normal points opposite the initial one:
+(``Rot(n_a -> n(f))``, Rodrigues' formula, :func:`~stent_instantiation.pose.so3.rotation_between`),
+which gives the same interpolated circles without the paper's singularity when a normal
+points opposite the initial one:
 
     R(f) = Rot(n_a -> n(f)) · R_a · R_z(f · T),   R_z(T) = R_a^T Rot(n_a -> n_b)^T R_b,
 
@@ -28,23 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(K, 3, 3)`` smallest rotations taking unit vectors ``a (K, 3)`` onto ``b (K, 3)``.
-
-    Rodrigues' formula ``I + [v]x + [v]x^2 / (1 + c)`` with ``v = a x b``, ``c = a . b``;
-    ``a`` and ``b`` must not be opposite (``c > -1``).
-    """
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    v = np.cross(a, b)
-    c = np.sum(a * b, axis=-1)
-    if np.any(c <= -1.0 + 1e-12):
-        raise ValueError("rotation_between: opposite vectors have no unique smallest rotation")
-    vx = np.zeros((*v.shape[:-1], 3, 3))
-    vx[..., 0, 1], vx[..., 0, 2], vx[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    vx[..., 1, 0], vx[..., 2, 0], vx[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return np.eye(3) + vx + (vx @ vx) / (1.0 + c)[..., None, None]
+from stent_instantiation.pose.so3 import rotation_between
 
 
 def gap_twist(R_a: np.ndarray, R_b: np.ndarray) -> float:

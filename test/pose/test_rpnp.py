@@ -19,6 +19,7 @@ from stent_instantiation.pose import (
     rotation_error_rad,
     rpnp,
     rpnp_batch,
+    rpnp_each,
     translation_error,
 )
 
@@ -188,6 +189,37 @@ def test_batch_of_one_empty_and_order_independence() -> None:
     Rp, tp = rpnp(P[0][perm], m[0][perm])
     np.testing.assert_allclose(Rp, res.R[0], atol=1e-9)
     np.testing.assert_allclose(tp, res.t[0], atol=1e-7)
+
+
+def test_each_solves_problems_of_any_size_by_the_fastest_path() -> None:
+    rng = np.random.default_rng(17)
+    sizes = [4, 5, 5, 6, 13, 13, 14, 3]
+    Ps, ms = [], []
+    for n in sizes:
+        P, X, _, _ = stent_problems(rng, 1, n)
+        Ps.append(P[0])
+        ms.append(project(X)[0] + rng.normal(0.0, 1.0 / F_PX, (n, 2)))
+    ms[3] = ms[3].copy()
+    ms[3][2] = np.nan  # a lone problem with a NaN: its status, as in a batch
+    res = rpnp_each(Ps, ms)
+    assert res.status.tolist() == [0, 0, 0, PnPStatus.NON_FINITE, 0, 0, 0, PnPStatus.TOO_FEW_POINTS]
+    # Lone problems (n = 4, 14) are exactly rpnp's; groups (n = 5, 13) exactly rpnp_batch's.
+    for i in (0, 6):
+        R, t = rpnp(Ps[i], ms[i])
+        np.testing.assert_array_equal(res.R[i], R)
+        np.testing.assert_array_equal(res.t[i], t)
+    for rows in ([1, 2], [4, 5]):
+        batch = rpnp_batch(np.stack([Ps[r] for r in rows]), np.stack([ms[r] for r in rows]))
+        np.testing.assert_array_equal(res.R[rows], batch.R)
+        np.testing.assert_array_equal(res.reprojection_rms[rows], batch.reprojection_rms)
+    assert np.isnan(res.R[[3, 7]]).all()
+    e = rms(reprojection_errors_normalized(res.R[0], res.t[0], Ps[0], ms[0]))
+    assert e == pytest.approx(res.reprojection_rms[0], rel=1e-9)
+    assert len(rpnp_each([], [])) == 0
+    with pytest.raises(PoseError, match="image point sets"):
+        rpnp_each(Ps[:2], ms[:1])
+    with pytest.raises(PoseError, match="points_object"):
+        rpnp_each([Ps[0][:, :2]], [ms[0]])
 
 
 # ----------------------------------------------------------------------------- bad input
