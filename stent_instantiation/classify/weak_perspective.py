@@ -5,6 +5,11 @@ candidate -- is fitted here: the least-squares affine camera (one product with t
 pattern's pseudo-inverse table), its nearest scaled orthographic camera (polar
 decomposition), then Gauss-Newton steps on the scaled orthographic residual. Batched
 over any leading shape.
+
+This is a fit of the *affine* camera model (4 unknowns: rotation and scale; no depth,
+no perspective division), used to rank thousands of hypotheses cheaply. It is not a
+pose refinement: every perspective pose is refined by the package's one
+Gauss-Newton / Levenberg-Marquardt, :func:`stent_instantiation.pose.refine.refine_poses`.
 """
 
 from __future__ import annotations
@@ -12,6 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from stent_instantiation.pose import so3
 
 
 @dataclass
@@ -153,24 +160,7 @@ def _scaled_orthographic_step(
     g = np.einsum("...ki,...k->...i", Jf, rf)
     H = H + 1e-9 * np.eye(4)
     delta = -np.linalg.solve(H, g[..., None])[..., 0]
-    R = _exp_rotation(delta[..., :3]) @ R
+    # Below 1e-9 rad so3.exp's series is exactly 1 and 1/2 in float64 (the former cut-off).
+    R = so3.exp(delta[..., :3], 1e-9) @ R
     scale = scale * np.exp(np.clip(delta[..., 3], -0.5, 0.5))
     return R, scale
-
-
-def _exp_rotation(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``w (..., 3)`` (Rodrigues).
-
-    Below an angle of 1e-9 rad the coefficients are their limits (1 and 1/2). Kept
-    apart from :func:`stent_instantiation.pose.so3.exp`, whose small-angle
-    branch differs: sharing one would change the fits in their last digits.
-    """
-    th = np.sqrt(np.einsum("...i,...i->...", w, w))
-    small = th < 1e-9
-    safe = np.where(small, 1.0, th)
-    a_ = np.where(small, 1.0, np.sin(safe) / safe)
-    b_ = np.where(small, 0.5, (1.0 - np.cos(safe)) / (safe * safe))
-    Kx = np.zeros((*w.shape[:-1], 3, 3))
-    Kx[..., 0, 1], Kx[..., 0, 2], Kx[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    Kx[..., 1, 0], Kx[..., 2, 0], Kx[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    return np.eye(3) + a_[..., None, None] * Kx + b_[..., None, None] * (Kx @ Kx)
