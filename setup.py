@@ -57,6 +57,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         *_tree("config"),
+        # ros2 launch stent_instantiation <file>: share/stent_instantiation/launch
+        *_tree("launch", ("*.launch.py",)),
     ],
     install_requires=[
         "numpy>=1.26,<3",
@@ -76,6 +78,8 @@ setup(
             # The tiny training test (a few steps, CPU) runs in CI.
             *TRAIN_DEPS,
             "pytest>=8",
+            # property-based tests of the parsers and the per-frame API (test/fuzz)
+            "hypothesis>=6.100",
             "ruff>=0.6",
             # colcon, to prove in a test that the package builds in a ROS 2 workspace.
             "colcon-common-extensions>=0.3",
