@@ -25,6 +25,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from msg_adapters import cloud_to_markers, msg_to_image, msg_to_poses
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.io.resources import config_dir
+from stent_instantiation.nodes.tools import bag_record
 from stent_instantiation.nodes.tools.bag_play import (
     BagPlayer,
     BagPlayError,
@@ -42,6 +43,7 @@ from stent_instantiation.nodes.tools.bag_record import (
     record_sim,
     run_record_sim,
 )
+from stent_instantiation.nodes.tools.bag_verify import verify_bag
 from stent_instantiation.sim.background import rescale_carm
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import RenderOptions
@@ -431,3 +433,73 @@ def test_player_bad_bag_gives_clear_errors(ros_context, tmp_path) -> None:
     add_play_arguments(parser)
     with pytest.raises(BagPlayError, match="bag not found"):
         run_play(parser.parse_args([str(missing), "--fast"]))
+
+
+# ---------------------------------------------------------------------- record-sim output
+
+
+def test_record_sim_writes_checksums_and_deletes_only_its_own_folder(small_carm, tmp_path):
+    out = tmp_path / "tiny.mcap"
+    stale = tmp_path / ".tiny.mcap.tmp"  # what the old recorder removed without asking
+    stale.mkdir()
+    (stale / "keep.txt").write_text("not ours")
+    record_sim(out, "fenestrated", small_carm, 2, progress=None)
+    assert (stale / "keep.txt").read_text() == "not ours"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".tiny.mcap.tmp", "tiny.mcap"]
+    report = verify_bag(out)
+    assert report.checksummed and report.files[0].chunks_with_crc == report.files[0].chunks
+    assert report.files[0].data_crc and report.files[0].summary_crc
+    folder = tmp_path / "folder_bag"
+    record_sim(folder, "fenestrated", small_carm, 1, progress=None)
+    assert verify_bag(folder).checksummed
+    record_sim(folder, "fenestrated", small_carm, 2, overwrite=True, progress=None)
+    assert verify_bag(folder).messages == 1 + 2 * len(PER_FRAME_TOPICS)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        ".tiny.mcap.tmp",
+        "folder_bag",
+        "tiny.mcap",
+    ]
+
+
+def test_record_sim_overwrites_only_bags(small_carm, tmp_path, capsys) -> None:
+    notes = tmp_path / "notes.mcap"
+    notes.write_text("my notes, not a bag")
+    with pytest.raises(BagRecordError, match="not an MCAP file"):
+        record_sim(notes, "fenestrated", small_carm, 1, overwrite=True, progress=None)
+    assert notes.read_text() == "my notes, not a bag"
+    mixed = tmp_path / "mixed"
+    record_sim(mixed, "fenestrated", small_carm, 1, progress=None)
+    (mixed / "thesis.tex").write_text("keep me")
+    with pytest.raises(BagRecordError, match="not a folder holding only a bag"):
+        record_sim(mixed, "fenestrated", small_carm, 1, overwrite=True, progress=None)
+    assert (mixed / "thesis.tex").read_text() == "keep me"
+    plain = tmp_path / "plain_file"
+    plain.write_text("x")
+    with pytest.raises(BagRecordError, match="not a folder holding only a bag"):
+        record_sim(plain, "fenestrated", small_carm, 1, overwrite=True, progress=None)
+    with pytest.raises(BagRecordError, match="is a file, not a folder"):
+        record_sim(plain / "x.mcap", "fenestrated", small_carm, 1, progress=None)
+    link = tmp_path / "link.mcap"
+    link.symlink_to(notes)
+    with pytest.raises(BagRecordError, match="symbolic link"):
+        record_sim(link, "fenestrated", small_carm, 1, overwrite=True, progress=None)
+    # The command line: exit 2, one line, nothing touched.
+    assert bag_record.main(["--out", str(notes), "--frames", "1", "--overwrite"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(notes) in err[0] and "not replacing it" in err[0], err
+    assert notes.read_text() == "my notes, not a bag"
+
+
+def test_a_failed_recording_keeps_the_old_bag(small_carm, tmp_path, monkeypatch) -> None:
+    out = tmp_path / "kept.mcap"
+    record_sim(out, "fenestrated", small_carm, 1, progress=None)
+    before = out.read_bytes()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("renderer failed")
+
+    monkeypatch.setattr(bag_record, "_write_frames", broken)
+    with pytest.raises(RuntimeError, match="renderer failed"):
+        record_sim(out, "fenestrated", small_carm, 3, overwrite=True, progress=None)
+    assert out.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["kept.mcap"]  # no temporary folder left

@@ -8,7 +8,8 @@ and the demo), ``graph_accuracy`` (one frame's outputs against the bag's ground 
 and ``demo_job`` (``make demo``: record, run, report).
 
 May import: the core, ``msg_adapters``, ``stent_instantiation.nodes``, rclpy, rosbags
-(and ``stent_instantiation.cli`` for the shared ``record-sim`` options). Nothing outside
+(``stent_instantiation.cli`` for the shared ``record-sim`` options, and
+``stent_instantiation.evaluation`` for the demo report's accuracy and pictures). Nothing outside
 this package imports it but the command line (lazily), tests and benchmarks.
 """
 
@@ -30,6 +31,9 @@ _PUBLIC = {
     "open_bag": "stent_instantiation.nodes.tools.bag_play",
     "run_play": "stent_instantiation.nodes.tools.bag_play",
     "TOPICS": "stent_instantiation.nodes.tools.bag_record",
+    "BagError": "stent_instantiation.nodes.tools.mcap_check",
+    "VerifiedBag": "stent_instantiation.nodes.tools.bag_verify",
+    "verify_bag": "stent_instantiation.nodes.tools.bag_verify",
     "BagRecordError": "stent_instantiation.nodes.tools.bag_record",
     "RecordResult": "stent_instantiation.nodes.tools.bag_record",
     "add_record_sim_arguments": "stent_instantiation.nodes.tools.bag_record",
@@ -49,6 +53,7 @@ _PUBLIC = {
 
 __all__ = [
     "TOPICS",
+    "BagError",
     "BagFrame",
     "BagPlayError",
     "BagPlayer",
@@ -59,6 +64,7 @@ __all__ = [
     "PlayOptions",
     "PlayStats",
     "RecordResult",
+    "VerifiedBag",
     "add_play_arguments",
     "add_record_sim_arguments",
     "camera_info_msg",
@@ -72,6 +78,7 @@ __all__ = [
     "run_play",
     "run_record_sim",
     "stamp_key",
+    "verify_bag",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
@@ -95,6 +102,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         record_sim,
         run_record_sim,
     )
+    from stent_instantiation.nodes.tools.bag_verify import VerifiedBag, verify_bag
     from stent_instantiation.nodes.tools.demo_job import run_demo_job
     from stent_instantiation.nodes.tools.graph_accuracy import FrameAccuracy, frame_accuracy
     from stent_instantiation.nodes.tools.graph_run import (
@@ -104,5 +112,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         read_bag_frames,
         stamp_key,
     )
+    from stent_instantiation.nodes.tools.mcap_check import BagError
 
 __getattr__, __dir__ = lazy_exports(__name__, _PUBLIC)

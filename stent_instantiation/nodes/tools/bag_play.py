@@ -1,7 +1,10 @@
 """Play a rosbag2 bag (MCAP file or directory) into a running ROS 2 graph (``play``).
 
-:class:`BagPlayer` reads the bag with ``rosbags`` (:class:`rosbags.rosbag2.Reader`),
-deserialises each message into its rclpy class
+:class:`BagPlayer` verifies the whole bag first (:class:`~.bag_verify.VerifiedBag`: MCAP
+structure, every CRC, decompression, every message against its schema, image sizes; a
+corrupt bag is refused before any message is published, with a :class:`BagError` naming
+the bag and the byte offset), then reads the verified messages, deserialises each into its
+rclpy class
 (:func:`rclpy.serialization.deserialize_message`; the class is imported from the type
 name, ``sensor_msgs/msg/Image`` -> ``sensor_msgs.msg.Image``) and publishes it on its
 topic. Publishers are reliable, keep-last 10; ``/sim/design`` and ``/fluoro/carm`` are
@@ -45,16 +48,25 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader
 
 from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.nodes.tools.bag_verify import (
+    BagChannel,
+    BagError,
+    BagMessage,
+    BagReport,
+    VerifiedBag,
+    bag_files,
+    verify_bag,
+)
 
 __all__ = [
     "DEFAULT_IMAGE_TOPIC",
     "DEFAULT_LATCHED_TOPICS",
     "DEFAULT_WAIT_TOPIC",
     "DEFAULT_WAIT_TYPE",
+    "BagError",
     "BagPlayError",
     "BagPlayer",
     "PlayOptions",
@@ -63,6 +75,7 @@ __all__ = [
     "message_class",
     "open_bag",
     "run_play",
+    "unchecked_note",
 ]
 
 #: The topic whose stamps mark frame boundaries in fast mode.
@@ -76,8 +89,9 @@ DEFAULT_LATCHED_TOPICS = ("/sim/design", "/fluoro/carm")
 Stamp = tuple[int, int]
 
 
-class BagPlayError(StentInstantiationError):
-    """A bag cannot be opened or played (missing, unreadable, unknown types or topics)."""
+#: A bag cannot be opened, verified or played (missing, corrupt, unknown types or topics,
+#: bad options): the same class as :class:`~.bag_verify.BagError`.
+BagPlayError = BagError
 
 
 @dataclass(frozen=True)
@@ -100,6 +114,8 @@ class PlayOptions:
             publisher), s; 0 to start at once.
         latched_topics: bag topics published transient-local.
         qos_depth: keep-last depth of every publisher and of the wait subscription.
+        require_checksums: refuse a bag whose message bytes are not all covered by CRCs
+            (``rosbags``-written bags have none; ``record-sim`` writes them).
     """
 
     rate: float = 1.0
@@ -113,6 +129,7 @@ class PlayOptions:
     wait_for_subscribers_s: float = 2.0
     latched_topics: tuple[str, ...] = DEFAULT_LATCHED_TOPICS
     qos_depth: int = 10
+    require_checksums: bool = False
 
     def __post_init__(self) -> None:
         if not (self.rate >= 0.0 and self.rate != float("inf")):
@@ -165,34 +182,47 @@ class PlayStats:
 
 
 def open_bag(path: str | Path) -> Reader:
-    """Open a bag for reading: an ``.mcap`` (or ``.db3``) file or a rosbag2 directory.
+    """Verify a bag (:func:`~.bag_verify.verify_bag`), then open it with ``rosbags``.
 
-    A directory without ``metadata.yaml`` that holds exactly one ``.mcap`` file is read as
-    that file.
+    The bag is an ``.mcap`` (or ``.db3``) file or a rosbag2 directory; a directory without
+    ``metadata.yaml`` that holds exactly one ``.mcap`` file is read as that file. For
+    readers that want ``rosbags``' API; :class:`BagPlayer` reads through
+    :class:`~.bag_verify.VerifiedBag` instead.
 
     Raises:
-        BagPlayError: the path does not exist or is not a readable bag; the message names
-            the path and what was expected.
+        BagPlayError: the path does not exist, is not a bag, or the bag is corrupt; the
+            message names the path, what is wrong and (for corruption) the byte offset.
     """
     p = Path(path)
-    if not p.exists():
-        raise BagPlayError(
-            f"bag not found: {p} (expected an .mcap file or a rosbag2 directory with metadata.yaml)"
-        )
+    verify_bag(p)
     if p.is_dir() and not (p / "metadata.yaml").exists():
-        files = sorted(p.glob("*.mcap"))
-        if len(files) != 1:
-            raise BagPlayError(
-                f"{p} is a directory without metadata.yaml and with {len(files)} .mcap "
-                "files; expected a rosbag2 directory or one .mcap file"
-            )
-        p = files[0]
+        p = bag_files(p)[1][0]
     try:
         reader = Reader(p)
         reader.open()
     except Exception as exc:  # rosbags raises ReaderError, KeyError, struct errors...
-        raise BagPlayError(f"cannot read bag {p}: {type(exc).__name__}: {exc}") from exc
+        text = " ".join(str(exc).split())
+        raise BagError(f"cannot read bag {p}: {type(exc).__name__}: {text}", bag=p) from exc
     return reader
+
+
+def unchecked_note(report: BagReport) -> str:
+    """Why the bag's message bytes are not all covered by CRCs (one line; "" if they are)."""
+    if report.checksummed:
+        return ""
+    why = "SQLite storage" if report.storage == "sqlite3" else "its CRC fields are 0"
+    return (
+        f"{report.path} has no checksums ({why}): it passed the structure and message "
+        "checks, but a bit flip inside compressed message data cannot be detected"
+    )
+
+
+def _check_checksums(report: BagReport, required: bool) -> None:
+    note = unchecked_note(report)
+    if required and note:
+        raise BagError(
+            f"{note}; refused (require_checksums / --require-checksums)", bag=report.path
+        )
 
 
 def message_class(msgtype: str) -> type:
@@ -234,16 +264,24 @@ def output_stamps(msg: Any) -> list[Stamp]:
 class BagPlayer(Node):
     """A node that publishes the messages of a bag on their topics.
 
+    The whole bag is verified before the node is created (module docstring); during the
+    play each chunk is handed out only if its bytes are still those verified, else the
+    play ends with :attr:`error` set to a :class:`BagError` before any of that chunk's
+    messages is published.
+
     Args:
         bag_path: the bag (``.mcap`` file or rosbag2 directory).
         options: how to play it (:class:`PlayOptions`).
         node_name: the node's name.
         context: the rclpy context (None: the default one).
+        verified: the bag, verified already (:class:`~.bag_verify.VerifiedBag` of
+            ``bag_path``); None: verify it here.
         **node_kwargs: passed to :class:`rclpy.node.Node`.
 
     Raises:
-        BagPlayError: unreadable bag, unknown message types, filtered topics that the bag
-            does not have.
+        BagPlayError: missing, unreadable or corrupt bag, no CRCs where
+            ``options.require_checksums``, unknown message types, filtered topics that the
+            bag does not have.
     """
 
     def __init__(
@@ -253,23 +291,19 @@ class BagPlayer(Node):
         *,
         node_name: str = "bag_player",
         context: Context | None = None,
+        verified: VerifiedBag | None = None,
         **node_kwargs: Any,
     ) -> None:
         self.options = options or PlayOptions()
         self.bag_path = Path(bag_path)
-        self._reader = open_bag(self.bag_path)
-        try:
-            self._connections = self._select_connections(self._reader.connections)
-            classes = {c.topic: message_class(c.msgtype) for c in self._connections}
-            wait_cls = message_class(self.options.wait_type) if self.options.fast else None
-        except BagPlayError:
-            self._reader.close()
-            raise
-        try:
-            super().__init__(node_name, context=context, **node_kwargs)
-        except BaseException:
-            self._reader.close()
-            raise
+        self._bag = verified if verified is not None else VerifiedBag(self.bag_path)
+        #: What the verify pass checked (:class:`~.bag_verify.BagReport`).
+        self.report = self._bag.report
+        _check_checksums(self.report, self.options.require_checksums)
+        self._connections = self._select_connections(self._bag.channels)
+        classes = {c.topic: message_class(c.msgtype) for c in self._connections}
+        wait_cls = message_class(self.options.wait_type) if self.options.fast else None
+        super().__init__(node_name, context=context, **node_kwargs)
         self._classes = classes
         self._publishers_by_topic: dict[str, Publisher] = {}
         for topic, cls in classes.items():
@@ -308,7 +342,7 @@ class BagPlayer(Node):
             )
 
     # -------------------------------------------------------------- set-up
-    def _select_connections(self, connections: Iterable[Connection]) -> list[Connection]:
+    def _select_connections(self, connections: Iterable[BagChannel]) -> list[BagChannel]:
         conns = list(connections)
         wanted = self.options.topics
         if wanted is None:
@@ -424,7 +458,8 @@ class BagPlayer(Node):
         pending_ts = 0
         t0_wall: float | None = None
         t0_bag = 0
-        for conn, ts, raw in self._reader.messages(connections=self._connections):
+        for m in self._bag.messages(c.topic for c in self._connections):
+            ts = m.log_time_ns
             if self._stop.is_set():
                 return
             if opts.fast:
@@ -437,22 +472,33 @@ class BagPlayer(Node):
                 delay = t0_wall + (ts - t0_bag) / 1e9 / opts.rate - time.monotonic()
                 if delay > 0.0 and self._stop.wait(delay):
                     return
-            msg = deserialize_message(raw, self._classes[conn.topic])
-            self._publishers_by_topic[conn.topic].publish(msg)
-            self.stats.published[conn.topic] += 1
-            if conn.topic == opts.image_topic:
+            msg = self._deserialize(m)
+            self._publishers_by_topic[m.topic].publish(msg)
+            self.stats.published[m.topic] += 1
+            if m.topic == opts.image_topic:
                 self.stats.frames += 1
                 if opts.fast:
                     pending, pending_ts = _stamp_of(msg.header.stamp), ts
         if pending is not None:
             self._wait_output(pending)
 
+    def _deserialize(self, m: BagMessage) -> Any:
+        try:
+            return deserialize_message(m.data, self._classes[m.topic])
+        except Exception as exc:  # rclpy raises several types; verified bytes should not
+            raise BagError(
+                f"cannot read bag {self.bag_path}: message on {m.topic!r} does not deserialise "
+                f"with rclpy ({type(exc).__name__}: {' '.join(str(exc).split())[:100]}) "
+                f"at byte {m.offset}",
+                bag=self.bag_path,
+                offset=m.offset,
+            ) from exc
+
     def destroy_node(self) -> None:
-        """Stop a running play, close the bag and destroy the node."""
+        """Stop a running play and destroy the node (nothing stays open between chunks)."""
         self.stop()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
-        self._reader.close()
         super().destroy_node()
 
 
@@ -508,6 +554,11 @@ def add_play_arguments(parser: argparse.ArgumentParser) -> None:
         help="wait up to this long for subscribers before the first message, s (default 2)",
     )
     parser.add_argument(
+        "--require-checksums",
+        action="store_true",
+        help="refuse a bag whose message bytes are not all covered by CRCs (docs/bags.md)",
+    )
+    parser.add_argument(
         "--domain-id",
         type=int,
         default=None,
@@ -526,22 +577,32 @@ def _options_from_args(args: argparse.Namespace) -> PlayOptions:
         loops=int(args.loop),
         prefix=args.prefix,
         wait_for_subscribers_s=float(args.wait_subscribers),
+        require_checksums=bool(getattr(args, "require_checksums", False)),
     )
 
 
 def run_play(args: argparse.Namespace) -> int:
     """Run ``play`` with parsed arguments; returns 0, or 130 when interrupted.
 
+    The bag is verified whole before ROS starts; a bag without checksums is played with a
+    one-line warning on stderr (refused with ``--require-checksums``).
+
     Raises:
-        BagPlayError: bad bag or options (before any node is created).
+        BagPlayError: bad options, a missing, unreadable or corrupt bag (before any node is
+            created; the message names the bag, what is wrong and the byte offset), or a
+            chunk that changed on disk during the play (before any of its messages).
     """
     options = _options_from_args(args)
-    open_bag(args.bag).close()  # a clear error before ROS starts
+    verified = VerifiedBag(args.bag)  # a clear error before ROS starts
+    _check_checksums(verified.report, options.require_checksums)
+    note = unchecked_note(verified.report)
+    if note:
+        print(f"play: warning: {note}", file=sys.stderr)
     rclpy.init(domain_id=args.domain_id)
     player: BagPlayer | None = None
     status = 0
     try:
-        player = BagPlayer(args.bag, options)
+        player = BagPlayer(args.bag, options, verified=verified)
         executor = SingleThreadedExecutor()
         executor.add_node(player)
         player.start()

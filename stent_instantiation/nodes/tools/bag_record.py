@@ -28,6 +28,14 @@ An output path ending in ``.mcap`` gives one MCAP file (what ``rosbags``' ``Read
 ``ros2 bag`` read directly); any other path gives a rosbag2 directory (``metadata.yaml``
 with the generator parameters in ``custom_data``, and ``NAME/NAME.mcap``). Either way
 the seed and the generator parameters are also in the ``/sim/design`` message.
+
+Integrity: ``rosbags``' writer leaves every MCAP CRC at 0; once it has closed the file,
+:func:`~.bag_verify.write_checksums` fills in each chunk's ``uncompressed_crc``, the Data
+End ``data_section_crc`` and the footer's ``summary_crc`` and verifies the file whole, so
+``play`` detects any bit flip. The bag is written into a fresh private folder beside the
+output (``tempfile.mkdtemp``) and moved into place when complete; only that folder is ever
+removed. ``overwrite`` replaces only a bag (an MCAP file, or a folder holding nothing but a
+bag) and refuses anything else.
 """
 
 from __future__ import annotations
@@ -35,8 +43,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -71,6 +81,7 @@ from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, config_dir, resolve_carm, resolve_design
+from stent_instantiation.nodes.tools.bag_verify import MCAP_MAGIC, write_checksums
 from stent_instantiation.progress import progress as progress_bar
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import RenderOptions
@@ -220,20 +231,52 @@ def _portable(path: Path) -> str:
         return str(path)
 
 
-def _prepare_output(out: Path, overwrite: bool) -> None:
-    if not out.exists():
+#: Files a rosbag2 folder may hold for ``--overwrite`` to replace it.
+_BAG_FOLDER_FILES = ("metadata.yaml", "*.mcap", "*.db3")
+
+
+def _is_bag_folder(path: Path) -> bool:
+    """A folder holding only a bag: ``metadata.yaml`` and/or ``.mcap`` files, ``.db3``."""
+    entries = list(path.iterdir())
+    only_bag = all(e.is_file() and any(e.match(p) for p in _BAG_FOLDER_FILES) for e in entries)
+    has_bag = any(e.name == "metadata.yaml" or e.suffix == ".mcap" for e in entries)
+    return only_bag and has_bag
+
+
+def _check_output(out: Path, overwrite: bool) -> None:
+    """Refuse an output that exists (without ``overwrite``) or that is not a bag.
+
+    ``overwrite`` replaces only what this command would have written: an MCAP file (its
+    first bytes are the MCAP magic) for ``NAME.mcap``, a folder holding nothing but a bag
+    (``metadata.yaml``, ``.mcap`` and ``.db3`` files) otherwise. Anything else (another
+    file, a folder with other content, a symbolic link) is left alone and refused.
+
+    Raises:
+        BagRecordError: as above, or the output's folder is a file.
+    """
+    if out.parent.exists() and not out.parent.is_dir():
+        raise BagRecordError(f"--out {out}: {out.parent} is a file, not a folder")
+    if not (out.exists() or out.is_symlink()):
         return
     if not overwrite:
         raise BagRecordError(f"{out} exists already (pass overwrite=True / --overwrite)")
-    if out.is_dir():
-        if not ((out / "metadata.yaml").exists() or any(out.glob("*.mcap"))):
+    if out.is_symlink():
+        raise BagRecordError(f"--out {out} is a symbolic link; not replacing it")
+    if out.suffix.lower() == ".mcap":
+        if not (out.is_file() and _starts_with_magic(out)):
             raise BagRecordError(
-                f"{out} is a folder that does not look like a bag (no metadata.yaml or .mcap); "
-                "not removing it"
+                f"--out {out} exists and is not an MCAP file (no MCAP magic); not replacing it"
             )
-        shutil.rmtree(out)
-    else:
-        out.unlink()
+    elif not (out.is_dir() and _is_bag_folder(out)):
+        raise BagRecordError(
+            f"--out {out} exists and is not a folder holding only a bag (metadata.yaml, "
+            ".mcap, .db3 files); not replacing it"
+        )
+
+
+def _starts_with_magic(path: Path) -> bool:
+    with path.open("rb") as f:
+        return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
 
 
 def _size(path: Path) -> int:
@@ -271,7 +314,8 @@ def record_sim(
         render_options: image formation (default :class:`RenderOptions`).
         motion: motion model (default :class:`MotionParams`: respiration and heartbeat).
         start_ns: stamp of frame 0, ns since the Unix epoch (fixed, not the wall clock).
-        overwrite: replace an existing bag at ``out_path``.
+        overwrite: replace an existing bag at ``out_path`` (only a bag: an MCAP file, or a
+            folder holding nothing but a bag; anything else is refused).
         compress: zstd-compress the MCAP chunks (storage-level compression).
         progress: the stream of the progress bar (a bar only on a terminal; None: silent).
 
@@ -279,10 +323,12 @@ def record_sim(
         A :class:`RecordResult`.
 
     Raises:
-        BagRecordError: ``out_path`` exists (without ``overwrite``), bad counts or rates.
+        BagRecordError: ``out_path`` exists (without ``overwrite``, or it is not a bag), bad
+            counts or rates, an output folder that cannot be written.
         DesignError, CArmError: invalid design or C-arm files.
     """
     _check_counts(n_frames, fps, start_ns)
+    _check_output(Path(out_path), overwrite)  # before the (slow) rendering
     the_design, design_yaml, design_file = _load_design(design)
     the_carm = carm if isinstance(carm, CArm) else load_carm(resolve_carm(carm))
     stream = FluoroStream(
@@ -299,18 +345,21 @@ def record_sim(
     params["start_ns"] = int(start_ns)
 
     out = Path(out_path)
-    with _bag_directory(out, overwrite) as bag_dir, _open_writer(bag_dir, compress, params) as w:
-        bag = _TopicWriter(w)
-        design_doc = {
-            "format_version": BAG_FORMAT_VERSION,
-            "name": the_design.name,
-            "design_file": design_file,
-            "design_yaml": design_yaml,
-            "generator": params,
-            "topics": TOPICS,
-        }
-        bag.write(TOPIC_DESIGN, int(start_ns), _string(design_doc))
-        end_ns = _write_frames(bag, stream, n_frames, fps, start_ns, the_design.name, progress)
+    with _bag_directory(out, overwrite) as bag_dir:
+        with _open_writer(bag_dir, compress, params) as w:
+            bag = _TopicWriter(w)
+            design_doc = {
+                "format_version": BAG_FORMAT_VERSION,
+                "name": the_design.name,
+                "design_file": design_file,
+                "design_yaml": design_yaml,
+                "generator": params,
+                "topics": TOPICS,
+            }
+            bag.write(TOPIC_DESIGN, int(start_ns), _string(design_doc))
+            end_ns = _write_frames(bag, stream, n_frames, fps, start_ns, the_design.name, progress)
+        for mcap in sorted(bag_dir.glob("*.mcap")):
+            write_checksums(mcap)  # rosbags writes no CRCs; then the bag is verified whole
     return RecordResult(
         path=out,
         n_frames=int(n_frames),
@@ -326,29 +375,37 @@ def record_sim(
 def _bag_directory(out: Path, overwrite: bool) -> Iterator[Path]:
     """The directory ``rosbags`` writes the bag ``out`` into, inside a ``with`` block.
 
-    A directory bag is written in place. ``rosbags`` writes ``NAME/NAME.mcap``: for a
-    single ``.mcap`` file the directory is a hidden temporary parent (it keeps the file's
-    name), the file is moved to ``out`` when the block ends without error, and the
-    temporary parent is removed in any case.
+    The bag is written into a fresh private folder beside ``out``
+    (:func:`tempfile.mkdtemp`, ``.NAME.XXXXXXXX.tmp``), ``NAME/NAME.mcap`` for a single
+    ``.mcap`` file (the file keeps its name), ``NAME/`` for a directory bag. When the block
+    ends without error the result replaces ``out`` (a file atomically; an existing bag
+    folder is removed first). That private folder, and nothing else, is removed in any
+    case: an existing ``out`` is only touched once the new bag is complete, and only if
+    :func:`_check_output` allows it.
 
     Raises:
-        BagRecordError: ``out`` exists and ``overwrite`` is False, or it is a folder that
-            is not a bag.
+        BagRecordError: ``out`` exists and ``overwrite`` is False or it is not a bag; the
+            folder cannot be written.
     """
     single_file = out.suffix.lower() == ".mcap"
-    _prepare_output(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_parent = out.with_name(f".{out.name}.tmp")
-    bag_dir = tmp_parent / out.stem if single_file else out
-    if single_file and tmp_parent.exists():
-        shutil.rmtree(tmp_parent)
+    _check_output(out, overwrite)
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    except OSError as exc:
+        raise BagRecordError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
+    try:
+        bag_dir = tmp / (out.stem if single_file else out.name)
         yield bag_dir
+        _check_output(out, overwrite)  # again: something may have appeared meanwhile
         if single_file:
-            (bag_dir / f"{bag_dir.name}.mcap").replace(out)
+            os.replace(bag_dir / f"{bag_dir.name}.mcap", out)
+        else:
+            if out.is_dir():
+                shutil.rmtree(out)
+            bag_dir.rename(out)
     finally:
-        if single_file and tmp_parent.exists():
-            shutil.rmtree(tmp_parent)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _check_counts(n_frames: Any, fps: Any, start_ns: Any) -> None:
