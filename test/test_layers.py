@@ -18,7 +18,19 @@ PACKAGE = ROOT / "stent_instantiation"
 FOUNDATION = {"foundation"}
 FOUNDATION_MODULES = {"errors", "lazy_exports", "progress", "stopwatch"}
 #: ``io``'s bottom tier (files only; geometry and detect build on it): unit ``io.low``.
-IO_LOW_MODULES = {"resources", "yaml_file", "images", "onnx_model", "__init__"}
+IO_LOW_MODULES = {
+    "resources",
+    "limits",
+    "messages",
+    "text_file",
+    "json_file",
+    "fields",
+    "yaml_file",
+    "image_headers",
+    "images",
+    "onnx_model",
+    "__init__",
+}
 IO_LOW = {"io.low"}
 CORE_FRAME_PATH = {"geometry", "detect", "classify", "pose", "shape", "pipeline"}
 
@@ -38,7 +50,10 @@ ALLOWED: dict[str, set[str]] = {
     "train": FOUNDATION | IO_LOW | CORE_FRAME_PATH | {"io.edge", "sim", "evaluation"},
     "cli": FOUNDATION | IO_LOW | CORE_FRAME_PATH | {"io.edge", "sim", "evaluation"},
     "nodes": FOUNDATION | IO_LOW | CORE_FRAME_PATH | {"io.edge"},
-    "nodes.tools": FOUNDATION | IO_LOW | CORE_FRAME_PATH | {"io.edge", "sim", "cli", "nodes"},
+    "nodes.tools": FOUNDATION
+    | IO_LOW
+    | CORE_FRAME_PATH
+    | {"io.edge", "sim", "cli", "evaluation", "nodes"},
 }
 ROS_PREFIXES = ("rclpy", "msg_adapters", "rosbags", "builtin_interfaces")
 

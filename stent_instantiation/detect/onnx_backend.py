@@ -51,6 +51,7 @@ from stent_instantiation.detect.resampling import (
 )
 from stent_instantiation.detect.results import Detections
 from stent_instantiation.errors import DetectionError
+from stent_instantiation.io.onnx_model import inference_session
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
 from stent_instantiation.stopwatch import Stopwatch, elapsed_ms
 
@@ -74,7 +75,7 @@ def make_session(path: str | Path, intra_op_threads: int = 2, allow_spinning: bo
     so.log_severity_level = 3
     if not allow_spinning:
         so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    return inference_session(path, sess_options=so, providers=["CPUExecutionProvider"])
 
 
 def _model_pixel_size(meta: dict[str, str], model_path: str | Path | None) -> float:

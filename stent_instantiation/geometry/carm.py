@@ -3,18 +3,21 @@
 A C-arm file (``config/carm/*.yaml``) describes one X-ray C-arm as a pinhole camera whose
 centre is the focal spot of the X-ray source and whose image plane is the flat detector.
 Every value is validated on load; a :class:`~stent_instantiation.errors.CArmError` names
-the file, the key and the bad value.
+the file, the key and the bad value. Distances, the pixel pitch and the image size are
+also bounded by :data:`~stent_instantiation.io.limits.LIMITS` (``carm.*``; a
+``CArmLimitError`` beyond them), and the file is read by the bounded YAML loader.
 
 Keys (units in the name; DESIGN.md, "Contracts")
 -------------------------------------------------
 ``source_to_detector_mm``
-    Focal spot to detector distance along the central ray (SID), mm, > 0.
+    Focal spot to detector distance along the central ray (SID), mm, within [100, 5000].
 ``source_to_isocenter_mm``
     Focal spot to isocenter distance (SOD), mm, 0 < SOD < SID.
 ``pixel_spacing_mm``
-    Pixel pitch at the detector, mm: a scalar, or ``[sx, sy]`` (column pitch, row pitch).
+    Pixel pitch at the detector, mm: a scalar, or ``[sx, sy]`` (column pitch, row pitch);
+    each within [1e-4, 1000] (a pitch in m or um is left for the detector to name).
 ``image_size_px``
-    ``[width, height]`` in pixels (positive integers).
+    ``[width, height]`` in pixels (whole numbers within [1, 8192]).
 ``principal_point_px`` (optional)
     ``[u, v]``, where the central ray meets the detector; default the image centre
     ``((width - 1) / 2, (height - 1) / 2)``. Must lie on the image.
@@ -23,7 +26,7 @@ Keys (units in the name; DESIGN.md, "Contracts")
 ``secondary_angle_deg`` (optional, default 0)
     CRAN positive, CAUD negative; within [-90, 90].
 ``name`` (optional)
-    Free text.
+    Free text, at most 256 characters.
 
 Pixels
 ------
@@ -77,6 +80,9 @@ from typing import Any
 import numpy as np
 
 from stent_instantiation.errors import CArmError, PoseError
+from stent_instantiation.io import fields
+from stent_instantiation.io.limits import LIMITS
+from stent_instantiation.io.messages import quote, source_name
 from stent_instantiation.io.yaml_file import read_yaml
 
 __all__ = [
@@ -121,12 +127,6 @@ def _rot_z(angle_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-        value, (bool, np.bool_)
-    )
-
-
 def _check_keys(d: Any, source: str) -> None:
     """Check that ``d`` is a mapping with every required C-arm key and no unknown one.
 
@@ -138,8 +138,9 @@ def _check_keys(d: Any, source: str) -> None:
         raise CArmError(f"{source}: a C-arm file must be a mapping of keys, got {type(d).__name__}")
     unknown = sorted(str(k) for k in d if k not in _ALL_KEYS)
     if unknown:
+        more = f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
         raise CArmError(
-            f"{source}: unknown key(s) {', '.join(repr(k) for k in unknown)}; "
+            f"{source}: unknown key(s) {', '.join(quote(k) for k in unknown[:3])}{more}; "
             f"allowed keys: {', '.join(_ALL_KEYS)}"
         )
     missing = [k for k in _REQUIRED_KEYS if k not in d]
@@ -157,52 +158,53 @@ class _FieldReader:
         """The error for a bad value of ``key`` (returned, for the caller to raise)."""
         return CArmError(f"{self.source}: {key}: {message}")
 
-    def number(self, key: str, value: Any) -> float:
-        """``value`` as a finite float (int and float types, not bool)."""
-        if not _is_number(value):
-            raise self.fail(key, f"expected a number, got {value!r}")
-        x = float(value)
-        if not math.isfinite(x):
-            raise self.fail(key, f"expected a finite number, got {value!r}")
-        return x
+    def number(self, key: str, value: Any, limit: str | None = None) -> float:
+        """``value`` as a finite float (int and float types, not bool), within a limit.
 
-    def positive(self, key: str, value: Any) -> float:
-        """``value`` as a finite float > 0."""
-        x = self.number(key, value)
-        if x <= 0.0:
-            raise self.fail(key, f"must be > 0, got {value!r}")
-        return x
+        Args:
+            key: the field, for messages.
+            value: the raw value.
+            limit: the key of its bound in :data:`~stent_instantiation.io.limits.LIMITS`
+                (None: any finite number).
+        """
+        bound = None if limit is None else LIMITS[limit]
+        where = f"{self.source}: {key}"
+        return fields.number(value, where, CArmError, bound, what="a number")
 
     def pair(self, key: str, value: Any) -> tuple[Any, Any]:
         """The two items of a list or tuple of length 2."""
         if not isinstance(value, (list, tuple)) or len(value) != 2:
-            raise self.fail(key, f"expected a list of 2 values, got {value!r}")
+            raise self.fail(key, f"expected a list of 2 values, got {quote(value)}")
         return value[0], value[1]
 
     def pixel_spacing(self, raw: Any) -> tuple[float, float]:
         """``pixel_spacing_mm``: ``[sx, sy]`` or one number for both, mm, > 0."""
+        limit = "carm.pixel_spacing_mm"
         if isinstance(raw, (list, tuple)):
             sx_raw, sy_raw = self.pair("pixel_spacing_mm", raw)
             return (
-                self.positive("pixel_spacing_mm[0]", sx_raw),
-                self.positive("pixel_spacing_mm[1]", sy_raw),
+                self.number("pixel_spacing_mm[0]", sx_raw, limit),
+                self.number("pixel_spacing_mm[1]", sy_raw, limit),
             )
-        if _is_number(raw):
-            s = self.positive("pixel_spacing_mm", raw)
+        if fields.is_number(raw):
+            s = self.number("pixel_spacing_mm", raw, limit)
             return (s, s)
         raise self.fail(
             "pixel_spacing_mm",
-            f"expected a positive number or a list [sx, sy], got {raw!r}",
+            f"expected a positive number or a list [sx, sy], got {quote(raw)}",
         )
 
     def image_size(self, raw: Any) -> tuple[int, int]:
-        """``image_size_px``: ``[width, height]``, positive whole numbers of pixels."""
+        """``image_size_px``: ``[width, height]``, whole numbers of pixels within the limit."""
         size: list[int] = []
         for i, v in enumerate(self.pair("image_size_px", raw)):
             key = f"image_size_px[{i}]"
             x = self.number(key, v)
             if x != int(x) or x < 1:
-                raise self.fail(key, f"expected a positive integer number of pixels, got {v!r}")
+                raise self.fail(
+                    key, f"expected a positive integer number of pixels, got {quote(v)}"
+                )
+            fields.check_bound(x, LIMITS["carm.image_size_px"], f"{self.source}: {key}", CArmError)
             size.append(int(x))
         return size[0], size[1]
 
@@ -216,7 +218,7 @@ class _FieldReader:
             if not -0.5 <= p <= extent - 0.5:
                 raise self.fail(
                     f"principal_point_px[{i}]",
-                    f"must lie on the image, within [-0.5, {extent - 0.5:g}], got {p!r}",
+                    f"must lie on the image, within [-0.5, {extent - 0.5:g}], got {quote(p)}",
                 )
         return pp
 
@@ -224,7 +226,7 @@ class _FieldReader:
         """An angle in degrees within ``[-limit, limit]``."""
         x = self.number(key, value)
         if not -limit <= x <= limit:
-            raise self.fail(key, f"must be within [-{limit}, {limit}], got {x!r}")
+            raise self.fail(key, f"must be within [-{limit}, {limit}], got {quote(x)}")
         return x
 
 
@@ -267,15 +269,20 @@ class CArm:
                 source_to_detector_mm``, angles out of range, a principal point off the
                 image. The message names ``source``, the key and the value.
         """
+        carm_source, source = source, source_name(source)
         _check_keys(d, source)
         read = _FieldReader(source)
-        sdd = read.positive("source_to_detector_mm", d["source_to_detector_mm"])
-        sod = read.positive("source_to_isocenter_mm", d["source_to_isocenter_mm"])
+        sdd = read.number(
+            "source_to_detector_mm", d["source_to_detector_mm"], "carm.source_to_detector_mm"
+        )
+        sod = read.number(
+            "source_to_isocenter_mm", d["source_to_isocenter_mm"], "carm.source_to_isocenter_mm"
+        )
         if sod >= sdd:
             raise read.fail(
                 "source_to_isocenter_mm",
                 f"must be smaller than source_to_detector_mm ({sdd:g}), got "
-                f"{d['source_to_isocenter_mm']!r}",
+                f"{quote(d['source_to_isocenter_mm'])}",
             )
         spacing = read.pixel_spacing(d["pixel_spacing_mm"])
         width, height = read.image_size(d["image_size_px"])
@@ -283,8 +290,9 @@ class CArm:
         primary = read.angle("primary_angle_deg", d.get("primary_angle_deg", 0.0), 180)
         secondary = read.angle("secondary_angle_deg", d.get("secondary_angle_deg", 0.0), 90)
         name = d.get("name")
-        if name is not None and not isinstance(name, str):
-            raise read.fail("name", f"expected a string, got {name!r}")
+        if name is not None:
+            max_chars = int(LIMITS["carm.name_chars"].high)
+            name = fields.text(name, f"{source}: name", CArmError, max_chars)
         return cls(
             source_to_detector_mm=sdd,
             source_to_isocenter_mm=sod,
@@ -294,7 +302,7 @@ class CArm:
             primary_angle_deg=primary,
             secondary_angle_deg=secondary,
             name=name,
-            source=source,
+            source=carm_source,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -12,7 +12,13 @@ graft frame z along the axis from the distal end (z = 0) upward, a circle vertex
 centre (mid-height) of that stent segment.
 
 Every validation error is a :class:`~stent_instantiation.errors.DesignError` whose message
-names the file, the field path (``segments[2].height_mm``) and the bad value.
+names the file, the field path (``segments[2].height_mm``) and the bad value, on one line.
+Every number, count and length is bounded by the one table of limits
+(:data:`~stent_instantiation.io.limits.LIMITS`; a value beyond one raises a
+``DesignLimitError``, also a ``LimitError``), list lengths before their entries are
+read; the design ``name`` and the hole names are names in the sense of
+:func:`~stent_instantiation.io.fields.name` (ROS topic tokens and file-name stems).
+The file itself is read by the bounded YAML loader (:mod:`stent_instantiation.io.yaml_file`).
 """
 
 from __future__ import annotations
@@ -27,6 +33,9 @@ import numpy as np
 
 from stent_instantiation.errors import DesignError
 from stent_instantiation.geometry.holes import EllipticHole
+from stent_instantiation.io import fields
+from stent_instantiation.io.limits import LIMITS, limit_error
+from stent_instantiation.io.messages import quote, source_name
 from stent_instantiation.io.yaml_file import read_yaml
 
 #: Smallest allowed spread of a segment's markers out of their best-fit plane (mm, RMS).
@@ -258,16 +267,20 @@ class _Node:
         self.source = source
         self.path = path
         if not isinstance(data, Mapping):
-            raise self.error(f"must be a mapping, got {type(data).__name__} {data!r}")
+            raise self.error(f"must be a mapping, got {type(data).__name__} {quote(data)}")
         self.data = data
         self.used: set[str] = set()
 
     def field_path(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
 
-    def error(self, message: str, key: str | None = None) -> DesignError:
+    def where(self, key: str | None = None) -> str:
+        """``source: field.path`` of ``key`` (or of this mapping), the start of a message."""
         where = self.field_path(key) if key is not None else (self.path or "<top level>")
-        return DesignError(f"{self.source}: {where}: {message}")
+        return f"{self.source}: {where}"
+
+    def error(self, message: str, key: str | None = None) -> DesignError:
+        return DesignError(f"{self.where(key)}: {message}")
 
     def has(self, key: str) -> bool:
         return key in self.data
@@ -280,61 +293,41 @@ class _Node:
             raise self.error("required field is missing", key)
         return self.data[key]
 
-    def number(
-        self,
-        key: str,
-        default: Any = ...,
-        positive: bool = False,
-        nonnegative: bool = False,
-    ) -> float:
-        value = self.raw(key, default)
-        return _check_number(self, key, value, positive=positive, nonnegative=nonnegative)
+    def number(self, key: str, limit: str, default: Any = ...) -> float:
+        """The number ``key`` within ``LIMITS[limit]`` (raises DesignError)."""
+        return _check_number(self, key, self.raw(key, default), limit)
 
-    def integer(self, key: str, default: Any = ..., minimum: int | None = None) -> int:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(f"must be an integer, got {value!r}", key)
-        if minimum is not None and value < minimum:
-            raise self.error(f"must be >= {minimum}, got {value!r}", key)
-        return value
+    def integer(self, key: str, limit: str, default: Any = ...) -> int:
+        """The integer ``key`` within ``LIMITS[limit]`` (raises DesignError)."""
+        return fields.integer(self.raw(key, default), self.where(key), DesignError, LIMITS[limit])
 
-    def string(self, key: str, default: Any = ...) -> str:
-        value = self.raw(key, default)
-        if not isinstance(value, str) or not value.strip():
-            raise self.error(f"must be a non-empty string, got {value!r}", key)
-        return value
+    def name(self, key: str) -> str:
+        """The name ``key``: a ROS topic token and file name (:func:`fields.name`)."""
+        return fields.name(self.raw(key), self.where(key), DesignError)
 
     def child(self, key: str) -> _Node:
         return _Node(self.raw(key), self.field_path(key), self.source)
 
-    def children(self, key: str, default: Any = ...) -> list[_Node]:
+    def children(self, key: str, limit: str, default: Any = ...) -> list[_Node]:
+        """The mappings of the list ``key``, its length checked against ``LIMITS[limit]``."""
         value = self.raw(key, default)
         if not isinstance(value, list):
-            raise self.error(f"must be a list, got {value!r}", key)
+            raise self.error(f"must be a list, got {quote(value)}", key)
+        fields.count(value, self.where(key), DesignError, LIMITS[limit])
         return [_Node(v, f"{self.field_path(key)}[{i}]", self.source) for i, v in enumerate(value)]
 
     def finish(self) -> None:
         unknown = sorted(set(self.data) - self.used, key=str)
         if unknown:
             raise self.error(
-                f"unknown key {unknown[0]!r} (allowed: {', '.join(sorted(self.used))})",
+                f"unknown key {quote(unknown[0])} (allowed: {', '.join(sorted(self.used))})",
                 None,
             )
 
 
-def _check_number(
-    node: _Node, key: str, value: Any, positive: bool = False, nonnegative: bool = False
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise node.error(f"must be a number, got {value!r}", key)
-    value = float(value)
-    if not math.isfinite(value):
-        raise node.error(f"must be finite, got {value!r}", key)
-    if positive and value <= 0.0:
-        raise node.error(f"must be > 0, got {value!r}", key)
-    if nonnegative and value < 0.0:
-        raise node.error(f"must be >= 0, got {value!r}", key)
-    return value
+def _check_number(node: _Node, key: str, value: Any, limit: str) -> float:
+    """``value`` (of ``key`` in ``node``) as a finite float within ``LIMITS[limit]``."""
+    return fields.number(value, node.where(key), DesignError, LIMITS[limit])
 
 
 _SEGMENT_KEYS = ("height_mm", "radius_distal_mm", "radius_proximal_mm", "sine_cycles", "vertices")
@@ -348,7 +341,7 @@ def _parse_segments(top: _Node) -> list[dict[str, Any]]:
             if defaults_node.has(key):
                 defaults[key] = defaults_node.raw(key)
         defaults_node.finish()
-    nodes = top.children("segments")
+    nodes = top.children("segments", "design.segments")
     if len(nodes) < 1:
         raise top.error("needs at least one stent segment, got []", "segments")
     out = []
@@ -362,10 +355,11 @@ def _parse_segments(top: _Node) -> list[dict[str, Any]]:
             else:
                 raw, where = node.raw(key), node  # raises "missing"
             if key in ("sine_cycles", "vertices"):
-                sub = _Node({key: raw}, where.path, where.source)
-                values[key] = sub.integer(key, minimum=1)
+                bound = LIMITS[f"design.{key}"]
+                values[key] = fields.integer(raw, where.where(key), DesignError, bound)
             else:
-                values[key] = _check_number(where, key, raw, positive=True)
+                limit = "design.height_mm" if key == "height_mm" else "design.radius_mm"
+                values[key] = _check_number(where, key, raw, limit)
         if values["vertices"] < 4 * values["sine_cycles"]:
             raise node.error(
                 f"must be >= 4 * sine_cycles = {4 * values['sine_cycles']} to draw the sine "
@@ -383,17 +377,18 @@ def _parse_radius_profile(graft: _Node, height_mm: float) -> np.ndarray | None:
     value = graft.raw("radius_mm")
     key = "radius_mm"
     if not isinstance(value, list):
-        r = _check_number(graft, key, value, positive=True)
+        r = _check_number(graft, key, value, "design.radius_mm")
         return np.array([[0.0, r], [height_mm, r]])
+    fields.count(value, graft.where(key), DesignError, LIMITS["design.graft_knots"])
     if len(value) < 2:
-        raise graft.error(f"needs >= 2 [height_mm, radius_mm] knots, got {value!r}", key)
+        raise graft.error(f"needs >= 2 [height_mm, radius_mm] knots, got {quote(value)}", key)
     knots = []
     for i, pair in enumerate(value):
         where = f"{key}[{i}]"
         if not isinstance(pair, list) or len(pair) != 2:
-            raise graft.error(f"must be a [height_mm, radius_mm] pair, got {pair!r}", where)
-        z = _check_number(graft, where, pair[0], nonnegative=True)
-        r = _check_number(graft, where, pair[1], positive=True)
+            raise graft.error(f"must be a [height_mm, radius_mm] pair, got {quote(pair)}", where)
+        z = _check_number(graft, f"{where}[0]", pair[0], "design.knot_height_mm")
+        r = _check_number(graft, f"{where}[1]", pair[1], "design.radius_mm")
         knots.append((z, r))
     arr = np.array(knots)
     if np.any(np.diff(arr[:, 0]) <= 0.0):
@@ -420,21 +415,21 @@ def _derived_radius_profile(segments: Sequence[StentSegment], height_mm: float) 
 
 
 def _parse_hole(node: _Node, kind: str, height_mm: float, radius_at: Any) -> EllipticHole:
-    name = node.string("name")
-    angle = math.radians(node.number("angle_deg"))
+    name = node.name("name")
+    angle = math.radians(node.number("angle_deg", "design.angle_deg"))
     if kind == "fenestration":
-        center = node.number("center_height_mm", positive=True)
+        center = node.number("center_height_mm", "design.center_height_mm")
         if node.has("diameter_mm"):
             if node.has("width_mm") or node.has("height_mm"):
                 raise node.error(
                     "give either diameter_mm or width_mm and height_mm, not both",
                     "diameter_mm",
                 )
-            width = height = node.number("diameter_mm", positive=True)
+            width = height = node.number("diameter_mm", "design.hole_size_mm")
             width_key = "diameter_mm"
         elif node.has("width_mm") or node.has("height_mm"):
-            width = node.number("width_mm", positive=True)
-            height = node.number("height_mm", positive=True)
+            width = node.number("width_mm", "design.hole_size_mm")
+            height = node.number("height_mm", "design.hole_size_mm")
             width_key = "width_mm"
         else:
             raise node.error("needs diameter_mm, or width_mm and height_mm", "diameter_mm")
@@ -447,8 +442,8 @@ def _parse_hole(node: _Node, kind: str, height_mm: float, radius_at: Any) -> Ell
             )
         circumference_z = center
     else:
-        width = node.number("width_mm", positive=True)
-        depth = node.number("depth_mm", positive=True)
+        width = node.number("width_mm", "design.hole_size_mm")
+        depth = node.number("depth_mm", "design.hole_size_mm")
         if depth >= height_mm:
             raise node.error(
                 f"scallop depth {depth:g} mm reaches past the graft's distal end "
@@ -484,7 +479,7 @@ def _holes_overlap(a: EllipticHole, b: EllipticHole, radius_at: Any) -> bool:
 
 
 def _parse_markers(top: _Node) -> list[MarkerSpec]:
-    nodes = top.children("markers")
+    nodes = top.children("markers", "design.markers")
     if len(nodes) < 4:
         raise top.error(
             f"needs at least 4 markers per segment for RPnP (5 recommended), got {len(nodes)}",
@@ -492,9 +487,9 @@ def _parse_markers(top: _Node) -> list[MarkerSpec]:
         )
     markers = []
     for node in nodes:
-        mtype = node.integer("type", minimum=0)
-        angle = math.radians(node.number("angle_deg"))
-        h = node.number("height_mm")
+        mtype = node.integer("type", "design.marker_type")
+        angle = math.radians(node.number("angle_deg", "design.angle_deg"))
+        h = node.number("height_mm", "design.marker_height_mm")
         node.finish()
         markers.append(MarkerSpec(mtype, angle, h))
     types = [m.type for m in markers]
@@ -512,10 +507,10 @@ def _parse_gaps(top: _Node, n: int) -> list[float]:
         gaps_raw = [gaps_raw] * (n - 1)
     if not isinstance(gaps_raw, list) or len(gaps_raw) != n - 1:
         raise top.error(
-            f"must be one number or a list of n_segments - 1 = {n - 1} gaps, got {gaps_raw!r}",
+            f"must be one number or a list of n_segments - 1 = {n - 1} gaps, got {quote(gaps_raw)}",
             "gaps_mm",
         )
-    return [_check_number(top, f"gaps_mm[{i}]", g, positive=True) for i, g in enumerate(gaps_raw)]
+    return [_check_number(top, f"gaps_mm[{i}]", g, "design.gap_mm") for i, g in enumerate(gaps_raw)]
 
 
 def _stack_segments(
@@ -541,6 +536,16 @@ def _stack_segments(
     return segments
 
 
+def _check_graft_height(height_mm: float, source: str) -> None:
+    """The graft's total height (margins, stents and gaps) within ``design.graft_height_mm``."""
+    bound = LIMITS["design.graft_height_mm"]
+    if bound.above_high(height_mm):
+        raise limit_error(DesignError)(
+            f"{source}: segments: the graft is {height_mm:g} mm high (margins, stents and "
+            f"gaps), more than the limit of {bound.describe()} ({bound.why})"
+        )
+
+
 def _check_stents_fit_graft(segments: list[StentSegment], radius_at: Any, source: str) -> None:
     """Each stent's radius within :data:`MAX_STENT_GRAFT_RADIUS_MISMATCH_MM` of the graft's."""
     for seg in segments:
@@ -564,14 +569,14 @@ def _check_holes(
     names = [h.name for _, _, h in holes]
     for key, i, h in holes:
         if names.count(h.name) > 1:
-            raise DesignError(f"{source}: {key}[{i}].name: duplicate hole name {h.name!r}")
+            raise DesignError(f"{source}: {key}[{i}].name: duplicate hole name {quote(h.name)}")
     for a_idx in range(len(holes)):
         for b_idx in range(a_idx + 1, len(holes)):
             ka, ia, ha = holes[a_idx]
             kb, ib, hb = holes[b_idx]
             if _holes_overlap(ha, hb, radius_at):
                 raise DesignError(
-                    f"{source}: {kb}[{ib}]: {hb.name!r} overlaps {ka}[{ia}] {ha.name!r}"
+                    f"{source}: {kb}[{ib}]: {quote(hb.name)} overlaps {ka}[{ia}] {quote(ha.name)}"
                 )
 
 
@@ -580,25 +585,34 @@ def _parse_marker_size(top: _Node) -> tuple[float, float, float]:
     size_raw = top.raw("marker_size_mm", [3.0, 1.0, 0.5])
     if not isinstance(size_raw, list) or len(size_raw) != 3:
         raise top.error(
-            f"must be [axial_length, width, thickness] in mm, got {size_raw!r}", "marker_size_mm"
+            f"must be [axial_length, width, thickness] in mm, got {quote(size_raw)}",
+            "marker_size_mm",
         )
     return tuple(  # type: ignore[return-value]
-        _check_number(top, f"marker_size_mm[{i}]", v, positive=True) for i, v in enumerate(size_raw)
+        _check_number(top, f"marker_size_mm[{i}]", v, "design.marker_size_mm")
+        for i, v in enumerate(size_raw)
     )
 
 
 def _parse_design(data: Any, source: str) -> Design:
+    design_source, source = source, source_name(source)
     top = _Node(data, "", source)
-    name = top.string("name")
-    description = str(top.raw("description", ""))
+    name = top.name("name")
+    description = fields.text(
+        top.raw("description", ""),
+        top.where("description"),
+        DesignError,
+        int(LIMITS["design.description_chars"].high),
+    )
     seg_values = _parse_segments(top)
     gaps = _parse_gaps(top, len(seg_values))
 
     graft = top.child("graft") if top.has("graft") else _Node({}, "graft", source)
-    distal_margin = graft.number("distal_margin_mm", 0.0, nonnegative=True)
-    proximal_margin = graft.number("proximal_margin_mm", 0.0, nonnegative=True)
+    distal_margin = graft.number("distal_margin_mm", "design.margin_mm", 0.0)
+    proximal_margin = graft.number("proximal_margin_mm", "design.margin_mm", 0.0)
     segments = _stack_segments(seg_values, gaps, distal_margin)
     height = segments[-1].top_mm + proximal_margin
+    _check_graft_height(height, source)
 
     knots = _parse_radius_profile(graft, height)
     graft.finish()
@@ -611,16 +625,17 @@ def _parse_design(data: Any, source: str) -> Design:
     _check_stents_fit_graft(segments, radius_at, source)
     fens = [
         _parse_hole(nd, "fenestration", height, radius_at)
-        for nd in top.children("fenestrations", [])
+        for nd in top.children("fenestrations", "design.fenestrations", [])
     ]
     scallops = [
-        _parse_hole(nd, "scallop", height, radius_at) for nd in top.children("scallops", [])
+        _parse_hole(nd, "scallop", height, radius_at)
+        for nd in top.children("scallops", "design.scallops", [])
     ]
     _check_holes(fens, scallops, radius_at, source)
 
     markers = _parse_markers(top)
     marker_size = _parse_marker_size(top)
-    wire = top.number("stent_wire_diameter_mm", 0.4, positive=True)
+    wire = top.number("stent_wire_diameter_mm", "design.wire_diameter_mm", 0.4)
     top.finish()
 
     design = Design(
@@ -636,14 +651,14 @@ def _parse_design(data: Any, source: str) -> Design:
         markers=tuple(markers),
         marker_size_mm=marker_size,
         stent_wire_diameter_mm=wire,
-        source=source,
+        source=design_source,
     )
     _validate_markers(design)
     return design
 
 
 def _validate_markers(design: Design) -> None:
-    source = design.source
+    source = source_name(design.source)
     for seg in design.segments:
         for j, m in enumerate(design.markers):
             if abs(m.height_mm) > seg.height_mm / 2.0:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from stent_instantiation.errors import CArmError, PoseError
+from stent_instantiation.errors import CArmError, LimitError, PoseError
 from stent_instantiation.geometry.carm import (
     PAPER_PRIMARY_ANGLES_DEG,
     CArm,
@@ -245,3 +245,63 @@ def test_paper_views() -> None:
         assert v.with_angles(0, 7.5) == c
     with pytest.raises(CArmError, match=r"primary_angle_deg"):
         c.with_angles(200, 0)
+
+
+# ----------------------------------------------------------------------------- limits
+
+LIMIT_CASES = [
+    ({"pixel_spacing_mm": 1e-300}, "pixel_spacing_mm", "[0.0001, 1000] mm"),
+    ({"pixel_spacing_mm": [0.5, 1e300]}, "pixel_spacing_mm[1]", "[0.0001, 1000] mm"),
+    ({"image_size_px": [1e12, 1e12]}, "image_size_px[0]", "[1, 8192] px"),
+    ({"image_size_px": [512, 8193]}, "image_size_px[1]", "[1, 8192] px"),
+    ({"image_size_px": [2**63, 512]}, "image_size_px[0]", "[1, 8192] px"),
+    (
+        {"source_to_detector_mm": 1e12, "source_to_isocenter_mm": 800.0},
+        "source_to_detector_mm",
+        "[100, 5000] mm",
+    ),
+    (
+        {"source_to_detector_mm": 1.2, "source_to_isocenter_mm": 0.8},
+        "source_to_detector_mm",
+        "[100",
+    ),
+    ({"source_to_detector_mm": 10**400}, "source_to_detector_mm", "digits"),
+    ({"name": "x" * 257}, "name", "257 characters"),
+]
+
+
+@pytest.mark.parametrize(("changes", "key", "part"), LIMIT_CASES)
+def test_magnitudes_are_bounded(changes: dict, key: str, part: str) -> None:
+    with pytest.raises(CArmError) as exc:
+        make(**changes)
+    assert isinstance(exc.value, LimitError)
+    msg = str(exc.value)
+    assert msg.startswith(f"test.yaml: {key}: ") and part in msg and "\n" not in msg
+
+
+def test_limits_keep_the_shipped_and_rescaled_carms() -> None:
+    from stent_instantiation.sim.background import rescale_carm
+
+    c = load_carm(SHIPPED)
+    assert rescale_carm(c, (8192, 8192)).image_size_px == (8192, 8192)
+    assert rescale_carm(c, (8, 8)).pixel_spacing_mm == (49.5, 49.5)
+    # A pitch given in metres or micrometres passes here: the detector names that mistake.
+    assert make(pixel_spacing_mm=0.0007734375).pixel_spacing_mm[0] == 0.0007734375
+    assert make(pixel_spacing_mm=773.4375).pixel_spacing_mm[0] == 773.4375
+
+
+def test_carm_yaml_duplicate_keys_and_alias_bomb(tmp_path: Path) -> None:
+    dup = tmp_path / "dup.yaml"
+    dup.write_text(
+        "source_to_detector_mm: 1200\nsource_to_isocenter_mm: 800\npixel_spacing_mm: 0.5\n"
+        "image_size_px: [640, 480]\npixel_spacing_mm: 0.3\n"
+    )
+    message = r"dup\.yaml: line 5: duplicate key 'pixel_spacing_mm' \(first given on line 3\)"
+    with pytest.raises(CArmError, match=message):
+        load_carm(dup)
+    bomb = tmp_path / "bomb.yaml"
+    lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 8)]
+    bomb.write_text("\n".join(lines) + "\nname: *a7\n")
+    with pytest.raises(LimitError, match=r"bomb\.yaml: .*limit of 20000 nodes"):
+        load_carm(bomb)

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 import yaml
 
-from stent_instantiation.errors import DesignError
+from stent_instantiation.errors import DesignError, LimitError
 from stent_instantiation.geometry.design import Design, load_design
+from stent_instantiation.io.fields import NAME_PATTERN
 from stent_instantiation.io.resources import config_dir, resolve_design, shipped_designs
+from stent_instantiation.io.yaml_file import loads_yaml
 
 DESIGNS = config_dir() / "designs"
 
@@ -212,6 +214,7 @@ ERROR_CASES = [
         ["fenestrations[0].diameter_mm", "needs diameter_mm"],
     ),
     ("fenestrations[0].name", "", ["fenestrations[0].name", "non-empty string"]),
+    ("fenestrations[0].name", 42, ["fenestrations[0].name", "non-empty string", "42"]),
     (
         "fenestrations",
         [
@@ -280,3 +283,163 @@ def test_errors_name_the_file(tmp_path: Path) -> None:
 def test_design_error_is_a_value_error() -> None:
     with pytest.raises(ValueError):
         Design.from_dict({"name": "x"})
+
+
+# --------------------------------------------------------------------------- limits and names
+def _long(n: int) -> list[dict]:
+    return [{"type": i, "angle_deg": (7.0 * i) % 360, "height_mm": 0.0} for i in range(n)]
+
+
+LIMIT_CASES = [
+    # (field path, new value, expected substrings): each a LimitError and a DesignError.
+    ("stent_wire_diameter_mm", 1e308, ["stent_wire_diameter_mm", "(0, 5] mm", "1e+308"]),
+    (
+        "segment_defaults.vertices",
+        10**30,
+        ["segment_defaults.vertices", "[4, 100000]", "1" + "0" * 30],
+    ),
+    ("segments[0].sine_cycles", 10**6, ["segments[0].sine_cycles", "[1, 64]"]),
+    (
+        "fenestrations[0].angle_deg",
+        1e30,
+        ["fenestrations[0].angle_deg", "[-360, 360] deg", "1e+30"],
+    ),
+    ("markers[0].angle_deg", -1e30, ["markers[0].angle_deg", "[-360, 360] deg"]),
+    ("markers[0].height_mm", 1e300, ["markers[0].height_mm", "[-100, 100] mm"]),
+    ("markers[0].type", 10**30, ["markers[0].type", "[0, 31]"]),
+    ("segments[0].height_mm", 1e6, ["segments[0].height_mm", "(0, 200] mm", "1000000.0"]),
+    ("segments[1].radius_proximal_mm", 1e9, ["segments[1].radius_proximal_mm", "(0, 50] mm"]),
+    ("gaps_mm", 1e12, ["gaps_mm[0]", "(0, 200] mm"]),
+    ("graft", {"proximal_margin_mm": 1e20}, ["graft.proximal_margin_mm", "[0, 200] mm"]),
+    ("graft", {"radius_mm": 1e6}, ["graft.radius_mm", "(0, 50] mm"]),
+    ("graft", {"radius_mm": [[0, 10], [1e9, 10]]}, ["graft.radius_mm[1][0]", "[0, 1000] mm"]),
+    (
+        "fenestrations[0].center_height_mm",
+        1e300,
+        ["fenestrations[0].center_height_mm", "(0, 1000]"],
+    ),
+    ("fenestrations[0].diameter_mm", 1e300, ["fenestrations[0].diameter_mm", "(0, 200] mm"]),
+    ("scallops[0].width_mm", 1e300, ["scallops[0].width_mm", "(0, 200] mm"]),
+    ("marker_size_mm", [3.0, 1.0, 1e308], ["marker_size_mm[2]", "(0, 20] mm"]),
+    ("segments", [{}] * 65, ["segments: 65 entries", "limit of 64"]),
+    ("markers", _long(33), ["markers: 33 entries", "limit of 32"]),
+    ("markers", _long(10_000), ["markers: 10000 entries", "limit of 32"]),
+    (
+        "fenestrations",
+        [{"name": "f", "angle_deg": 0, "center_height_mm": 1, "diameter_mm": 1}] * 17,
+        ["fenestrations: 17 entries", "limit of 16"],
+    ),
+    ("scallops", [None] * 9, ["scallops: 9 entries", "limit of 8"]),
+    ("graft", {"radius_mm": [[0, 10]] * 1025}, ["graft.radius_mm: 1025 entries"]),
+    ("description", "x" * 2001, ["description: 2001 characters", "limit of 2000"]),
+    (
+        "segment_defaults.height_mm",
+        199.0,
+        ["segments: the graft is", "more than the limit of (0, 1000] mm"],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"),
+    LIMIT_CASES,
+    ids=[c[0] + str(i) for i, c in enumerate(LIMIT_CASES)],
+)
+def test_limits_are_refused_with_range_messages(
+    path: str, value: object, expected: list[str]
+) -> None:
+    data = _set(base_design(), path, value)
+    if path == "segment_defaults.height_mm":
+        data["segments"] = [{}] * 6  # 6 x 199 mm + gaps: over the graft height limit
+        data["fenestrations"], data["scallops"] = [], []
+    with pytest.raises(LimitError) as info:
+        Design.from_dict(data, source="bad.yaml")
+    assert isinstance(info.value, DesignError)
+    message = str(info.value)
+    assert message.startswith("bad.yaml: ") and "\n" not in message and len(message) < 400
+    for part in expected:
+        assert part in message, f"{part!r} not in {message!r}"
+
+
+NAME_CASES = ["../../x", "renal/left", "renal\nleft", "renal left", "1st", "a__b", "_x", "x.ply"]
+
+
+@pytest.mark.parametrize("bad", NAME_CASES)
+@pytest.mark.parametrize("path", ["name", "fenestrations[0].name", "scallops[0].name"])
+def test_names_are_topic_and_file_safe(path: str, bad: str) -> None:
+    with pytest.raises(DesignError) as info:
+        Design.from_dict(_set(base_design(), path, bad), source="bad.yaml")
+    message = str(info.value)
+    assert message.startswith(f"bad.yaml: {path}: must be a name") and "\n" not in message
+
+
+def test_names_differing_only_in_case_are_different_topics() -> None:
+    data = base_design()
+    data["scallops"][0]["name"] = "F1"  # fenestrations[0] is "f1"
+    d = Design.from_dict(data)
+    assert [h.name for h in d.holes] == ["f1", "F1"]
+
+
+def test_shipped_names_follow_the_rule() -> None:
+    for path in shipped_designs():
+        d = load_design(path)
+        for name in [d.name, *(h.name for h in d.holes)]:
+            assert NAME_PATTERN.fullmatch(name) and "__" not in name, (path, name)
+
+
+def test_description_must_be_text() -> None:
+    with pytest.raises(
+        DesignError, match=r"bad\.yaml: description: must be a string, got \[1, 2\]"
+    ):
+        Design.from_dict(_set(base_design(), "description", [1, 2]), source="bad.yaml")
+
+
+def test_large_designs_are_refused_fast(tmp_path: Path) -> None:
+    """10,000 markers (466 KB of YAML) are refused by the node count, before being built."""
+    path = tmp_path / "m10k.yaml"
+    path.write_text(yaml.safe_dump(_set(base_design(), "markers", _long(10_000))))
+    with pytest.raises(LimitError) as info:
+        load_design(path)
+    assert isinstance(info.value, DesignError)
+    assert str(path) in str(info.value) and "limit of 20000 nodes" in str(info.value)
+
+
+def test_duplicate_yaml_keys_in_a_design(tmp_path: Path) -> None:
+    path = tmp_path / "dup.yaml"
+    path.write_text(yaml.safe_dump(base_design()) + "name: other\n")
+    with pytest.raises(DesignError, match=r"dup\.yaml: line \d+: duplicate key 'name'"):
+        load_design(path)
+
+
+def test_largest_valid_counts_fit_the_yaml_node_limit() -> None:
+    """Every count at its limit stays well inside yaml.nodes (the table's claim)."""
+    big = {
+        "name": "big",
+        "segments": [
+            {
+                "height_mm": 1,
+                "radius_distal_mm": 1,
+                "radius_proximal_mm": 1,
+                "sine_cycles": 1,
+                "vertices": 4,
+            }
+        ]
+        * 64,
+        "gaps_mm": [1.0] * 63,
+        "graft": {"distal_margin_mm": 0, "proximal_margin_mm": 0, "radius_mm": [[0, 1]] * 1024},
+        "fenestrations": [
+            {"name": "f", "angle_deg": 0, "center_height_mm": 1, "width_mm": 1, "height_mm": 1}
+        ]
+        * 16,
+        "scallops": [{"name": "s", "angle_deg": 0, "width_mm": 1, "depth_mm": 1}] * 8,
+        "markers": [{"type": 0, "angle_deg": 0, "height_mm": 0}] * 32,
+        "marker_size_mm": [1, 1, 1],
+        "stent_wire_diameter_mm": 0.4,
+        "description": "x",
+    }
+    text = yaml.safe_dump(big)
+    assert loads_yaml(text, "big.yaml", DesignError) == big
+    events = sum(
+        1 for e in yaml.parse(text) if isinstance(e, (yaml.ScalarEvent, yaml.CollectionStartEvent))
+    )
+    assert events < 5000
