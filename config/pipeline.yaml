@@ -8,6 +8,10 @@
     carm_file: flat_panel_512       # C-arm YAML path or shipped name (start value;
                                     # /fluoro/carm messages update the view)
     diagnostics_period_s: 1.0
+    source_frame: xray_source       # frame id of the X-ray source (REP 103 optical axes) when
+                                    # the input image's header.frame_id is empty
+    isocenter_frame: carm_isocenter
+    hardware_id: ""                 # diagnostics hardware_id ("" = the C-arm's name)
 
 /**/fluoro_ingest:
   ros__parameters:
@@ -39,7 +43,7 @@
     jump_threshold_mm: 5.0
     jump_threshold_deg: 10.0
     publish_ambiguous: true
-    failed_encoding: "nan"          # "nan" | "zero" (quoted: a bare nan is a double)
+    failed_encoding: omit           # omit (NaN-free, status pose_index maps entries) | "nan" | zero
 
 /**/graft_mesh:
   ros__parameters:

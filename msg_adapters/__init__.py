@@ -5,7 +5,8 @@ messages (metres, REP 103): stamps and headers (``header``), the graph's frame i
 the map from the X-ray source frame to the isocenter frame (``frames``), unit conversion
 (``units``), images (``image``), segment poses (``poses``), 2D markers as PointCloud2
 (``markers_2d``), meshes (``mesh``), paths (``path``), RViz markers (``rviz``),
-diagnostics (``diagnostics``) and their errors (``errors``). docs/msg_adapters.md.
+diagnostics (``diagnostics``), the per-segment statuses (``segment_status``) and their
+errors (``errors``). docs/msg_adapters.md.
 
 May import: numpy, the ROS message packages (``*_msgs``, ``builtin_interfaces``) and the
 core's types and errors (``stent_instantiation.errors``, ``geometry``, ``shape``).
@@ -52,19 +53,33 @@ from msg_adapters.mesh import (
     mesh_to_marker,
     mesh_to_marker_bytes,
     mesh_to_shape_msg,
+    mesh_to_shape_msg_bytes,
     shape_msg_to_mesh,
 )
 from msg_adapters.path import path_to_polyline, polyline_to_path, tangent_quaternions
 from msg_adapters.poses import (
+    FAILED_ENCODINGS,
     SegmentPoses,
     msg_to_pose,
     msg_to_poses,
+    pose_indices,
     pose_to_msg,
     poses_to_msg,
     quaternion_to_rotation,
     rotation_to_quaternion,
 )
-from msg_adapters.rviz import polylines_to_marker_array, targets_to_marker_array
+from msg_adapters.rviz import (
+    delete_all_marker,
+    polylines_to_marker_array,
+    targets_to_marker_array,
+)
+from msg_adapters.segment_status import (
+    SegmentReport,
+    msg_to_segment_statuses,
+    segment_level,
+    segment_report,
+    segment_status_msg,
+)
 from msg_adapters.units import MM_PER_M, m_to_mm, mm_to_m
 
 __all__ = [
@@ -72,6 +87,7 @@ __all__ = [
     "DEFAULT_MESH_COLOR",
     "DEFAULT_MESH_NS",
     "ENCODING_DTYPES",
+    "FAILED_ENCODINGS",
     "GRAPH_FRAMES",
     "MARKER_FIELDS",
     "MM_PER_M",
@@ -89,9 +105,11 @@ __all__ = [
     "PointCloudConversionError",
     "PoseConversionError",
     "SegmentPoses",
+    "SegmentReport",
     "StampLike",
     "as_level",
     "cloud_to_markers",
+    "delete_all_marker",
     "diagnostic_array",
     "diagnostic_status",
     "format_value",
@@ -104,17 +122,23 @@ __all__ = [
     "mesh_to_marker",
     "mesh_to_marker_bytes",
     "mesh_to_shape_msg",
+    "mesh_to_shape_msg_bytes",
     "mm_to_m",
     "msg_to_image",
     "msg_to_pose",
     "msg_to_poses",
+    "msg_to_segment_statuses",
     "path_to_polyline",
     "polyline_to_path",
     "polylines_to_marker_array",
+    "pose_indices",
     "pose_to_msg",
     "poses_to_msg",
     "quaternion_to_rotation",
     "rotation_to_quaternion",
+    "segment_level",
+    "segment_report",
+    "segment_status_msg",
     "shape_msg_to_mesh",
     "stamp_to_seconds",
     "status_level",

@@ -89,7 +89,8 @@ def diagnostic_status(
     """A ``DiagnosticStatus``; ``values`` become ``KeyValue`` pairs in their order.
 
     Args:
-        name: status name, e.g. ``"stent_instantiation: pose"`` (non-empty).
+        name: status name, ``"<node>: <task>"`` as diagnostic_updater names them, e.g.
+            ``"segment_pose: segment poses"`` (non-empty).
         hardware_id: the device or input the status is about (may be empty).
         level: OK, WARN, ERROR or STALE (:data:`LevelLike`).
         message: one-line human summary.

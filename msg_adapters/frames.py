@@ -1,11 +1,18 @@
 """The graph's frame ids and the one map between them.
 
-Two frames (DESIGN.md, "Units, frames, arrays"):
+Two frames (DESIGN.md, "Units, frames, arrays"), their ids configurable (every node's
+``source_frame`` and ``isocenter_frame`` parameters; these are the defaults):
 
-- :data:`XRAY_SOURCE_FRAME` (``xray_source``), the C-arm camera frame: the core works
-  there, and every message is in it unless a node is told otherwise;
-- :data:`CARM_ISOCENTER_FRAME` (``carm_isocenter``), the isocenter / patient frame of the
-  current view.
+- :data:`XRAY_SOURCE_FRAME` (``xray_source``), the C-arm camera frame, an *optical*
+  frame in the sense of REP 103: origin at the focal spot, z forward from the focal spot
+  toward the detector centre, x right along the image columns (u increasing), y down
+  along the image rows (v increasing). The core works there. A real driver's image
+  ``header.frame_id`` names this frame (its camera frame), so a non-empty one is
+  propagated as the source frame instead of the default id;
+- :data:`CARM_ISOCENTER_FRAME` (``carm_isocenter``), the isocenter / patient frame of
+  the current view (DICOM LPS axes, origin at the isocenter): the fixed frame of the
+  graph (REP 105's role of a world-fixed frame such as ``map``), with the source frame
+  its child through the C-arm's angles and source-to-isocenter distance.
 
 The C-arm gives ``(R_ci, t_ci) = carm.camera_from_isocenter()`` with ``p_camera = R_ci
 p_iso + t_ci``. :class:`FrameMap` applies that rigid map, or its inverse, to points,
@@ -32,19 +39,18 @@ CARM_ISOCENTER_FRAME = "carm_isocenter"
 """Frame id of the isocenter / patient frame (DICOM LPS, origin at the isocenter)."""
 
 GRAPH_FRAMES = (XRAY_SOURCE_FRAME, CARM_ISOCENTER_FRAME)
-"""The frames the graph's poses, paths and meshes can be in."""
+"""The default ids of the two frames the graph's poses, paths and meshes can be in."""
 
 
 @dataclass(frozen=True)
 class FrameMap:
     """The rigid map from the X-ray source frame to ``frame_id`` (and back).
 
-    Build one with :meth:`for_frame`. For ``xray_source`` it is the identity (no
-    arithmetic at all); for ``carm_isocenter`` it holds the view's camera-from-isocenter
-    transform.
+    Build one with :meth:`source` (the identity: no arithmetic at all), :meth:`isocenter`
+    (the view's camera-from-isocenter transform) or :meth:`for_frame` (by frame id).
 
     Attributes:
-        frame_id: the target frame, one of :data:`GRAPH_FRAMES`.
+        frame_id: the target frame's id.
         R_ci: ``(3, 3)`` rotation of ``p_camera = R_ci p_iso + t_ci``; None: identity.
         t_ci: ``(3,)`` mm, the translation of that map; None: identity.
     """
@@ -54,18 +60,43 @@ class FrameMap:
     t_ci: np.ndarray | None = None
 
     @classmethod
-    def for_frame(cls, frame_id: str, carm: CArm) -> FrameMap:
+    def source(cls, frame_id: str = XRAY_SOURCE_FRAME) -> FrameMap:
+        """The identity: outputs stay in the X-ray source frame, named ``frame_id``."""
+        return cls(frame_id)
+
+    @classmethod
+    def isocenter(cls, carm: CArm, frame_id: str = CARM_ISOCENTER_FRAME) -> FrameMap:
+        """The map to the isocenter frame (named ``frame_id``) in the view of ``carm``."""
+        R_ci, t_ci = carm.camera_from_isocenter()
+        return cls(frame_id, R_ci, t_ci)
+
+    @classmethod
+    def for_frame(
+        cls,
+        frame_id: str,
+        carm: CArm,
+        *,
+        source_frame: str = XRAY_SOURCE_FRAME,
+        isocenter_frame: str = CARM_ISOCENTER_FRAME,
+    ) -> FrameMap:
         """The map from the X-ray source frame to ``frame_id`` in the view of ``carm``.
 
+        Args:
+            frame_id: the target frame's id: ``source_frame`` or ``isocenter_frame``.
+            carm: the view (used for the isocenter frame only).
+            source_frame: the id of the X-ray source frame.
+            isocenter_frame: the id of the isocenter frame.
+
         Raises:
-            ValueError: ``frame_id`` is not one of :data:`GRAPH_FRAMES`.
+            ValueError: ``frame_id`` is neither of the two ids.
         """
-        if frame_id == XRAY_SOURCE_FRAME:
-            return cls(frame_id)
-        if frame_id == CARM_ISOCENTER_FRAME:
-            R_ci, t_ci = carm.camera_from_isocenter()
-            return cls(frame_id, R_ci, t_ci)
-        raise ValueError(f"frame {frame_id!r}: expected one of {', '.join(GRAPH_FRAMES)}")
+        if frame_id == source_frame:
+            return cls.source(frame_id)
+        if frame_id == isocenter_frame:
+            return cls.isocenter(carm, frame_id)
+        raise ValueError(
+            f"frame {frame_id!r}: expected one of {source_frame!r}, {isocenter_frame!r}"
+        )
 
     @property
     def is_identity(self) -> bool:

@@ -11,8 +11,9 @@ normal direction are kept), ``scale = (1, 1, 1)``, identity pose, one colour for
 a visible grey), ``action = ADD``, ``lifetime = 0`` (forever). Reading applies the
 marker's ``scale`` and ``pose`` (as RViz does) and returns unwelded triangles.
 
-``shape_msgs/Mesh``: ``vertices`` (metres) and one ``MeshTriangle`` per face (shared
-vertices, no header, no colour).
+``shape_msgs/Mesh`` (``stent/graft_mesh_shape``, planners): ``vertices`` (metres) and
+one ``MeshTriangle`` per face (shared vertices, no header, no colour): the same vertices
+and faces as the Marker, whose ``points`` are ``vertices[faces]``.
 """
 
 from __future__ import annotations
@@ -236,6 +237,34 @@ def mesh_to_shape_msg(vertices_mm: np.ndarray, faces: np.ndarray) -> Mesh:
     msg.vertices = _points(mm_to_m(vertices))
     msg.triangles = [MeshTriangle(vertex_indices=tri) for tri in f.astype(np.uint32)]
     return msg
+
+
+def mesh_to_shape_msg_bytes(vertices_mm: np.ndarray, faces: np.ndarray) -> bytes:
+    """The serialised (CDR) ``shape_msgs/Mesh`` of :func:`mesh_to_shape_msg`, made by NumPy.
+
+    Little-endian CDR: the encapsulation header ``00 01 00 00``, the uint32 triangle count,
+    ``3 F`` uint32 indices, the uint32 vertex count, padding to 8 bytes (4 bytes when ``F``
+    is odd), then ``3 V`` float64 (metres); no rclpy ``Point`` per vertex is built. It
+    deserialises to exactly the message of :func:`mesh_to_shape_msg`. Publish it with
+    ``Publisher.publish(data)``.
+
+    Raises:
+        MeshConversionError: as :func:`mesh_to_shape_msg`.
+    """
+    vertices, f = _check_mesh(vertices_mm, faces)
+    if f.size and f.max() > 2**32 - 1:
+        raise MeshConversionError(f"faces: index {int(f.max())} does not fit a uint32")
+    points = np.ascontiguousarray(mm_to_m(vertices), dtype="<f8")
+    parts = [
+        b"\x00\x01\x00\x00",
+        len(f).to_bytes(4, "little"),
+        np.ascontiguousarray(f, dtype="<u4").tobytes(),
+        len(points).to_bytes(4, "little"),
+    ]
+    if len(f) % 2 and len(points):
+        parts.append(bytes(4))  # the float64 array starts at a multiple of 8
+    parts.append(points.tobytes())
+    return b"".join(parts)
 
 
 def shape_msg_to_mesh(msg: Mesh) -> tuple[np.ndarray, np.ndarray]:

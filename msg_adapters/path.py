@@ -67,7 +67,8 @@ def tangent_quaternions(points_mm: np.ndarray) -> np.ndarray:
     d = steps[idx] / lengths[idx, None]  # (K, 3) unit tangents
     dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
     # q ∝ (x × d, 1 + x·d) = (0, -dz, dy, 1 + dx); 1 + dx without cancellation for dx < 0.
-    w = np.where(dx >= 0, 1.0 + dx, (dy * dy + dz * dz) / (1.0 - dx))
+    # (1 - dx is 0 only where dx = 1, a point of the other branch: no division by zero.)
+    w = np.where(dx >= 0, 1.0 + dx, (dy * dy + dz * dz) / np.where(dx >= 0, 2.0, 1.0 - dx))
     q = np.stack([np.zeros(k), 0.0 - dz, dy, w], axis=1)
     norm = np.linalg.norm(q, axis=1)
     antiparallel = norm < 1e-150

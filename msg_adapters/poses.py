@@ -5,21 +5,29 @@ Core poses follow DESIGN.md: ``p_camera = R @ p_object + t`` with ``R`` a proper
 (``t_mm / 1000``) and the orientation is the unit quaternion of ``R``. Quaternions here are
 ``(..., 4)`` arrays in the ROS order ``[x, y, z, w]``, normalised, with ``w >= 0``.
 
-Failed segments in a ``PoseArray`` (segment poses, ``/stent/segment_poses``): the array
-index always equals the segment index, so a failed segment keeps its slot and is encoded,
-by the ``failed`` argument of :func:`poses_to_msg`, as
+Failed segments in a ``PoseArray`` (segment poses, ``stent/segment_poses``), by the
+``failed`` argument of :func:`poses_to_msg`:
 
-- ``"nan"`` (default): position and all four quaternion components NaN;
-- ``"zero"``: a NaN-free sentinel for consumers that reject NaN: position ``(0, 0, 0)``
-  and the all-zero (invalid, norm 0) quaternion.
+- ``"omit"``: failed segments are left out; the array holds the valid segments in
+  segment order, and :func:`pose_indices` gives each segment's entry (-1: left out).
+  NaN-free, so RViz draws it (RViz drops a whole message that holds a NaN). The graph's
+  default: ``segment_pose`` sends the index map in each segment's status
+  (``msg_adapters.segment_status``, ``pose_index``);
+- ``"nan"`` (this function's default, kept for callers that want index = segment): the
+  array index equals the segment index, and a failed segment's position and all four
+  quaternion components are NaN;
+- ``"zero"``: index = segment as for ``"nan"``, with a NaN-free sentinel: position
+  ``(0, 0, 0)`` and the all-zero (invalid, norm 0) quaternion.
 
-:func:`msg_to_poses` reads both: a pose with any non-finite value or a quaternion of norm
-below :data:`MIN_QUATERNION_NORM` is failed, and comes back as NaN ``R`` and ``t`` with
-``valid = False``.
+:func:`msg_to_poses` reads all three: a pose with any non-finite value or a quaternion
+of norm below :data:`MIN_QUATERNION_NORM` is failed, and comes back as NaN ``R`` and
+``t`` with ``valid = False``; with ``pose_index`` (the index map) it returns one pose per
+segment, the segments left out failed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -35,6 +43,9 @@ ROTATION_TOLERANCE = 1e-6
 
 MIN_QUATERNION_NORM = 1e-6
 """A message quaternion shorter than this is the "failed" sentinel (or garbage)."""
+
+FAILED_ENCODINGS = ("omit", "nan", "zero")
+"""The ways :func:`poses_to_msg` can encode failed segments (module docstring)."""
 
 
 class SegmentPoses(NamedTuple):
@@ -190,34 +201,8 @@ def msg_to_pose(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
     return quaternion_to_rotation(q), m_to_mm(position_m)
 
 
-def poses_to_msg(
-    R: np.ndarray,
-    t_mm: np.ndarray,
-    stamp: StampLike,
-    frame_id: str = XRAY_SOURCE_FRAME,
-    *,
-    valid: np.ndarray | None = None,
-    failed: Literal["nan", "zero"] = "nan",
-) -> PoseArray:
-    """A ``geometry_msgs/PoseArray`` with one pose per segment, index = segment index.
-
-    Args:
-        R: ``(n, 3, 3)`` rotations (``n`` may be 0).
-        t_mm: ``(n, 3)`` translations in mm.
-        stamp: header stamp (:data:`msg_adapters.header.StampLike`).
-        frame_id: header frame id.
-        valid: optional ``(n,)`` bool; False marks a failed segment. A segment whose ``R``
-            or ``t_mm`` has a non-finite value (the core's NaN poses) is failed as well.
-        failed: how failed segments are encoded (module docstring): ``"nan"`` or ``"zero"``.
-
-    Raises:
-        PoseConversionError: wrong shapes, an unknown ``failed`` value, or a segment that is
-            not failed whose ``R`` is not a proper rotation.
-    """
-    if failed not in ("nan", "zero"):
-        raise PoseConversionError(f"failed: expected 'nan' or 'zero', got {failed!r}")
-    R = np.asarray(R, dtype=np.float64)
-    t = np.asarray(t_mm, dtype=np.float64)
+def _ok_mask(R: np.ndarray, t: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """``(n,)`` bool: finite poses not marked failed by ``valid``."""
     if R.ndim != 3 or R.shape[1:] != (3, 3) or t.shape != (len(R), 3):
         raise PoseConversionError(
             f"poses: expected R (n, 3, 3) and t_mm (n, 3), got {R.shape} and {t.shape}"
@@ -230,12 +215,68 @@ def poses_to_msg(
                 f"valid: expected a ({len(R)},) bool array, got {v.dtype} {v.shape}"
             )
         ok &= v
+    return ok
+
+
+def pose_indices(ok: np.ndarray, failed: Literal["omit", "nan", "zero"] = "omit") -> np.ndarray:
+    """``(n,)`` int: each segment's entry in the ``PoseArray`` of :func:`poses_to_msg`.
+
+    ``ok`` is the ``(n,)`` bool mask of the segments with a pose. With ``"omit"`` the
+    valid segments are numbered ``0, 1, ...`` in segment order and the others get -1;
+    with ``"nan"`` / ``"zero"`` every segment keeps its own index (a failed one holds the
+    sentinel there).
+
+    Raises:
+        PoseConversionError: an unknown ``failed`` value.
+    """
+    if failed not in FAILED_ENCODINGS:
+        raise PoseConversionError(f"failed: expected one of {FAILED_ENCODINGS}, got {failed!r}")
+    ok = np.asarray(ok, dtype=bool)
+    if failed != "omit":
+        return np.arange(len(ok))
+    index = np.full(len(ok), -1)
+    index[ok] = np.arange(int(ok.sum()))
+    return index
+
+
+def poses_to_msg(
+    R: np.ndarray,
+    t_mm: np.ndarray,
+    stamp: StampLike,
+    frame_id: str = XRAY_SOURCE_FRAME,
+    *,
+    valid: np.ndarray | None = None,
+    failed: Literal["omit", "nan", "zero"] = "nan",
+) -> PoseArray:
+    """A ``geometry_msgs/PoseArray`` of segment poses (failed ones as ``failed`` says).
+
+    Args:
+        R: ``(n, 3, 3)`` rotations (``n`` may be 0).
+        t_mm: ``(n, 3)`` translations in mm.
+        stamp: header stamp (:data:`msg_adapters.header.StampLike`).
+        frame_id: header frame id.
+        valid: optional ``(n,)`` bool; False marks a failed segment. A segment whose ``R``
+            or ``t_mm`` has a non-finite value (the core's NaN poses) is failed as well.
+        failed: how failed segments are encoded (module docstring): ``"omit"``,
+            ``"nan"`` or ``"zero"``; :func:`pose_indices` gives the index map.
+
+    Raises:
+        PoseConversionError: wrong shapes, an unknown ``failed`` value, or a segment that is
+            not failed whose ``R`` is not a proper rotation.
+    """
+    if failed not in FAILED_ENCODINGS:
+        raise PoseConversionError(f"failed: expected one of {FAILED_ENCODINGS}, got {failed!r}")
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t_mm, dtype=np.float64)
+    ok = _ok_mask(R, t, valid)
     quats = np.full((len(R), 4), np.nan)
     if np.any(ok):
         _check_rotations(R[ok], "R", np.flatnonzero(ok))
         quats[ok] = rotation_to_quaternion(R[ok])
     positions = mm_to_m(t)
-    if failed == "nan":
+    if failed == "omit":
+        positions, quats = positions[ok], quats[ok]
+    elif failed == "nan":
         positions[~ok] = np.nan
     else:
         positions[~ok] = 0.0
@@ -245,12 +286,24 @@ def poses_to_msg(
     return msg
 
 
-def msg_to_poses(msg: PoseArray) -> SegmentPoses:
+def msg_to_poses(msg: PoseArray, *, pose_index: Sequence[int] | None = None) -> SegmentPoses:
     """Per-segment ``(R, t_mm, valid)`` of a ``geometry_msgs/PoseArray`` (module docstring).
 
     Quaternions are normalised before conversion; failed poses (NaN or zero sentinel, or
     any non-finite value) come back as NaN with ``valid = False``.
+
+    Args:
+        msg: the message.
+        pose_index: the index map, one entry per segment: the segment's index in
+            ``msg.poses``, or -1 for a segment left out (``failed="omit"``; the
+            ``pose_index`` values of the segment statuses). None: index = segment.
+
+    Raises:
+        PoseConversionError: a ``pose_index`` entry beyond the message's poses, or one
+            entry used by two segments.
     """
+    if pose_index is not None:
+        return _reindexed(msg_to_poses(msg), pose_index)
     n = len(msg.poses)
     positions = np.empty((n, 3))
     quats = np.empty((n, 4))
@@ -264,3 +317,30 @@ def msg_to_poses(msg: PoseArray) -> SegmentPoses:
         R[ok] = quaternion_to_rotation(quats[ok])
         t[ok] = m_to_mm(positions[ok])
     return SegmentPoses(R=R, t_mm=t, valid=ok)
+
+
+def _reindexed(poses: SegmentPoses, pose_index: Sequence[int]) -> SegmentPoses:
+    """``poses`` (index = message entry) as one pose per segment of ``pose_index``."""
+    index = np.asarray(pose_index)
+    if index.ndim != 1 or (index.size and index.dtype.kind not in "iu"):
+        raise PoseConversionError(
+            f"pose_index: expected a sequence of ints, got {np.asarray(pose_index).tolist()!r}"
+        )
+    index = index.astype(np.int64)
+    n_msg = len(poses.valid)
+    bad = np.flatnonzero((index < -1) | (index >= n_msg))
+    if bad.size:
+        i = int(bad[0])
+        raise PoseConversionError(
+            f"pose_index[{i}]: {int(index[i])} is outside the message's {n_msg} poses (-1: none)"
+        )
+    used = index[index >= 0]
+    if len(np.unique(used)) != len(used):
+        raise PoseConversionError(f"pose_index: an entry is used twice in {index.tolist()}")
+    R = np.full((len(index), 3, 3), np.nan)
+    t = np.full((len(index), 3), np.nan)
+    valid = np.zeros(len(index), dtype=bool)
+    has = index >= 0
+    entry = index[has]
+    R[has], t[has], valid[has] = poses.R[entry], poses.t_mm[entry], poses.valid[entry]
+    return SegmentPoses(R=R, t_mm=t, valid=valid)

@@ -1,6 +1,12 @@
 """RViz ``visualization_msgs/MarkerArray`` of the robot targets and the stent wires.
 
-``targets_to_marker_array`` draws, in namespace
+Every MarkerArray built here starts with a ``DELETEALL`` marker (empty namespace, id 0:
+RViz removes every marker it drew from that topic, then adds the ones that follow, in the
+same message, so nothing flickers). That is sent always, not only when the set of
+markers changes: stale markers can never stay (a new design with other holes, fewer
+stent wires, a hole set change), a late joiner of the transient-local topic gets a clean
+set, and the node keeps no state to decide it. Then ``targets_to_marker_array`` draws, in
+namespace
 
 - ``centerline``: the centreline (LINE_STRIP, id 0);
 - ``target_paths``: one LINE_STRIP per target path, id = target index;
@@ -57,14 +63,34 @@ def _marker(
     return m
 
 
+def delete_all_marker(stamp: StampLike, frame_id: str = XRAY_SOURCE_FRAME) -> Marker:
+    """A ``DELETEALL`` marker (empty namespace: every marker of the topic), id 0."""
+    m = Marker(header=make_header(stamp, frame_id), ns="", id=0, type=Marker.CUBE)
+    m.action = Marker.DELETEALL
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def _array(stamp: StampLike, frame_id: str, delete_all: bool) -> MarkerArray:
+    out = MarkerArray()
+    if delete_all:
+        out.markers.append(delete_all_marker(stamp, frame_id))
+    return out
+
+
 def targets_to_marker_array(
     targets: Sequence[Target],
     centerline_mm: np.ndarray,
     stamp: StampLike,
     frame_id: str = XRAY_SOURCE_FRAME,
+    *,
+    delete_all: bool = True,
 ) -> MarkerArray:
-    """The targets and the centreline for RViz (module docstring)."""
-    out = MarkerArray()
+    """The targets and the centreline for RViz (module docstring).
+
+    ``delete_all``: start with a ``DELETEALL`` marker (the default; module docstring).
+    """
+    out = _array(stamp, frame_id, delete_all)
     line = _marker(stamp, frame_id, "centerline", 0, Marker.LINE_STRIP, 0.0008)
     line.points = _points(centerline_mm, "centerline_mm")
     out.markers.append(line)
@@ -90,9 +116,11 @@ def polylines_to_marker_array(
     frame_id: str = XRAY_SOURCE_FRAME,
     ns: str = "stent_wires",
     width_mm: float = 0.5,
+    *,
+    delete_all: bool = True,
 ) -> MarkerArray:
-    """One LINE_STRIP per ``(K, 3)`` polyline (mm), ids 0.. in order."""
-    out = MarkerArray()
+    """One LINE_STRIP per ``(K, 3)`` polyline (mm), ids 0.. in order, after a DELETEALL."""
+    out = _array(stamp, frame_id, delete_all)
     for k, poly in enumerate(polylines_mm):
         m = _marker(stamp, frame_id, ns, k, Marker.LINE_STRIP, width_mm / 1000.0)
         m.points = _points(poly, f"{ns}[{k}]")

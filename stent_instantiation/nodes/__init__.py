@@ -4,10 +4,11 @@ Owns the graph's four nodes, upstream first: ``fluoro_ingest`` (validate and nor
 each frame), ``marker_segmentation`` (the marker detector), ``segment_pose``
 (classification, RPnP, per-segment statuses) and ``graft_mesh`` (shape, mesh, centreline,
 target paths); their base class and QoS profiles (``pipeline_node``: declared parameters,
-counters, latency, ``/diagnostics``); the C-arm view they share (``carm_source``,
-``/fluoro/carm``); and ``bringup`` (the nodes composed in one process, one executor per
-node, the console scripts). ``tools/`` drives the graph: bags, a harness, the demo job.
-Topics, parameters and QoS: docs/ros.md.
+frame ids, counters, latency, ``/diagnostics``); the C-arm view they share
+(``carm_source``, ``fluoro/carm``); and ``bringup`` (the nodes composed in one process,
+one executor per node, a namespace for all, the console scripts). ``tools/`` drives the
+graph: bags, a harness, the demo job. Topic names are relative (namespaces apply), but
+``/diagnostics``. Topics, parameters and QoS: docs/ros.md.
 
 May import: the core, ``msg_adapters``, rclpy and the ROS message packages. The only
 layer that imports rclpy; the core never imports this package. Each node is a class that
@@ -36,7 +37,9 @@ _PUBLIC = {
     "GraftMeshNode": "stent_instantiation.nodes.graft_mesh",
     "topic_name": "stent_instantiation.nodes.graft_mesh",
     "MarkerSegmentationNode": "stent_instantiation.nodes.marker_segmentation",
-    "DIAGNOSTIC_PREFIX": "stent_instantiation.nodes.pipeline_node",
+    "COMMON_PARAMS": "stent_instantiation.nodes.pipeline_node",
+    "DEFAULT_HARDWARE_ID": "stent_instantiation.nodes.pipeline_node",
+    "DIAGNOSTICS_TOPIC": "stent_instantiation.nodes.pipeline_node",
     "LATCHED_QOS": "stent_instantiation.nodes.pipeline_node",
     "RELIABLE_QOS": "stent_instantiation.nodes.pipeline_node",
     "FrameRejectedError": "stent_instantiation.nodes.pipeline_node",
@@ -49,7 +52,9 @@ _PUBLIC = {
 
 __all__ = [
     "CARM_TOPIC",
-    "DIAGNOSTIC_PREFIX",
+    "COMMON_PARAMS",
+    "DEFAULT_HARDWARE_ID",
+    "DIAGNOSTICS_TOPIC",
     "LATCHED_QOS",
     "NODE_CLASSES",
     "RELIABLE_QOS",
@@ -85,7 +90,9 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from stent_instantiation.nodes.graft_mesh import GraftMeshNode, topic_name
     from stent_instantiation.nodes.marker_segmentation import MarkerSegmentationNode
     from stent_instantiation.nodes.pipeline_node import (
-        DIAGNOSTIC_PREFIX,
+        COMMON_PARAMS,
+        DEFAULT_HARDWARE_ID,
+        DIAGNOSTICS_TOPIC,
         LATCHED_QOS,
         RELIABLE_QOS,
         FrameRejectedError,

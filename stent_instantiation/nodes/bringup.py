@@ -10,6 +10,11 @@ as its own console script (``ros2 run stent_instantiation segment_pose --ros-arg
 
 The parameter file is a standard ROS 2 one (``/**:`` keys so remapped namespaces still
 match), applied through ``--ros-args --params-file``.
+
+Namespaces: every topic but ``/diagnostics`` is relative, so ``bringup --namespace
+/cath1`` (or ``create_pipeline(..., namespace="/cath1")``, or ``--ros-args -r
+__ns:=/cath1``) runs a graph that reads ``/cath1/fluoro/image_raw`` and publishes
+``/cath1/stent/...``; two C-arms (biplane) run two such graphs side by side.
 """
 
 from __future__ import annotations
@@ -64,16 +69,24 @@ def ros_args(params_file: str | Path | None, extra: Sequence[str] = ()) -> list[
 
 
 def create_pipeline(
-    context: Context | None = None, names: Sequence[str] | None = None, **kwargs: Any
+    context: Context | None = None,
+    names: Sequence[str] | None = None,
+    namespace: str | None = None,
+    **kwargs: Any,
 ) -> list[PipelineNode]:
     """The graph's nodes (all, or ``names``, upstream first), created in ``context``.
 
     A node that fails to start (bad design file, say) destroys the ones already made and
-    re-raises. ``kwargs`` go to every node's constructor (``parameter_overrides``, ...).
+    re-raises. ``namespace`` (e.g. ``"/cath1"``; None or ``""``: the root, or whatever a
+    ``__ns`` remapping says) applies to every node, and with it to every topic but
+    ``/diagnostics``. ``kwargs`` go to every node's constructor (``parameter_overrides``,
+    ...).
 
     Raises:
         ValueError: an unknown node name.
     """
+    if namespace:
+        kwargs["namespace"] = namespace
     nodes: list[PipelineNode] = []
     try:
         for name in names or NODE_CLASSES:
@@ -109,11 +122,12 @@ class PerNodeExecutors:
             for ex, n in zip(self._executors, nodes, strict=True)
         ]
         self.error: BaseException | None = None
+        self._stop = threading.Event()
 
     def _run(self, executor: SingleThreadedExecutor) -> None:
         ok = self._context.ok if self._context is not None else rclpy.ok
         try:
-            while ok():
+            while ok() and not self._stop.is_set():
                 executor.spin_once(timeout_sec=0.1)
         except (ExternalShutdownException, KeyboardInterrupt):
             return
@@ -125,6 +139,10 @@ class PerNodeExecutors:
         """Start every node's thread."""
         for t in self._threads:
             t.start()
+
+    def stop(self) -> None:
+        """Make every thread end after its current wait (the context keeps running)."""
+        self._stop.set()
 
     def alive(self) -> bool:
         """True while any node's thread still spins (they end when the context shuts down)."""
@@ -186,12 +204,12 @@ def run_bringup(args: argparse.Namespace) -> int:
     """``stent-instantiation bringup``: the whole graph in this process."""
     rclpy.init(args=ros_args(args.params, args.ros_args or ()))
     try:
-        nodes = create_pipeline(names=args.nodes)
+        nodes = create_pipeline(names=args.nodes, namespace=args.namespace)
     except Exception:
         rclpy.try_shutdown()
         raise
     print(
-        f"bringup: {', '.join(n.get_name() for n in nodes)} running "
+        f"bringup: {', '.join(n.get_fully_qualified_name() for n in nodes)} running "
         f"(parameters {args.params}); Ctrl-C stops",
         file=sys.stderr,
     )
@@ -212,6 +230,12 @@ def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
         choices=list(NODE_CLASSES),
         default=None,
         help="run only these nodes (default: all four)",
+    )
+    parser.add_argument(
+        "--namespace",
+        default=None,
+        help="ROS namespace of every node and topic but /diagnostics (e.g. /cath1; "
+        "default: the root, or a __ns remapping)",
     )
     parser.add_argument(
         "--executor",

@@ -1,7 +1,8 @@
-"""The C-arm geometry a node works with: a file, updated by ``/fluoro/carm`` messages.
+"""The C-arm geometry a node works with: a file, updated by ``fluoro/carm`` messages.
 
 A C-arm driver (or a bag, ``record-sim``) publishes the current geometry as JSON in a
-``std_msgs/String`` on ``/fluoro/carm`` (the C-arm file's keys, DESIGN.md), reliable and
+``std_msgs/String`` on ``fluoro/carm`` (relative: ``/fluoro/carm`` in the root namespace,
+``/cath1/fluoro/carm`` for nodes in ``/cath1``; the C-arm file's keys, DESIGN.md), reliable and
 transient-local, whenever the view changes. Nodes start from the ``carm_file`` parameter
 and take each valid message as the new geometry (the view angles matter: the classifier's
 head prior and the isocenter frame use them); an invalid message is reported and ignored.
@@ -19,11 +20,12 @@ from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.io.resources import resolve_carm
 from stent_instantiation.nodes.pipeline_node import LATCHED_QOS, PipelineNode
 
-CARM_TOPIC = "/fluoro/carm"
+#: The C-arm geometry topic (relative: it follows the node's namespace).
+CARM_TOPIC = "fluoro/carm"
 
 
 def carm_from_json(text: str) -> CArm:
-    """The C-arm of a ``/fluoro/carm`` message (raises ``ValueError`` naming the key)."""
+    """The C-arm of a ``fluoro/carm`` message (raises ``ValueError`` naming the key)."""
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:

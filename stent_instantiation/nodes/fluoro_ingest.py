@@ -1,13 +1,15 @@
 """``fluoro_ingest``: validate and normalise fluoroscopy frames for the graph.
 
-Subscribes ``/fluoro/image_raw`` (sensor_msgs/Image mono8, mono16, 16UC1 or 32FC1),
+Subscribes ``fluoro/image_raw`` (sensor_msgs/Image mono8, mono16, 16UC1 or 32FC1),
 checks encoding, size (against the C-arm file), finite values and a usable dynamic range
 (not all black, not constant), normalises the frame exactly as the detector was trained
 (:func:`stent_instantiation.detect.normalize_image`) and publishes it as 32FC1 on
-``/stent/image`` with the input's stamp and frame id ``xray_source``.
+``stent/image`` with the input's stamp and frame id: the input's own ``frame_id`` (a
+driver's camera frame is the X-ray source frame), or ``source_frame`` when it is empty.
+Topic names are relative (they follow the node's namespace).
 
 Back-pressure: a frame is in flight from its publication here until an output with its
-stamp arrives on ``/stent/centerline`` (the mesh node's last output of a frame), or
+stamp arrives on ``stent/centerline`` (the mesh node's last output of a frame), or
 ``in_flight_timeout_s`` passes. With ``max_in_flight`` frames in flight, a new frame is
 dropped and counted instead of queueing latency.
 """
@@ -23,7 +25,7 @@ import numpy as np
 from nav_msgs.msg import Path
 from sensor_msgs.msg import Image
 
-from msg_adapters import XRAY_SOURCE_FRAME, image_to_msg, msg_to_image, stamp_to_seconds
+from msg_adapters import image_to_msg, msg_to_image, stamp_to_seconds
 from stent_instantiation.detect import (
     POLARITIES,
     DetectionError,
@@ -50,7 +52,7 @@ PARAMS = (
     Param(
         "image_qos",
         "sensor_data",
-        "QoS of the /fluoro/image_raw subscription",
+        "QoS of the fluoro/image_raw subscription",
         choices=("sensor_data", "reliable"),
         read_only=True,
     ),
@@ -73,7 +75,7 @@ PARAMS = (
         "bright",
         "bright: more attenuation is brighter (log image, as the simulator writes it); "
         "dark: markers dark on grey (a fluoroscopy display); transmission: linear in the "
-        "transmitted intensity (raw detector counts), converted by -log; /stent/image is "
+        "transmitted intensity (raw detector counts), converted by -log; stent/image is "
         "always bright",
         choices=POLARITIES,
     ),
@@ -89,30 +91,32 @@ PARAMS = (
 class FluoroIngestNode(PipelineNode):
     """The ingest node (module docstring)."""
 
+    DIAGNOSTIC_TASK = "image ingest"
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("fluoro_ingest", PARAMS, **kwargs)
         self.check_choices()
-        self._carm_source = CArmSource(self)
+        self.carm_source = CArmSource(self)
         self._in_flight: OrderedDict[tuple[int, int], float] = OrderedDict()
-        self._pub = self.create_publisher(Image, "/stent/image", RELIABLE_QOS)
+        self._pub = self.create_publisher(Image, "stent/image", RELIABLE_QOS)
         self.create_subscription(
             Image,
-            "/fluoro/image_raw",
+            "fluoro/image_raw",
             self._on_image,
             image_qos(self.param("image_qos"), self.param("queue_depth")),
         )
-        self.create_subscription(Path, "/stent/centerline", self._on_done, RELIABLE_QOS)
+        self.create_subscription(Path, "stent/centerline", self._on_done, RELIABLE_QOS)
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         """A new ``carm_file`` is loaded at once (a bad file refuses the change)."""
         if "carm_file" in values:
-            self._carm_source.set_file(values["carm_file"])
+            self.carm_source.set_file(values["carm_file"])
 
     def diagnostic_values(self) -> dict[str, Any]:
         """``in_flight`` (frames awaiting their centreline) and the ``carm`` in use."""
         return {
             "in_flight": len(self._in_flight),
-            "carm": self._carm_source.carm.name or self._carm_source.carm.source,
+            "carm": self.carm_source.carm.name or self.carm_source.carm.source,
         }
 
     # ------------------------------------------------------------------ callbacks
@@ -128,21 +132,22 @@ class FluoroIngestNode(PipelineNode):
 
     def _on_image(self, msg: Image) -> None:
         if self._behind():
-            self.stats.frames_in += 1
-            self.stats.dropped += 1
+            self.drop()
             return
         self.run_frame(msg.header.stamp, lambda: self._process(msg))
 
     def _process(self, msg: Image) -> bool:
         normalized = ingest_image(
             msg,
-            (self._carm_source.carm.width, self._carm_source.carm.height)
+            (self.carm_source.carm.width, self.carm_source.carm.height)
             if self.param("check_size")
             else None,
             self.param("min_dynamic_range"),
             self.param("marker_polarity"),
         )
-        out = image_to_msg(normalized, "32FC1", msg.header.stamp, XRAY_SOURCE_FRAME)
+        out = image_to_msg(
+            normalized, "32FC1", msg.header.stamp, self.source_frame_of(msg.header.frame_id)
+        )
         key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         self._in_flight[key] = time.monotonic()
         self._pub.publish(out)

@@ -1,26 +1,32 @@
 """``graft_mesh``: the deployed graft, its centreline and the robot's target paths.
 
-Subscribes ``/stent/segment_poses`` (PoseArray, index = segment, failed = NaN/zero) and
-``/stent/segment_status`` (per-segment statuses and radial scales from ``segment_pose``,
-matched by stamp; without one, a valid pose counts as ``ok`` with radial scale 1), builds
-the shape
-(:class:`stent_instantiation.shape.builder.ShapeBuilder`: failed segments interpolated,
-continuity constraints, graft-gap interpolation) and publishes, stamped with the image's
-stamp and in the poses' frame:
+Subscribes ``stent/segment_poses`` (PoseArray) and ``stent/segment_status`` (the
+per-segment statuses from ``segment_pose``, decoded by
+:func:`msg_adapters.msg_to_segment_statuses`: status, radial scale and ``pose_index``,
+which PoseArray entry is which segment), paired by stamp: poses wait for their status
+while a status publisher exists; without one, a PoseArray with one pose per segment
+(index = segment) counts every valid pose as ``ok`` with radial scale 1. It builds the
+shape (:class:`stent_instantiation.shape.builder.ShapeBuilder`: failed segments
+interpolated, continuity constraints, graft-gap interpolation) and publishes, stamped
+with the image's stamp and in the poses' frame:
 
-1. ``/stent/targets/<name>`` (nav_msgs/Path), one per fenestration / scallop, from the
+1. ``stent/targets/<name>`` (nav_msgs/Path), one per fenestration / scallop, from the
    centreline's end to the hole centre, every 1 mm;
-2. ``/stent/target_paths`` (visualization_msgs/MarkerArray): the same paths, hole centres,
-   outward normals and the centreline, for RViz;
-3. ``/stent/centerline`` (nav_msgs/Path), every 1 mm from the distal end;
-4. at most every ``mesh_period_s``: ``/stent/graft_mesh`` (Marker TRIANGLE_LIST, the graft
-   at ``mesh_height_step_mm`` x ``mesh_angle_step_deg``) and ``/stent/stent_wires``
-   (MarkerArray, one LINE_STRIP per stent).
+2. ``stent/target_paths`` (visualization_msgs/MarkerArray, a DELETEALL first): the same
+   paths, hole centres, outward normals and the centreline, for RViz;
+3. ``stent/centerline`` (nav_msgs/Path), every 1 mm from the distal end;
+4. at most every ``mesh_period_s``: ``stent/graft_mesh`` (Marker TRIANGLE_LIST, the graft
+   at ``mesh_height_step_mm`` x ``mesh_angle_step_deg``), ``stent/graft_mesh_shape``
+   (shape_msgs/Mesh of the same vertices and faces, for planners, always in the
+   isocenter frame: the message has no header) and ``stent/stent_wires`` (MarkerArray, a
+   DELETEALL first, one LINE_STRIP per stent).
 
 Paths and meshes are reliable + transient-local: a late subscriber gets the last ones.
 The shape is built in the X-ray source frame (the continuity weights are defined along
-the viewing rays); poses in ``carm_isocenter`` are taken there and back with the C-arm of
-``carm_file`` / ``/fluoro/carm``.
+the viewing rays). Poses whose frame is ``isocenter_frame`` are taken there and back with
+the C-arm of ``carm_file`` / ``fluoro/carm``; any other frame id is the source frame
+(the camera frame of the image the poses came from, ``source_frame`` when empty) and is
+kept on the outputs. Topic names are relative.
 """
 
 from __future__ import annotations
@@ -35,14 +41,18 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
+from shape_msgs.msg import Mesh
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import (
-    GRAPH_FRAMES,
-    XRAY_SOURCE_FRAME,
+    DiagnosticLevel,
     FrameMap,
+    SegmentPoses,
+    SegmentReport,
     mesh_to_marker_bytes,
+    mesh_to_shape_msg_bytes,
     msg_to_poses,
+    msg_to_segment_statuses,
     polyline_to_path,
     polylines_to_marker_array,
     targets_to_marker_array,
@@ -86,38 +96,43 @@ def topic_name(name: str) -> str:
     return f"t_{token}" if token[0].isdigit() else token
 
 
-def _radial_scale_value(item: Any) -> float:
-    """A segment status's ``radial_scale`` value; 1 when absent or not a positive number."""
-    for kv in item.values:
-        if kv.key == "radial_scale":
-            try:
-                value = float(kv.value)
-            except ValueError:
-                return 1.0
-            return value if np.isfinite(value) and value > 0 else 1.0
-    return 1.0
+#: Segment statuses (and poses waiting for theirs) kept, by stamp.
+_KEPT_STAMPS = 32
+
+Stamp = tuple[int, int]
+
+
+def _stamp(msg: Any) -> Stamp:
+    return (msg.header.stamp.sec, msg.header.stamp.nanosec)
+
+
+def _usable_scale(value: float) -> float:
+    """A radial scale to build with: 1 unless it is a finite positive number."""
+    return value if np.isfinite(value) and value > 0 else 1.0
 
 
 class GraftMeshNode(PipelineNode):
     """The shape / mesh / paths node (module docstring)."""
 
+    DIAGNOSTIC_TASK = "graft shape"
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("graft_mesh", PARAMS, **kwargs)
         self.check_choices()
-        self._carm_source = CArmSource(self)
-        self._statuses: OrderedDict[tuple[int, int], tuple[list[SegmentStatus], list[float]]] = (
-            OrderedDict()
-        )
+        self.carm_source = CArmSource(self)
+        self._statuses: OrderedDict[Stamp, list[SegmentReport]] = OrderedDict()
+        self._pending: OrderedDict[Stamp, PoseArray] = OrderedDict()
         self._last_mesh_time = -np.inf
-        self._pub_centerline = self.create_publisher(Path, "/stent/centerline", LATCHED_QOS)
-        self._pub_markers = self.create_publisher(MarkerArray, "/stent/target_paths", LATCHED_QOS)
-        self._pub_mesh = self.create_publisher(Marker, "/stent/graft_mesh", LATCHED_QOS)
-        self._pub_wires = self.create_publisher(MarkerArray, "/stent/stent_wires", LATCHED_QOS)
+        self._pub_centerline = self.create_publisher(Path, "stent/centerline", LATCHED_QOS)
+        self._pub_markers = self.create_publisher(MarkerArray, "stent/target_paths", LATCHED_QOS)
+        self._pub_mesh = self.create_publisher(Marker, "stent/graft_mesh", LATCHED_QOS)
+        self._pub_shape = self.create_publisher(Mesh, "stent/graft_mesh_shape", LATCHED_QOS)
+        self._pub_wires = self.create_publisher(MarkerArray, "stent/stent_wires", LATCHED_QOS)
         self._setup_design(self.param("design_file"), {})
-        self.create_subscription(
-            DiagnosticArray, "/stent/segment_status", self._on_status, RELIABLE_QOS
+        self._status_sub = self.create_subscription(
+            DiagnosticArray, "stent/segment_status", self._on_status, RELIABLE_QOS
         )
-        self.create_subscription(PoseArray, "/stent/segment_poses", self._on_poses, RELIABLE_QOS)
+        self.create_subscription(PoseArray, "stent/segment_poses", self._on_poses, RELIABLE_QOS)
 
     def _setup_design(self, design_file: str, changes: Mapping[str, Any]) -> None:
         get = lambda k: changes.get(k, self.param(k))  # noqa: E731
@@ -129,7 +144,7 @@ class GraftMeshNode(PipelineNode):
             self.destroy_publisher(pub)  # the previous design's holes
         self._pub_targets = {
             hole.name: self.create_publisher(
-                Path, f"/stent/targets/{topic_name(hole.name)}", LATCHED_QOS
+                Path, f"stent/targets/{topic_name(hole.name)}", LATCHED_QOS
             )
             for hole in design.holes
         }
@@ -139,7 +154,7 @@ class GraftMeshNode(PipelineNode):
         if {"design_file", "mesh_height_step_mm", "mesh_angle_step_deg"} & set(values):
             self._setup_design(values.get("design_file", self.param("design_file")), values)
         if "carm_file" in values:
-            self._carm_source.set_file(values["carm_file"])
+            self.carm_source.set_file(values["carm_file"])
 
     def diagnostic_values(self) -> dict[str, Any]:
         """The ``design`` name and its number of ``targets`` (fenestrations, scallops)."""
@@ -147,42 +162,74 @@ class GraftMeshNode(PipelineNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_status(self, msg: DiagnosticArray) -> None:
-        statuses, scales = [], []
-        for item in msg.status:
-            word = item.message.split(" ")[0] if item.message else "ok"
-            try:
-                statuses.append(SegmentStatus(word))
-            except ValueError:
-                statuses.append(SegmentStatus.AMBIGUOUS)
-            scales.append(_radial_scale_value(item))
-        self._statuses[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = (statuses, scales)
-        while len(self._statuses) > 32:
+        try:
+            reports = msg_to_segment_statuses(msg)
+        except Exception as exc:  # the decoder names the status, the key and the value
+            self.reject(msg.header.stamp, f"bad segment status: {exc}", DiagnosticLevel.WARN)
+            return
+        key = _stamp(msg)
+        waiting = self._pending.pop(key, None)
+        if waiting is not None:
+            self._run(waiting, reports)
+            return
+        self._statuses[key] = reports
+        while len(self._statuses) > _KEPT_STAMPS:
             self._statuses.popitem(last=False)
 
     def _on_poses(self, msg: PoseArray) -> None:
-        self.run_frame(msg.header.stamp, lambda: self._process(msg))
+        key = _stamp(msg)
+        reports = self._statuses.pop(key, None)
+        if reports is None and self.count_publishers(self._status_sub.topic_name) > 0:
+            # Its status is on the way (segment_pose sends it first): wait for it; poses
+            # still waiting from earlier frames go on without one.
+            while self._pending:
+                _, older = self._pending.popitem(last=False)
+                self._run(older, None)
+            self._pending[key] = msg
+            return
+        self._run(msg, reports)
 
-    def _process(self, msg: PoseArray) -> bool:
+    def _run(self, msg: PoseArray, reports: list[SegmentReport] | None) -> None:
+        self.run_frame(msg.header.stamp, lambda: self._process(msg, reports))
+
+    def _frame_map(self, frame_id: str) -> FrameMap:
+        """The map from the source frame to the poses' frame (module docstring)."""
+        frame = frame_id or self.param("source_frame")
+        if frame == self.param("isocenter_frame"):
+            return FrameMap.isocenter(self.carm_source.carm, frame)
+        return FrameMap.source(frame)
+
+    def _segment_poses(self, msg: PoseArray, reports: list[SegmentReport] | None) -> SegmentPoses:
+        """Per-segment poses of ``msg``, through the statuses' index map when given."""
         n = len(self._design.segments)
+        if reports is not None and len(reports) != n:
+            raise FrameRejectedError(
+                f"{len(reports)} segment statuses for design {self._design.name!r} "
+                f"with {n} segments"
+            )
+        if reports is None and len(msg.poses) != n:
+            raise FrameRejectedError(
+                f"{len(msg.poses)} poses and no segment status (pose_index) for design "
+                f"{self._design.name!r} with {n} segments"
+            )
         try:
-            poses = msg_to_poses(msg)
+            return msg_to_poses(
+                msg, pose_index=None if reports is None else [r.pose_index for r in reports]
+            )
         except Exception as exc:
             raise FrameRejectedError(str(exc)) from exc
-        if len(poses.valid) != n:
-            raise FrameRejectedError(
-                f"{len(poses.valid)} poses for design {self._design.name!r} with {n} segments"
-            )
-        frame = msg.header.frame_id or XRAY_SOURCE_FRAME
-        if frame not in GRAPH_FRAMES:
-            raise FrameRejectedError(
-                f"poses in frame {frame!r}: expected xray_source or carm_isocenter"
-            )
-        to_out = FrameMap.for_frame(frame, self._carm_source.carm)
+
+    def _process(self, msg: PoseArray, reports: list[SegmentReport] | None) -> bool:
+        n = len(self._design.segments)
+        poses = self._segment_poses(msg, reports)
+        to_out = self._frame_map(msg.header.frame_id)
+        frame = to_out.frame_id
         R, t = to_out.poses_to_source(poses.R, poses.t_mm)
-        key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        given, scales = self._statuses.pop(key, (None, None))
-        if given is None or len(given) != n:
+        if reports is None:
             given, scales = [SegmentStatus.OK] * n, [1.0] * n
+        else:
+            given = [r.status for r in reports]
+            scales = [_usable_scale(r.radial_scale) for r in reports]
         status = [
             (s if s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) else SegmentStatus.OK)
             if ok
@@ -223,9 +270,12 @@ class GraftMeshNode(PipelineNode):
     def _publish_mesh(self, shape: Shape, to_out: FrameMap, stamp: Any, frame: str) -> None:
         graft = shape.mesh.graft
         # Serialised directly (msg_adapters.mesh_to_marker_bytes): ~1 ms instead of ~60.
-        self._pub_mesh.publish(
-            mesh_to_marker_bytes(to_out.points(graft.vertices), graft.faces, stamp, frame)
-        )
+        vertices = to_out.points(graft.vertices)
+        self._pub_mesh.publish(mesh_to_marker_bytes(vertices, graft.faces, stamp, frame))
+        iso = self.param("isocenter_frame")
+        if frame != iso:
+            vertices = FrameMap.isocenter(self.carm_source.carm, iso).points(graft.vertices)
+        self._pub_shape.publish(mesh_to_shape_msg_bytes(vertices, graft.faces))
         k = self.param("stent_wire_stride")
         wires = [to_out.points(np.vstack([s.path[::k], s.path[:1]])) for s in shape.mesh.stents]
         self._pub_wires.publish(polylines_to_marker_array(wires, stamp, frame))

@@ -1,11 +1,12 @@
 """``marker_segmentation``: the Focal U-Net (ONNX) on each normalised frame.
 
-Subscribes ``/stent/image`` (32FC1 from ``fluoro_ingest``; any encoding the adapters
+Subscribes ``stent/image`` (32FC1 from ``fluoro_ingest``; any encoding the adapters
 read works), runs :class:`stent_instantiation.detect.MarkerDetector` (or the classical
 detector) and publishes the sub-pixel marker centres with their scores on
-``/stent/markers_2d`` (sensor_msgs/PointCloud2; ``segment`` and ``type`` unknown, -1),
-stamped with the image's stamp. A frame with fewer than ``min_markers`` markers is
-reported on ``/diagnostics`` and publishes nothing.
+``stent/markers_2d`` (sensor_msgs/PointCloud2; ``segment`` and ``type`` unknown, -1),
+stamped with the image's stamp, in the image's frame (``source_frame`` when it has
+none). A frame with fewer than ``min_markers`` markers is reported on ``/diagnostics``
+and publishes nothing.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 from sensor_msgs.msg import Image, PointCloud2
 
-from msg_adapters import XRAY_SOURCE_FRAME, MarkerDetections, markers_to_cloud, msg_to_image
+from msg_adapters import MarkerDetections, markers_to_cloud, msg_to_image
 from stent_instantiation.detect import ClassicalDetector, MarkerDetector
 from stent_instantiation.nodes.carm_source import CArmSource
 from stent_instantiation.nodes.pipeline_node import (
@@ -68,10 +69,12 @@ PARAMS = (
 class MarkerSegmentationNode(PipelineNode):
     """The segmentation node (module docstring)."""
 
+    DIAGNOSTIC_TASK = "marker detection"
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("marker_segmentation", PARAMS, **kwargs)
         self.check_choices()
-        self._carm_source = CArmSource(self)
+        self.carm_source = CArmSource(self)
         # At start-up a missing model falls back to the classical detector, loudly (log
         # and a WARN diagnostic); a run-time change to a missing model is refused instead.
         self._detector = self._make_detector(
@@ -88,8 +91,8 @@ class MarkerSegmentationNode(PipelineNode):
             self.get_logger().warning(
                 "marker model not found: using the classical detector (less accurate)"
             )
-        self._pub = self.create_publisher(PointCloud2, "/stent/markers_2d", RELIABLE_QOS)
-        self.create_subscription(Image, "/stent/image", self._on_image, RELIABLE_QOS)
+        self._pub = self.create_publisher(PointCloud2, "stent/markers_2d", RELIABLE_QOS)
+        self.create_subscription(Image, "stent/image", self._on_image, RELIABLE_QOS)
         self._last_count = 0
 
     def _make_detector(
@@ -115,7 +118,7 @@ class MarkerSegmentationNode(PipelineNode):
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         """Load a new C-arm file, or a new detector (the running one stays on failure)."""
         if "carm_file" in values:
-            self._carm_source.set_file(values["carm_file"])
+            self.carm_source.set_file(values["carm_file"])
         keys = ("detector", "model_path", "threshold")
         if any(k in values for k in keys):
             new = {k: values.get(k, self.param(k)) for k in keys}
@@ -147,7 +150,7 @@ class MarkerSegmentationNode(PipelineNode):
             image = msg_to_image(msg)
         except Exception as exc:
             raise FrameRejectedError(str(exc)) from exc
-        det = self._detector.detect(image, self._carm_source.carm)
+        det = self._detector.detect(image, self.carm_source.carm)
         for stage, ms in det.timings_ms.items():
             self.stats.add_latency(f"detect_{stage}", ms)
         self._last_count = len(det)
@@ -162,7 +165,9 @@ class MarkerSegmentationNode(PipelineNode):
                 "image (noise only? the wrong marker_polarity?)"
             )
         cloud = markers_to_cloud(
-            MarkerDetections(det.uv, score=det.score), msg.header.stamp, XRAY_SOURCE_FRAME
+            MarkerDetections(det.uv, score=det.score),
+            msg.header.stamp,
+            self.source_frame_of(msg.header.frame_id),
         )
         self._pub.publish(cloud)
         return True

@@ -6,6 +6,21 @@ reason), counts frames in / out / dropped / rejected, keeps a window of per-stag
 latencies, and publishes a ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` every
 ``diagnostics_period_s`` and at once when a frame is rejected. A node never dies on a
 bad frame: the callback reports it and returns.
+
+Topic names are relative (``stent/...``, ``fluoro/...``): a node in a namespace
+(``-r __ns:=/cath1``, or ``namespace=`` in the constructor) publishes and subscribes
+under it. ``/diagnostics`` alone is absolute, as ROS expects (one aggregator for the
+robot). Every node has the parameters ``source_frame`` and ``isocenter_frame`` (the two
+frame ids, msg_adapters.frames) and ``hardware_id``.
+
+Diagnostics are named as diagnostic_updater names them: ``"<node name>: <task>"``
+(the node's :attr:`PipelineNode.DIAGNOSTIC_TASK`, e.g. ``"segment_pose: segment poses"``),
+with ``hardware_id`` the parameter, or the C-arm's name when it is empty. Levels of the
+periodic summary: OK (frames processed, none rejected or dropped), WARN (frames have been
+rejected or dropped; a rejection is also sent at once, WARN for a bad input or a frame the
+core refuses with a documented error, ERROR for any other error while processing it, a
+bug), STALE (no input frame yet, or none during the last
+:data:`STALE_PERIODS` periods).
 """
 
 from __future__ import annotations
@@ -15,7 +30,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -35,12 +50,27 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
-from msg_adapters import DiagnosticLevel, diagnostic_array, diagnostic_status, stamp_to_seconds
+from msg_adapters import (
+    CARM_ISOCENTER_FRAME,
+    XRAY_SOURCE_FRAME,
+    DiagnosticLevel,
+    diagnostic_array,
+    diagnostic_status,
+    stamp_to_seconds,
+)
+from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.io.resources import DEFAULT_CARM
 from stent_instantiation.stopwatch import elapsed_ms
 
-#: Name prefix of every diagnostic status of this package.
-DIAGNOSTIC_PREFIX = "stent_instantiation"
+if TYPE_CHECKING:  # pragma: no cover - carm_source imports this module
+    from stent_instantiation.nodes.carm_source import CArmSource
+
+#: The ROS-wide diagnostics topic (absolute: the only topic that ignores namespaces).
+DIAGNOSTICS_TOPIC = "/diagnostics"
+#: Hardware id of the diagnostics when ``hardware_id`` is empty and the C-arm has no name.
+DEFAULT_HARDWARE_ID = "stent_instantiation"
+#: The summary turns STALE after this many diagnostics periods without an input frame.
+STALE_PERIODS = 5
 #: Latencies kept per stage for the diagnostics percentiles.
 LATENCY_WINDOW = 300
 
@@ -165,36 +195,64 @@ class FrameRejectedError(Exception):
     """A frame that cannot be processed (the reason goes to ``/diagnostics``)."""
 
 
+#: The parameters of every node (frame ids, hardware id, diagnostics period).
+COMMON_PARAMS = (
+    Param(
+        "diagnostics_period_s",
+        1.0,
+        "period of the /diagnostics summary (s)",
+        bounds=(0.05, 60.0),
+        read_only=True,
+    ),
+    Param(
+        "source_frame",
+        XRAY_SOURCE_FRAME,
+        "frame id of the X-ray source (camera, REP 103 optical: z from the focal spot to the "
+        "detector, x right, y down in the image) when the input header has none; a non-empty "
+        "input frame_id is kept",
+    ),
+    Param(
+        "isocenter_frame",
+        CARM_ISOCENTER_FRAME,
+        "frame id of the isocenter / patient frame (the fixed frame; set it alike on every node)",
+    ),
+    Param(
+        "hardware_id",
+        "",
+        "hardware_id of the diagnostics ('' = the C-arm's name)",
+    ),
+)
+
+
 class PipelineNode(Node):
     """Base of the graph's nodes (module docstring).
 
     Args:
         node_name: the node's name.
-        params: the node's own parameters (``diagnostics_period_s`` is added).
+        params: the node's own parameters (:data:`COMMON_PARAMS` are added).
         **kwargs: passed to ``rclpy.node.Node`` (``context``, ``namespace``,
             ``parameter_overrides``, ...).
+
+    Attributes:
+        DIAGNOSTIC_TASK: the task part of the summary's name, ``"<node>: <task>"``.
+        carm_source: the node's C-arm (set by the nodes that follow one).
     """
+
+    DIAGNOSTIC_TASK = "frames"
 
     def __init__(self, node_name: str, params: Sequence[Param], **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        common = [
-            Param(
-                "diagnostics_period_s",
-                1.0,
-                "period of the /diagnostics summary (s)",
-                bounds=(0.05, 60.0),
-                read_only=True,
-            ),
-        ]
-        self._params = {p.name: p for p in (*common, *params)}
+        self._params = {p.name: p for p in (*COMMON_PARAMS, *params)}
         for p in self._params.values():
             self.declare_parameter(p.name, p.default, p.descriptor())
         self.stats = NodeStats()
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE_QOS)
+        self.carm_source: CArmSource | None = None
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RELIABLE_QOS)
         self._diag_timer = self.create_timer(
             self.param("diagnostics_period_s"), self.publish_diagnostics
         )
         self._last_stamp: Any = None
+        self._last_input = -math.inf  # time.monotonic() of the last frame
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     # ------------------------------------------------------------------ parameters
@@ -241,21 +299,42 @@ class PipelineNode(Node):
         The default accepts them: the node reads parameters when it needs them.
         """
 
+    def source_frame_of(self, frame_id: str) -> str:
+        """The source frame id of an input: its header's ``frame_id``, or ``source_frame``."""
+        return frame_id or self.param("source_frame")
+
+    def hardware_id(self) -> str:
+        """The diagnostics' hardware id: the parameter, else the C-arm's name."""
+        configured = self.param("hardware_id")
+        if configured:
+            return configured
+        name = self.carm_source.carm.name if self.carm_source is not None else ""
+        return name or DEFAULT_HARDWARE_ID
+
+    def diagnostic_name(self, task: str | None = None) -> str:
+        """``"<node name>: <task>"`` (diagnostic_updater's convention)."""
+        return f"{self.get_name()}: {task or self.DIAGNOSTIC_TASK}"
+
     # ------------------------------------------------------------------ frames
     def run_frame(self, stamp: Any, work: Callable[[], bool]) -> None:
         """Run one frame's ``work`` (returns True when it published an output).
 
         Counts the frame, books the ``callback`` latency and turns
-        :class:`FrameRejectedError` (WARN) and any other error (ERROR) into a rejection
-        on ``/diagnostics``.
+        :class:`FrameRejectedError` and the core's documented input errors
+        (``StentInstantiationError``, e.g. no segment with a usable pose) into a WARN
+        rejection on ``/diagnostics``, and any other error (a bug) into an ERROR one.
         """
         self.stats.frames_in += 1
         self._last_stamp = stamp
+        self._last_input = time.monotonic()
         t0 = time.perf_counter()
         try:
             published = work()
         except FrameRejectedError as exc:
             self.reject(stamp, str(exc), DiagnosticLevel.WARN)
+            return
+        except StentInstantiationError as exc:
+            self.reject(stamp, f"{type(exc).__name__}: {exc}", DiagnosticLevel.WARN)
             return
         except Exception as exc:  # a node never dies on a bad frame
             self.reject(stamp, f"{type(exc).__name__}: {exc}", DiagnosticLevel.ERROR)
@@ -263,6 +342,12 @@ class PipelineNode(Node):
         self.stats.add_latency("callback", elapsed_ms(t0))
         if published:
             self.stats.frames_out += 1
+
+    def drop(self) -> None:
+        """Count an input frame dropped unprocessed (back-pressure)."""
+        self.stats.frames_in += 1
+        self.stats.dropped += 1
+        self._last_input = time.monotonic()
 
     def reject(self, stamp: Any, reason: str, level: DiagnosticLevel) -> None:
         """Count a rejected frame and publish the reason on ``/diagnostics`` at once."""
@@ -293,23 +378,31 @@ class PipelineNode(Node):
             **self.diagnostic_values(),
         }
         return diagnostic_status(
-            f"{DIAGNOSTIC_PREFIX}: {self.get_name()}",
-            self.get_fully_qualified_name(),
+            self.diagnostic_name(),
+            self.hardware_id(),
             level,
             message,
-            values,
+            {"node": self.get_fully_qualified_name(), **values},
         )
 
-    def publish_diagnostics(self) -> None:
-        """The periodic summary: OK, or WARN while frames are being rejected or dropped."""
+    def summary_level(self) -> tuple[DiagnosticLevel, str]:
+        """Level and message of the periodic summary (levels: module docstring)."""
         s = self.stats
-        level = DiagnosticLevel.OK
-        message = "running"
         if s.frames_in == 0:
-            message = "waiting for input"
-        elif s.rejected or s.dropped:
-            level = DiagnosticLevel.WARN
-            message = f"{s.rejected} rejected, {s.dropped} dropped of {s.frames_in} frames"
+            return DiagnosticLevel.STALE, "waiting for input"
+        quiet_s = time.monotonic() - self._last_input
+        if quiet_s > STALE_PERIODS * self.param("diagnostics_period_s"):
+            return DiagnosticLevel.STALE, f"no input for {quiet_s:.1f} s"
+        if s.rejected or s.dropped:
+            return (
+                DiagnosticLevel.WARN,
+                f"{s.rejected} rejected, {s.dropped} dropped of {s.frames_in} frames",
+            )
+        return DiagnosticLevel.OK, "running"
+
+    def publish_diagnostics(self) -> None:
+        """The periodic summary (its levels: module docstring) and the extra statuses."""
+        level, message = self.summary_level()
         self._publish([self._status(level, message), *self.extra_statuses()], self._last_stamp)
 
     def _publish(self, statuses: list[DiagnosticStatus], stamp: Any) -> None:

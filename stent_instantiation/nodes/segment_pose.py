@@ -1,6 +1,6 @@
 """``segment_pose``: classify the markers and pose every stent segment (RPnP).
 
-Subscribes ``/stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
+Subscribes ``stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
 -1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
 (warm-started from the previous frame's solution when ``warm_start``), refines the poses
 (:func:`stent_instantiation.pipeline.refine_segment_poses`: four-marker segments
@@ -9,16 +9,23 @@ checked against their neighbours, each pose with its segment's radial scale when
 the poses over a short window and flags jumps (:mod:`stent_instantiation.pose.smoothing`),
 and publishes, all stamped with the image's stamp:
 
-- ``/stent/segment_status`` (diagnostic_msgs/DiagnosticArray): one status per segment,
-  name ``segment <i>``, message ``ok`` / ``ambiguous`` / ``failed`` (+ ``jump``), level
-  OK / WARN / ERROR, values ``confidence``, ``reprojection_rms_px``, ``n_markers``,
-  ``margin``, ``reason``, ``radial_scale``;
-- ``/stent/markers_2d_labeled`` (PointCloud2): the markers with their (segment, type),
+- ``stent/segment_status`` (diagnostic_msgs/DiagnosticArray): one status per segment,
+  encoded by :func:`msg_adapters.segment_status_msg` (structured ``KeyValue`` fields:
+  ``segment``, ``status``, ``confidence``, ``pose_index``, ``reason``, ``jump``,
+  ``reprojection_rms_px``, ``n_markers``, ``margin``, ``radial_scale``; name
+  ``"segment_pose: segment <i>"``, level OK / WARN / ERROR), read back by
+  :func:`msg_adapters.msg_to_segment_statuses`;
+- ``stent/markers_2d_labeled`` (PointCloud2): the markers with their (segment, type),
   -1 for distractors and noise;
-- ``/stent/segment_poses`` (geometry_msgs/PoseArray): index = segment index, failed
-  segments (and ambiguous ones unless ``publish_ambiguous``) encoded as ``failed_encoding``
-  (NaN by default, msg_adapters.poses); frame ``xray_source``, or ``carm_isocenter`` when
-  ``output_frame`` says so (the C-arm angles from ``carm_file`` / ``/fluoro/carm``).
+- ``stent/segment_poses`` (geometry_msgs/PoseArray): failed segments (and ambiguous ones
+  unless ``publish_ambiguous``) as ``failed_encoding`` says: by default left out (no NaN:
+  RViz draws it), each status's ``pose_index`` naming its entry (-1: none); ``nan`` /
+  ``zero`` keep index = segment with a sentinel (msg_adapters.poses).
+
+Frames: the markers' ``frame_id`` (the image's, ``source_frame`` when empty) is the X-ray
+source frame; poses are published there, or in ``isocenter_frame`` when ``output_frame``
+is ``carm_isocenter`` (the C-arm angles from ``carm_file`` / ``fluoro/carm``). Topic
+names are relative.
 
 A frame where no segment could be posed is reported on ``/diagnostics`` and publishes
 nothing.
@@ -35,16 +42,17 @@ from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import PointCloud2
 
 from msg_adapters import (
+    FAILED_ENCODINGS,
     GRAPH_FRAMES,
     XRAY_SOURCE_FRAME,
-    DiagnosticLevel,
     FrameMap,
     MarkerDetections,
+    SegmentReport,
     cloud_to_markers,
-    diagnostic_array,
-    diagnostic_status,
     markers_to_cloud,
+    pose_indices,
     poses_to_msg,
+    segment_status_msg,
 )
 from stent_instantiation.classify import Classification, classify_markers
 from stent_instantiation.geometry.design import load_design
@@ -69,11 +77,12 @@ from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
 
 PARAMS = (
     design_file_param(),
-    carm_file_param("start value; /fluoro/carm updates the view"),
+    carm_file_param("start value; fluoro/carm updates the view"),
     Param(
         "output_frame",
         XRAY_SOURCE_FRAME,
-        "frame of the published poses",
+        "frame of the published poses: xray_source = the source frame (the image's frame_id, "
+        "else source_frame), carm_isocenter = the isocenter frame (isocenter_frame)",
         choices=GRAPH_FRAMES,
     ),
     Param("warm_start", True, "start each frame's classification from the previous one"),
@@ -91,22 +100,19 @@ PARAMS = (
     Param("publish_ambiguous", True, "publish the poses of ambiguous segments"),
     Param(
         "failed_encoding",
-        "nan",
-        "how failed segments appear in the PoseArray",
-        choices=("nan", "zero"),
+        "omit",
+        "how failed segments appear in the PoseArray: omit = left out, NaN-free (the status "
+        "pose_index maps entries to segments); nan / zero = index = segment with a NaN or "
+        "all-zero sentinel (nan: RViz drops the message)",
+        choices=FAILED_ENCODINGS,
     ),
 )
-
-_LEVEL = {
-    SegmentStatus.OK: DiagnosticLevel.OK,
-    SegmentStatus.AMBIGUOUS: DiagnosticLevel.WARN,
-    SegmentStatus.FAILED: DiagnosticLevel.ERROR,
-    SegmentStatus.INTERPOLATED: DiagnosticLevel.WARN,
-}
 
 
 class SegmentPoseNode(PipelineNode):
     """The classification + RPnP node (module docstring)."""
+
+    DIAGNOSTIC_TASK = "segment poses"
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("segment_pose", PARAMS, **kwargs)
@@ -114,17 +120,17 @@ class SegmentPoseNode(PipelineNode):
         self._set_design(load_design(resolve_design(self.param("design_file"))))
         self._previous: Classification | None = None
         self._smoother = self._new_smoother()
-        self._carm_source = CArmSource(self, self._on_view_change)
+        self.carm_source = CArmSource(self, self._on_view_change)
         self._status_counts = {s.value: 0 for s in SegmentStatus}
         self._jumps = 0
         self._pub_status = self.create_publisher(
-            DiagnosticArray, "/stent/segment_status", RELIABLE_QOS
+            DiagnosticArray, "stent/segment_status", RELIABLE_QOS
         )
         self._pub_labeled = self.create_publisher(
-            PointCloud2, "/stent/markers_2d_labeled", RELIABLE_QOS
+            PointCloud2, "stent/markers_2d_labeled", RELIABLE_QOS
         )
-        self._pub_poses = self.create_publisher(PoseArray, "/stent/segment_poses", RELIABLE_QOS)
-        self.create_subscription(PointCloud2, "/stent/markers_2d", self._on_markers, RELIABLE_QOS)
+        self._pub_poses = self.create_publisher(PoseArray, "stent/segment_poses", RELIABLE_QOS)
+        self.create_subscription(PointCloud2, "stent/markers_2d", self._on_markers, RELIABLE_QOS)
 
     def _new_smoother(self, changes: Mapping[str, Any] | None = None) -> PoseSmoother:
         """A smoother from the parameters, with ``changes`` (not yet set) taking precedence."""
@@ -145,7 +151,7 @@ class SegmentPoseNode(PipelineNode):
             self._set_design(load_design(resolve_design(values["design_file"])))
             self._previous = None
         if "carm_file" in values:
-            self._carm_source.set_file(values["carm_file"])
+            self.carm_source.set_file(values["carm_file"])
         if {"design_file", "smoothing_window", "jump_threshold_mm", "jump_threshold_deg"} & set(
             values
         ):
@@ -166,7 +172,7 @@ class SegmentPoseNode(PipelineNode):
         """Design, C-arm updates, jumps and the running count of each segment status."""
         return {
             "design": self._design.name,
-            "carm_updates": self._carm_source.updates,
+            "carm_updates": self.carm_source.updates,
             "jumps": self._jumps,
             **{f"segments_{k}": v for k, v in self._status_counts.items()},
         }
@@ -180,7 +186,7 @@ class SegmentPoseNode(PipelineNode):
         except Exception as exc:
             raise FrameRejectedError(str(exc)) from exc
         known = np.column_stack([markers.segment, markers.type])
-        carm = self._carm_source.carm
+        carm = self.carm_source.carm
         cls = classify_markers(
             self._design,
             carm,
@@ -218,14 +224,23 @@ class SegmentPoseNode(PipelineNode):
         valid &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
         smooth = self._smoother.update(R, t, valid)
         self._jumps += int(smooth.jump.sum())
-        frame = self.param("output_frame")
-        R_out, t_out = FrameMap.for_frame(frame, carm).poses(smooth.R, smooth.t)
-        self._pub_status.publish(self._status_msg(cls, statuses, refined, smooth.jump, stamp))
+        source = self.source_frame_of(msg.header.frame_id)
+        to_out = (
+            FrameMap.isocenter(carm, self.param("isocenter_frame"))
+            if self.param("output_frame") != XRAY_SOURCE_FRAME
+            else FrameMap.source(source)
+        )
+        R_out, t_out = to_out.poses(smooth.R, smooth.t)
+        encoding = self.param("failed_encoding")
+        index = pose_indices(valid, encoding)
+        self._pub_status.publish(
+            self._status_msg(cls, statuses, refined, smooth.jump, index, stamp, source)
+        )
         self._pub_labeled.publish(
             markers_to_cloud(
                 MarkerDetections(markers.uv, cls.labels[:, 0], cls.labels[:, 1], markers.score),
                 stamp,
-                XRAY_SOURCE_FRAME,
+                source,
             )
         )
         self._pub_poses.publish(
@@ -233,9 +248,9 @@ class SegmentPoseNode(PipelineNode):
                 np.where(valid[:, None, None], R_out, np.nan),
                 np.where(valid[:, None], t_out, np.nan),
                 stamp,
-                frame,
+                to_out.frame_id,
                 valid=valid,
-                failed=self.param("failed_encoding"),
+                failed=encoding,
             )
         )
         return True
@@ -246,31 +261,34 @@ class SegmentPoseNode(PipelineNode):
         statuses: list[SegmentStatus],
         refined: RefinedPoses,
         jump: np.ndarray,
+        pose_index: np.ndarray,
         stamp: Any,
+        frame_id: str,
     ) -> DiagnosticArray:
-        items = []
+        reports = []
         for s, status, j in zip(cls.segments, statuses, jump, strict=True):
-            level = _LEVEL[status]
-            if j and level == DiagnosticLevel.OK:
-                level = DiagnosticLevel.WARN
             reason, confidence = s.reason, float(s.confidence)
             if refined.resolved_from_neighbours[s.index]:
                 reason = "; ".join(r for r in (reason, RefinedPoses.NEIGHBOUR_REASON) if r)
                 confidence = cap_ambiguous(confidence)
-            items.append(
-                diagnostic_status(
-                    f"segment {s.index}",
-                    self._design.name,
-                    level,
-                    status.value + (" jump" if j else ""),
-                    {
-                        "confidence": confidence,
-                        "reprojection_rms_px": float(refined.rms_px[s.index]),
-                        "n_markers": int(s.n_markers),
-                        "margin": float(s.margin),
-                        "reason": reason,
-                        "radial_scale": float(refined.radial_scale[s.index]),
-                    },
+            reports.append(
+                SegmentReport(
+                    segment=int(s.index),
+                    status=status,
+                    pose_index=int(pose_index[s.index]),
+                    confidence=confidence,
+                    reason=reason,
+                    jump=bool(j),
+                    reprojection_rms_px=float(refined.rms_px[s.index]),
+                    n_markers=int(s.n_markers),
+                    margin=float(s.margin),
+                    radial_scale=float(refined.radial_scale[s.index]),
                 )
             )
-        return diagnostic_array(stamp, items, XRAY_SOURCE_FRAME)
+        return segment_status_msg(
+            reports,
+            stamp,
+            frame_id,
+            node_name=self.get_name(),
+            hardware_id=self.hardware_id(),
+        )

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import astuple
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rclpy.serialization import deserialize_message, serialize_message
@@ -647,3 +648,158 @@ def test_frame_map_to_the_isocenter_and_back_keeps_nan_poses() -> None:
     assert src.points(t) is t
     with pytest.raises(ValueError, match="map"):
         ma.FrameMap.for_frame("map", carm)
+
+
+# --------------------------------------------------------------------------- RViz-safe outputs
+
+
+def test_omitted_failed_segments_leave_no_nan_and_map_back_by_pose_index() -> None:
+    R, t = _random_poses(5, seed=8)
+    R[1] = np.nan  # the core's failed pose
+    valid = np.array([True, True, True, False, True])
+    msg = ma.poses_to_msg(R, t, STAMP, valid=valid, failed="omit")
+    assert len(msg.poses) == 3
+    flat = [(p.position.x, p.position.z, p.orientation.x, p.orientation.w) for p in msg.poses]
+    assert np.isfinite(np.asarray(flat)).all()
+    index = ma.pose_indices(valid & np.isfinite(R).all(axis=(1, 2)), "omit")
+    np.testing.assert_array_equal(index, [0, -1, 1, -1, 2])
+    np.testing.assert_array_equal(ma.pose_indices(valid, "nan"), np.arange(5))
+    back = ma.msg_to_poses(_cdr_round_trip(msg), pose_index=index)
+    np.testing.assert_array_equal(back.valid, [True, False, True, False, True])
+    np.testing.assert_allclose(back.R[[0, 2, 4]], R[[0, 2, 4]], atol=1e-12)
+    np.testing.assert_allclose(back.t_mm[[0, 2, 4]], t[[0, 2, 4]], rtol=1e-15)
+    assert np.isnan(back.t_mm[[1, 3]]).all()
+    # Read without the map, the three entries are just three poses.
+    assert ma.msg_to_poses(msg).valid.tolist() == [True, True, True]
+    with pytest.raises(ma.PoseConversionError, match=r"pose_index\[4\]: 3 is outside"):
+        ma.msg_to_poses(msg, pose_index=[0, -1, 1, -1, 3])
+    with pytest.raises(ma.PoseConversionError, match="used twice"):
+        ma.msg_to_poses(msg, pose_index=[0, 0, 1, -1, 2])
+    with pytest.raises(ma.PoseConversionError, match="failed"):
+        ma.pose_indices(valid, "skip")  # type: ignore[arg-type]
+
+
+def _reports() -> list[ma.SegmentReport]:
+    return [
+        ma.SegmentReport(0, SegmentStatus.OK, 0, confidence=0.987654321012, radial_scale=0.93),
+        ma.SegmentReport(
+            1,
+            SegmentStatus.AMBIGUOUS,
+            1,
+            confidence=1 / 3,
+            reason="another assignment is almost as good (margin 2.8)",
+            reprojection_rms_px=0.4142135623730951,
+            n_markers=5,
+            margin=2.8,
+        ),
+        ma.SegmentReport(2, SegmentStatus.FAILED, -1, reason="no markers matched"),
+        ma.SegmentReport(3, SegmentStatus.OK, 2, jump=True, radial_scale=1.0000000000000002),
+    ]
+
+
+def test_segment_status_round_trips_exactly() -> None:
+    reports = _reports()
+    msg = ma.segment_status_msg(
+        reports[::-1], STAMP, "cath1_xray", node_name="segment_pose", hardware_id="carm_a"
+    )
+    assert isinstance(msg, DiagnosticArray) and msg.header.frame_id == "cath1_xray"
+    assert _stamp_equal(msg.header)
+    st = {s.name: s for s in msg.status}
+    assert set(st) == {f"segment_pose: segment {i}" for i in range(4)}
+    assert {s.hardware_id for s in msg.status} == {"carm_a"}
+    levels = [ma.status_level(st[f"segment_pose: segment {i}"]) for i in range(4)]
+    lv = ma.DiagnosticLevel
+    assert levels == [lv.OK, lv.WARN, lv.ERROR, lv.WARN]  # the last: an ok segment that jumped
+    assert st["segment_pose: segment 3"].message == "ok jump"
+    keys = [kv.key for kv in msg.status[0].values]
+    assert keys[:4] == ["segment", "status", "confidence", "pose_index"]
+    back = ma.msg_to_segment_statuses(_cdr_round_trip(msg))
+    # Floats exactly (repr), NaN (not given) as NaN, ordered by segment.
+    assert [r.segment for r in back] == [0, 1, 2, 3]
+    np.testing.assert_equal([astuple(r) for r in back], [astuple(r) for r in reports])
+    assert back[1] == reports[1]  # every float given: plain equality
+    assert back[1].confidence == 1 / 3 and back[2].pose_index == -1
+
+
+def test_segment_status_decoder_names_what_is_wrong() -> None:
+    msg = ma.segment_status_msg(_reports(), STAMP, "", node_name="n", hardware_id="")
+    bad = _cdr_round_trip(msg)
+    next(kv for kv in bad.status[1].values if kv.key == "pose_index").value = "1.5"
+    with pytest.raises(ma.DiagnosticsConversionError, match=r"status\[1\].*pose_index: '1.5'"):
+        ma.msg_to_segment_statuses(bad)
+    bad = _cdr_round_trip(msg)
+    bad.status[0].values = [kv for kv in bad.status[0].values if kv.key != "segment"]
+    with pytest.raises(ma.DiagnosticsConversionError, match=r"missing \['segment'\]"):
+        ma.msg_to_segment_statuses(bad)
+    bad = _cdr_round_trip(msg)
+    next(kv for kv in bad.status[2].values if kv.key == "status").value = "broken"
+    with pytest.raises(ma.DiagnosticsConversionError, match="status: 'broken'"):
+        ma.msg_to_segment_statuses(bad)
+    bad = _cdr_round_trip(msg)
+    next(kv for kv in bad.status[3].values if kv.key == "segment").value = "1"
+    with pytest.raises(ma.DiagnosticsConversionError, match=r"each of 0 \.\. 3 once"):
+        ma.msg_to_segment_statuses(bad)
+    # Only the required keys: the rest take the defaults.
+    bare = DiagnosticStatus(name="x", level=b"\x02")
+    bare.values = [
+        KeyValue(key=k, value=v)
+        for k, v in (("segment", "0"), ("status", "failed"), ("pose_index", "-1"))
+    ]
+    (r,) = ma.msg_to_segment_statuses(DiagnosticArray(status=[bare]))
+    assert (r.status, r.pose_index, r.radial_scale, r.jump) == (
+        SegmentStatus.FAILED,
+        -1,
+        1.0,
+        False,
+    )
+    with pytest.raises(ma.DiagnosticsConversionError, match="node_name"):
+        ma.segment_status_msg(_reports(), STAMP, "", node_name="", hardware_id="")
+
+
+def test_marker_arrays_start_with_delete_all() -> None:
+    from stent_instantiation.shape.targets import Target
+
+    line = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 10.0], [0.0, 0.0, 20.0]])
+    target = Target("renal_left", "fenestration", line[-1], np.array([1.0, 0, 0]), line)
+    arrays = [
+        ma.targets_to_marker_array([target], line, STAMP, "cath1_xray"),
+        ma.polylines_to_marker_array([line, line + 1.0], STAMP, "cath1_xray"),
+    ]
+    for array in arrays:
+        first = array.markers[0]
+        assert first.action == Marker.DELETEALL and first.ns == "" and first.id == 0
+        assert first.header.frame_id == "cath1_xray" and _stamp_equal(first.header)
+        assert all(m.action == Marker.ADD for m in array.markers[1:])
+        _cdr_round_trip(array)
+    assert len(arrays[0].markers) == 1 + 1 + 3 and len(arrays[1].markers) == 3
+    plain = ma.polylines_to_marker_array([line], STAMP, delete_all=False)
+    assert [m.action for m in plain.markers] == [Marker.ADD]
+
+
+@pytest.mark.parametrize("n_faces", [0, 1, 2, 7])
+def test_serialised_shape_mesh_equals_the_message(n_faces: int) -> None:
+    """The NumPy CDR of shape_msgs/Mesh deserialises to mesh_to_shape_msg's message, for an
+    odd and an even triangle count (the padding before the float64 vertices)."""
+    rng = np.random.default_rng(n_faces)
+    vertices = rng.normal(0, 50, (9, 3))
+    faces = rng.integers(0, 9, (n_faces, 3))
+    fast = deserialize_message(ma.mesh_to_shape_msg_bytes(vertices, faces), Mesh)
+    assert fast == _cdr_round_trip(ma.mesh_to_shape_msg(vertices, faces))
+    back_vertices, back_faces = ma.shape_msg_to_mesh(fast)
+    np.testing.assert_allclose(back_vertices, vertices, rtol=1e-15)
+    np.testing.assert_array_equal(back_faces, faces.reshape(-1, 3))
+    with pytest.raises(ma.MeshConversionError, match="faces"):
+        ma.mesh_to_shape_msg_bytes(vertices, faces + 100 if n_faces else [[0, 1, 99]])
+
+
+def test_frame_map_with_configured_frame_ids() -> None:
+    carm = load_carm(resolve_carm(DEFAULT_CARM)).with_angles(20.0, 10.0)
+    m = ma.FrameMap.for_frame("patient", carm, source_frame="cath1_xray", isocenter_frame="patient")
+    assert m.frame_id == "patient" and not m.is_identity
+    ref = ma.FrameMap.isocenter(carm)
+    p = np.array([[1.0, 2.0, 800.0]])
+    np.testing.assert_array_equal(m.points(p), ref.points(p))
+    src = ma.FrameMap.for_frame("cath1_xray", carm, source_frame="cath1_xray")
+    assert src.is_identity and src.frame_id == "cath1_xray"
+    with pytest.raises(ValueError, match="'xray_source'"):
+        ma.FrameMap.for_frame("xray_source", carm, source_frame="cath1_xray")

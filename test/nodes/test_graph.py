@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 
 from msg_adapters import (
     image_to_msg,
+    msg_to_segment_statuses,
     path_to_polyline,
     status_values,
 )
@@ -28,7 +29,7 @@ from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.geometry.mesh import build_mesh
 from stent_instantiation.io.resources import resolve_design
-from stent_instantiation.nodes.bringup import PerNodeExecutors
+from stent_instantiation.nodes.bringup import NODE_CLASSES, PerNodeExecutors
 from stent_instantiation.nodes.carm_source import carm_from_json
 from stent_instantiation.nodes.tools.graph_accuracy import frame_accuracy
 from stent_instantiation.nodes.tools.graph_run import GraphHarness, read_bag_frames, stamp_key
@@ -81,16 +82,22 @@ def check_against_truth(frames, bag_frames, frame_id: str, carm: CArm | None = N
     for bf in bag_frames:
         out = frames[stamp_key(bf.image.header)]
         assert out.poses is not None and out.centerline is not None
-        for msg in (out.poses, out.centerline, out.target_paths.markers[0], out.mesh):
+        for msg in (out.poses, out.centerline, out.target_paths.markers[-1], out.mesh):
             assert msg.header.frame_id == frame_id
             assert stamp_key(msg.header) == stamp_key(bf.image.header)
+        # RViz-safe: no NaN anywhere in the PoseArray (failed segments are left out).
+        values = [(p.position.x, p.orientation.w) for p in out.poses.poses]
+        assert np.isfinite(np.asarray(values, dtype=float)).all()
         for name in HOLES:
             path = path_to_polyline(out.targets[name])
             assert np.allclose(np.linalg.norm(np.diff(path, axis=0), axis=1)[:-1], 1.0, atol=1e-6)
         if out.status is not None:  # the radial scale graft_mesh builds with
-            scales = [float(status_values(st)["radial_scale"]) for st in out.status.status]
-            assert len(scales) == len(DESIGN.segments)
-            assert all(0.6 <= sc <= 1.4 for sc in scales)
+            reports = msg_to_segment_statuses(out.status)
+            assert len(reports) == len(DESIGN.segments)
+            assert all(0.6 <= r.radial_scale <= 1.4 for r in reports)
+            assert sorted(r.pose_index for r in reports if r.pose_index >= 0) == list(
+                range(len(out.poses.poses))
+            )
         acc = frame_accuracy(out, bf, coarse, carm)
         assert acc.valid_segments >= 4
         assert len(acc.target_error_mm) == len(HOLES)
@@ -114,14 +121,16 @@ def test_one_process_graph_replays_the_bag(one_process_run, bag_frames) -> None:
         assert s.frames_out == len(bag_frames), name
         assert s.rejected == 0 and s.dropped == 0, name
     # Per-node summaries reach /diagnostics with counters and per-stage latencies.
+    # diagnostic_updater's names, "<node>: <task>", and the C-arm as hardware id.
     names = {st.name for d in diagnostics for st in d.status}
-    for node in ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh"):
-        assert f"stent_instantiation: {node}" in names
+    for node, cls in NODE_CLASSES.items():
+        assert f"{node}: {cls.DIAGNOSTIC_TASK}" in names
+    assert {st.hardware_id for d in diagnostics for st in d.status} == {"flat_panel_512"}
     summary = [
         status_values(st)
         for d in diagnostics
         for st in d.status
-        if st.name == "stent_instantiation: marker_segmentation"
+        if st.name == "marker_segmentation: marker detection"
     ][-1]
     assert int(summary["frames_in"]) == len(bag_frames)
     assert float(summary["detect_network_p50_ms"]) > 0
@@ -259,7 +268,7 @@ def test_nodes_in_separate_processes(bag_frames, tmp_path: Path, monkeypatch) ->
     try:
         with GraphHarness(135, nodes=(), target_names=HOLES) as g:
             t_end = time.monotonic() + 60
-            while g.sink.count_publishers("/stent/target_paths") == 0:
+            while g.sink.count_publishers("stent/target_paths") == 0:
                 assert time.monotonic() < t_end, [p.poll() for p in procs]
                 time.sleep(0.1)
             # Two loops: the first frame may pass before every connection between the

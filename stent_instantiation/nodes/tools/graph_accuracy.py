@@ -3,7 +3,7 @@
 One rule, shared by the graph tests and the demo report:
 
 - **rotation**: geodesic angle (deg) between each published segment pose and the true
-  one (valid segments);
+  one (valid segments; the PoseArray read through its statuses' ``pose_index`` map);
 - **mesh distance**: mean cloud-to-mesh distance (mm) from the published graft mesh's
   vertices to the graft built from the *true* segment poses (same design and
   resolution), after aligning the two centres — the paper's correction of the
@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from msg_adapters import (
-    CARM_ISOCENTER_FRAME,
     XRAY_SOURCE_FRAME,
     FrameMap,
     marker_to_triangles,
@@ -74,13 +73,9 @@ def frame_accuracy(
     """
     if out.poses is None or out.mesh is None or truth.gt_poses is None:
         raise ValueError("frame_accuracy needs published poses and mesh and the true poses")
-    est = msg_to_poses(out.poses)
+    est = out.segment_poses()
     gt = msg_to_poses(truth.gt_poses)
-    to_out = (
-        FrameMap(XRAY_SOURCE_FRAME)
-        if carm is None
-        else FrameMap.for_frame(CARM_ISOCENTER_FRAME, carm)
-    )
+    to_out = FrameMap.source(XRAY_SOURCE_FRAME) if carm is None else FrameMap.isocenter(carm)
     R_est, _ = to_out.poses_to_source(est.R, est.t_mm)
     ok = est.valid
     truth_shape = builder.build(gt.R, gt.t_mm, [SegmentStatus.OK] * len(gt.valid))

@@ -2,11 +2,13 @@
 
 Used by the graph tests, the latency benchmark and the demo: a :class:`GraphHarness`
 brings up the four nodes (or talks to nodes running in other processes), publishes
-``/fluoro/carm`` and ``/fluoro/image_raw`` itself (reliable, like a driver or a bag),
+``fluoro/carm`` and ``fluoro/image_raw`` itself (reliable, like a driver or a bag),
 either at a fixed frame rate or as fast as the graph takes it (the next image after the
 previous one's output or a timeout), and records, keyed by the image stamp, every output
-with its arrival time. Latency = arrival of a frame's ``/stent/target_paths`` minus the
-publication of its image (both on this process's monotonic clock).
+with its arrival time. Latency = arrival of a frame's ``stent/target_paths`` minus the
+publication of its image (both on this process's monotonic clock). Every topic is
+relative: with ``namespace="/cath1"`` the nodes and the harness's own node live in
+``/cath1`` and the topics are ``/cath1/fluoro/...``, ``/cath1/stent/...``.
 """
 
 from __future__ import annotations
@@ -25,11 +27,18 @@ from nav_msgs.msg import Path
 from rclpy.context import Context
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
+from shape_msgs.msg import Mesh
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from msg_adapters import SegmentPoses, msg_to_poses, msg_to_segment_statuses
 from stent_instantiation.nodes.bringup import PerNodeExecutors, create_pipeline, ros_args
-from stent_instantiation.nodes.pipeline_node import LATCHED_QOS, RELIABLE_QOS, PipelineNode
+from stent_instantiation.nodes.pipeline_node import (
+    DIAGNOSTICS_TOPIC,
+    LATCHED_QOS,
+    RELIABLE_QOS,
+    PipelineNode,
+)
 
 Stamp = tuple[int, int]
 
@@ -52,6 +61,8 @@ class FrameOutputs:
     target_paths: MarkerArray | None = None
     target_paths_at: float = float("nan")
     mesh: Marker | None = None
+    mesh_shape: Mesh | None = None
+    wires: MarkerArray | None = None
     targets: dict[str, Path] = field(default_factory=dict)
     arrivals: dict[str, float] = field(default_factory=dict)
 
@@ -60,6 +71,21 @@ class FrameOutputs:
         """Image publication to target-path arrival (ms), NaN without output."""
         return (self.target_paths_at - self.published_at) * 1e3
 
+    def segment_poses(self) -> SegmentPoses:
+        """One pose per segment: the PoseArray through its statuses' ``pose_index`` map.
+
+        Without a status message the PoseArray is read with index = segment.
+
+        Raises:
+            ValueError: no poses were published for the frame.
+        """
+        if self.poses is None:
+            raise ValueError("no segment poses were published for this frame")
+        if self.status is None:
+            return msg_to_poses(self.poses)
+        index = [r.pose_index for r in msg_to_segment_statuses(self.status)]
+        return msg_to_poses(self.poses, pose_index=index)
+
 
 class GraphHarness:
     """The graph (module docstring) in its own context and DDS domain.
@@ -67,6 +93,9 @@ class GraphHarness:
     Args:
         domain_id: the DDS domain (tests and benchmarks each use their own).
         params_file: ROS parameter file for the nodes (None: defaults).
+        namespace: the namespace of the nodes and of this harness's node (None: root).
+        context: an initialised context to share (several harnesses in one process and
+            domain); None: a new one, initialised here and shut down by :meth:`close`.
         nodes: which nodes to create here (None: all four; ``()``: none, the graph runs in
             other processes).
         target_names: hole names whose ``/stent/targets/<name>`` paths are recorded.
@@ -83,22 +112,28 @@ class GraphHarness:
         target_names: Sequence[str] = (),
         ros_arguments: Sequence[str] = (),
         record: Sequence[str] | None = None,
+        namespace: str | None = None,
+        context: Context | None = None,
     ) -> None:
-        self.context = Context()
-        rclpy.init(
-            context=self.context, domain_id=domain_id, args=ros_args(params_file, ros_arguments)
-        )
+        self._owns_context = context is None
+        self.context = Context() if context is None else context
+        if self._owns_context:
+            rclpy.init(
+                context=self.context,
+                domain_id=domain_id,
+                args=ros_args(params_file, ros_arguments),
+            )
         self.nodes: list[PipelineNode] = (
-            [] if nodes == () else create_pipeline(self.context, names=nodes)
+            [] if nodes == () else create_pipeline(self.context, names=nodes, namespace=namespace)
         )
         self.frames: dict[Stamp, FrameOutputs] = defaultdict(FrameOutputs)
         self.diagnostics: list[DiagnosticArray] = []
         self._lock = threading.Lock()
         self._done = threading.Condition(self._lock)
-        sink = rclpy.create_node("graph_harness", context=self.context)
+        sink = rclpy.create_node("graph_harness", context=self.context, namespace=namespace or "")
         self.sink = sink
-        self._image_pub = sink.create_publisher(Image, "/fluoro/image_raw", RELIABLE_QOS)
-        self._carm_pub = sink.create_publisher(String, "/fluoro/carm", LATCHED_QOS)
+        self._image_pub = sink.create_publisher(Image, "fluoro/image_raw", RELIABLE_QOS)
+        self._carm_pub = sink.create_publisher(String, "fluoro/carm", LATCHED_QOS)
         # Deep reader queues: a keep-last reader overwrites what it has not taken yet, and
         # the recorder must see every frame's output (the latched topics' publishers keep 1).
         deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -108,13 +143,14 @@ class GraphHarness:
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         subs = (
-            (PointCloud2, "/stent/markers_2d", "markers_2d", deep),
-            (PointCloud2, "/stent/markers_2d_labeled", "labeled", deep),
-            (DiagnosticArray, "/stent/segment_status", "status", deep),
-            (PoseArray, "/stent/segment_poses", "poses", deep),
-            (Path, "/stent/centerline", "centerline", deep_latched),
-            (MarkerArray, "/stent/target_paths", "target_paths", deep_latched),
-            (Marker, "/stent/graft_mesh", "mesh", deep_latched),
+            (PointCloud2, "stent/markers_2d", "markers_2d", deep),
+            (PointCloud2, "stent/markers_2d_labeled", "labeled", deep),
+            (DiagnosticArray, "stent/segment_status", "status", deep),
+            (PoseArray, "stent/segment_poses", "poses", deep),
+            (Path, "stent/centerline", "centerline", deep_latched),
+            (MarkerArray, "stent/target_paths", "target_paths", deep_latched),
+            (Marker, "stent/graft_mesh", "mesh", deep_latched),
+            (MarkerArray, "stent/stent_wires", "wires", deep_latched),
         )
         for msg_type, topic, attr, qos in subs:
             if record is None or attr in record:
@@ -124,11 +160,17 @@ class GraphHarness:
 
             sink.create_subscription(
                 Path,
-                f"/stent/targets/{topic_name(name)}",
+                f"stent/targets/{topic_name(name)}",
                 self._target_recorder(name),
                 deep_latched,
             )
-        sink.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, deep)
+        if record is None or "mesh_shape" in record:
+            # No header: it belongs to the frame of the mesh marker that came just before.
+            sink.create_subscription(
+                Mesh, "stent/graft_mesh_shape", self._on_mesh_shape, deep_latched
+            )
+        sink.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, deep)
+        self._last_mesh_key: Stamp | None = None
         self.executor = PerNodeExecutors([*self.nodes, sink], self.context)
         self.executor.start()
 
@@ -136,15 +178,14 @@ class GraphHarness:
     def _recorder(self, attr: str) -> Any:
         def record(msg: Any) -> None:
             now = time.monotonic()
-            key = (
-                stamp_key(msg.markers[0].header)
-                if attr == "target_paths"
-                else stamp_key(msg.header)
-            )
+            # A MarkerArray has no header: its markers carry the stamp (DELETEALL first).
+            key = stamp_key(msg.markers[0].header if hasattr(msg, "markers") else msg.header)
             with self._done:
                 out = self.frames[key]
                 setattr(out, attr, msg)
                 out.arrivals[attr] = now
+                if attr == "mesh":
+                    self._last_mesh_key = key
                 if attr == "target_paths":
                     out.target_paths_at = now
                     self._done.notify_all()
@@ -157,6 +198,11 @@ class GraphHarness:
                 self.frames[stamp_key(msg.header)].targets[name] = msg
 
         return record
+
+    def _on_mesh_shape(self, msg: Mesh) -> None:
+        with self._lock:
+            if self._last_mesh_key is not None:
+                self.frames[self._last_mesh_key].mesh_shape = msg
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         with self._lock:
@@ -173,7 +219,7 @@ class GraphHarness:
         while time.monotonic() < t_end:
             if (
                 self._image_pub.get_subscription_count() > 0
-                and self.sink.count_publishers("/stent/target_paths") > 0
+                and self.sink.count_publishers("stent/target_paths") > 0
             ):
                 return True
             time.sleep(0.05)
@@ -248,8 +294,10 @@ class GraphHarness:
         time.sleep(seconds)
 
     def close(self) -> None:
-        """Destroy the nodes and shut the context down."""
-        rclpy.try_shutdown(context=self.context)
+        """Destroy the nodes and shut the context down (if this harness made it)."""
+        if self._owns_context:
+            rclpy.try_shutdown(context=self.context)
+        self.executor.stop()
         self.executor.join(2.0)
         self.executor.shutdown()
         for node in [*self.nodes, self.sink]:
