@@ -12,7 +12,10 @@ Owns metrics, the evaluation protocols and their reports (JSON, Markdown, plots)
 - ``detection_metrics``: its measures (IoU, recall and precision within 1 mm, centre
   error, false positives, latency);
 - ``compare``: two protocol runs compared frame by frame
-  (``python -m stent_instantiation.evaluation.compare``).
+  (``python -m stent_instantiation.evaluation.compare``);
+- ``graft_views``: the instantiated graft seen from two viewpoints, coloured by its
+  distance to the ground truth, with the centreline and the target paths (``make demo``);
+- ``status_strip``: the per-frame strip of segment statuses (``make demo``).
 
 May import: every core package, ``sim``, matplotlib. Never imports ROS; nothing on the
 frame path imports it.

@@ -18,7 +18,13 @@
      (mm, the output frame);
    - ``report.md`` / ``report.json``: accuracy against the ground truth
      (:mod:`stent_instantiation.nodes.tools.graph_accuracy`), segment statuses, latency
-     percentiles and per-stage times;
+     percentiles and per-stage times, and two pictures embedded in ``report.md``:
+   - ``graft_views.png``: the last frame's published graft mesh, AP and left lateral
+     (patient frame), each face coloured by its distance to the true graft (centres
+     aligned, as the accuracy table), with the centreline and target paths
+     (:mod:`stent_instantiation.evaluation.graft_views`);
+   - ``status_strip.png``: every segment's status in every frame
+     (:mod:`stent_instantiation.evaluation.status_strip`);
    - ``designs/``: every shipped design's reference mesh and summary.
 """
 
@@ -29,6 +35,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -40,11 +47,15 @@ from msg_adapters import (
     marker_to_triangles,
     msg_to_image,
     msg_to_poses,
+    msg_to_segment_statuses,
     path_to_polyline,
 )
+from stent_instantiation.evaluation.graft_views import TargetPath, render_graft_views
+from stent_instantiation.evaluation.status_strip import render_status_strip
 from stent_instantiation.geometry.carm import CArm, project_points
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.geometry.mesh import build_mesh, export_mesh
+from stent_instantiation.geometry.mesh_distance import MeshDistance
 from stent_instantiation.io.design_meshes import run_demo as write_design_meshes
 from stent_instantiation.io.resources import resolve_design
 from stent_instantiation.nodes.carm_source import carm_from_json
@@ -129,6 +140,7 @@ def run_demo_job(
     _write_full_mesh(out / "meshes" / "final_full.ply", outputs, design)
     _write_targets(out, bag_frames, outputs)
     report = _report(bag, design, bag_frames, outputs, accuracy, stages, counts, wall_s)
+    report["pictures"] = _write_pictures(out, bag_frames, outputs, builder, carm, log)
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     (out / "report.md").write_text(_markdown(report), encoding="utf-8")
     print(f"report: {out / 'report.md'}", file=log)
@@ -171,7 +183,7 @@ def _write_overlay(path: Path, bf: BagFrame, fo: FrameOutputs, design: Design, c
             if seg >= 0:
                 cv2.circle(img, _pt(uv), 6, _COLORS[seg % len(_COLORS)], 2, cv2.LINE_AA)
     if fo.poses is not None:
-        poses = msg_to_poses(fo.poses)
+        poses = fo.segment_poses()
         for i in np.flatnonzero(poses.valid):
             local = design.segment_markers_local(int(i))
             cam = local @ poses.R[i].T + poses.t_mm[i]
@@ -216,7 +228,7 @@ def _write_full_mesh(path: Path, outputs: list[FrameOutputs], design: Design) ->
     last = next((o for o in reversed(outputs) if o.poses is not None), None)
     if last is None:
         return
-    poses = msg_to_poses(last.poses)
+    poses = last.segment_poses()
     status = [SegmentStatus.OK if v else SegmentStatus.FAILED for v in poses.valid]
     shape = ShapeBuilder(design).build(np.nan_to_num(poses.R), np.nan_to_num(poses.t_mm), status)
     export_mesh(shape.mesh, path)
@@ -246,6 +258,112 @@ def _write_targets(out: Path, frames: list[BagFrame], outputs: list[FrameOutputs
     (out / "targets.json").write_text(json.dumps({"frames": doc}) + "\n", encoding="utf-8")
 
 
+#: The report's pictures (under OUT, embedded in report.md).
+GRAFT_VIEWS_PNG = "graft_views.png"
+STATUS_STRIP_PNG = "status_strip.png"
+
+
+@dataclass(frozen=True)
+class _GraftPicture:
+    """One frame's published graft, ready for :func:`render_graft_views` (patient frame)."""
+
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+    distance_mm: np.ndarray
+    targets: list[TargetPath]
+    centerline_mm: np.ndarray | None
+
+
+def _write_pictures(
+    out: Path,
+    frames: list[BagFrame],
+    outputs: list[FrameOutputs],
+    builder: ShapeBuilder,
+    carm: CArm,
+    log: TextIO,
+) -> dict[str, Any]:
+    """The graft views of the last frame with a mesh, and the status strip of all frames."""
+    t0 = time.perf_counter()
+    doc: dict[str, Any] = {}
+    last = next(
+        (
+            k
+            for k in reversed(range(len(frames)))
+            if outputs[k].mesh is not None and frames[k].gt_poses is not None
+        ),
+        None,
+    )
+    if last is not None:
+        pic = _graft_picture(frames[last], outputs[last], builder, carm)
+        mean_mm = float(pic.distance_mm.mean())
+        render_graft_views(
+            out / GRAFT_VIEWS_PNG,
+            pic.vertices_mm,
+            pic.faces,
+            pic.distance_mm,
+            targets=pic.targets,
+            centerline_mm=pic.centerline_mm,
+            title=f"frame {last}: published graft, coloured by its distance to the ground "
+            f"truth (centres aligned; mean {mean_mm:.2f} mm)",
+        )
+        doc["graft_views"] = {"file": GRAFT_VIEWS_PNG, "frame": last, "mean_distance_mm": mean_mm}
+    n_segments = len(builder.design.segments)
+    rows = [_status_row(fo, n_segments) for fo in outputs]
+    render_status_strip(
+        out / STATUS_STRIP_PNG, rows, title="segment status per frame (graph outputs)"
+    )
+    doc["status_strip"] = {"file": STATUS_STRIP_PNG, "frames": len(rows)}
+    doc["seconds"] = time.perf_counter() - t0
+    print(f"pictures: {GRAFT_VIEWS_PNG}, {STATUS_STRIP_PNG} ({doc['seconds']:.1f} s)", file=log)
+    return doc
+
+
+def _graft_picture(
+    bf: BagFrame, fo: FrameOutputs, builder: ShapeBuilder, carm: CArm
+) -> _GraftPicture:
+    """The published mesh and paths with each vertex's distance to the true graft.
+
+    The distance is :func:`frame_accuracy`'s (centres aligned, X-ray source frame); the
+    points are then mapped to the patient frame for the AP and lateral views.
+    """
+    verts, faces = marker_to_triangles(fo.mesh)
+    gt = msg_to_poses(bf.gt_poses)
+    truth = builder.build(gt.R, gt.t_mm, [SegmentStatus.OK] * len(gt.valid)).mesh.graft
+    shift = truth.vertices.mean(axis=0) - verts.mean(axis=0)
+    distance = MeshDistance(truth.vertices, truth.faces)(verts + shift)
+    R, t = carm.isocenter_from_camera()
+
+    def to_patient(p: np.ndarray) -> np.ndarray:
+        return p @ R.T + t
+
+    targets = [
+        TargetPath(name, to_patient(path_to_polyline(p)))
+        for name, p in fo.targets.items()
+        if len(p.poses)
+    ]
+    line = fo.centerline
+    centerline = to_patient(path_to_polyline(line)) if line is not None and line.poses else None
+    return _GraftPicture(to_patient(verts), faces, distance, targets, centerline)
+
+
+def _status_row(fo: FrameOutputs, n_segments: int) -> list[SegmentStatus | None]:
+    """Each segment's status in one frame (None: not reported).
+
+    ``segment_pose``'s status (``stent/segment_status``); a ``failed`` segment of a frame
+    whose shape was built (target paths published) is ``interpolated``: ``graft_mesh``
+    interpolated it from its neighbours.
+    """
+    row: list[SegmentStatus | None] = [None] * n_segments
+    if fo.status is None:
+        return row
+    for r in msg_to_segment_statuses(fo.status):
+        if 0 <= r.segment < n_segments:
+            failed = r.status == SegmentStatus.FAILED
+            interpolated = failed and fo.target_paths is not None
+            row[r.segment] = SegmentStatus.INTERPOLATED if interpolated else r.status
+    return row
+
+
 def _stats(values: list[float]) -> dict[str, float]:
     a = np.asarray(values, dtype=float)
     a = a[np.isfinite(a)]
@@ -259,9 +377,8 @@ def _report(bag, design, frames, outputs, accuracy, stages, counts, wall_s) -> d
     statuses: dict[str, int] = {}
     for fo in outputs:
         if fo.status is not None:
-            for st in fo.status.status:
-                word = st.message.split(" ")[0]
-                statuses[word] = statuses.get(word, 0) + 1
+            for r in msg_to_segment_statuses(fo.status):
+                statuses[str(r.status)] = statuses.get(str(r.status), 0) + 1
     acc = [a for a in accuracy if a is not None]
     return {
         "bag": str(bag),
@@ -326,6 +443,7 @@ def _markdown(r: dict[str, Any]) -> str:
         lines.append(
             f"| {name} | {c['in']} | {c['out']} | {c['rejected']} | {c['dropped']} | {cb:.1f} |"
         )
+    lines += _pictures_markdown(r.get("pictures", {}))
     lines += [
         "",
         "Outputs: `overlays/` (detected markers: grey circles; classified: coloured by "
@@ -333,3 +451,34 @@ def _markdown(r: dict[str, Any]) -> str:
         "with red centres), `meshes/`, `targets.json`, `targets.csv`, `designs/`.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _pictures_markdown(p: dict[str, Any]) -> list[str]:
+    """The report's section embedding the pictures (nothing when none was written)."""
+    lines = []
+    if "graft_views" in p:
+        g = p["graft_views"]
+        lines += [
+            "",
+            "## The instantiated graft",
+            "",
+            f"![Frame {g['frame']}: the published graft, AP and left lateral]({g['file']})",
+            "",
+            f"Frame {g['frame']} as the graph published it (graft mesh, centreline dashed, "
+            "one path per fenestration or scallop ending at its centre), in the patient "
+            "frame: AP (facing the patient) and left lateral. Each face is coloured by its "
+            "distance to the ground-truth graft after aligning the two centres (the paper's "
+            f"Fig. 5a; the table's mesh distance, here {g['mean_distance_mm']:.2f} mm).",
+        ]
+    if "status_strip" in p:
+        lines += [
+            "",
+            "## Segment statuses over time",
+            "",
+            f"![Segment status per frame]({p['status_strip']['file']})",
+            "",
+            "One column per frame, one row per segment (0, distal, at the bottom): the "
+            "status `segment_pose` published (`interpolated`: `failed` there, interpolated "
+            "from its neighbours by `graft_mesh`; grey: no status for that frame).",
+        ]
+    return lines
