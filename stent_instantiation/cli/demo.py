@@ -7,8 +7,12 @@ imported only when the command runs (:func:`stent_instantiation.cli.ros.import_r
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
+
+from stent_instantiation.cli.arguments import input_path, int_in, output_folder, seed_arg
+
+#: The most frames ``demo --frames`` simulates.
+MAX_FRAMES = 100_000
 
 
 def add_demo_command(sub: Any) -> None:
@@ -16,10 +20,17 @@ def add_demo_command(sub: Any) -> None:
     p = sub.add_parser(
         "demo", help="the main job (make demo): a simulated stream through the ROS 2 graph"
     )
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
-    p.add_argument("--frames", type=int, default=30, help="frames to simulate (default 30)")
-    p.add_argument("--bag", type=Path, default=None, help="use this bag instead of simulating")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated stream")
+    p.add_argument("--out", type=output_folder, default="out", help="output folder (default out)")
+    p.add_argument(
+        "--frames",
+        type=int_in(1, MAX_FRAMES),
+        default=30,
+        help=f"frames to simulate, 1..{MAX_FRAMES} (default 30)",
+    )
+    p.add_argument(
+        "--bag", type=input_path, default=None, help="use this bag instead of simulating"
+    )
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the simulated stream (>= 0)")
     p.set_defaults(func=_cmd_demo)
 
 

@@ -6,12 +6,24 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
-from stent_instantiation.cli.arguments import design_arg
+from stent_instantiation.cli.arguments import (
+    MESH_SUFFIXES,
+    design_arg,
+    float_in,
+    output_file,
+    shown,
+)
+from stent_instantiation.errors import LimitError
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.io.resources import shipped_designs
+
+#: The finest ``design mesh`` steps (mm and degrees).
+MIN_MESH_STEP = 0.1
+#: The most graft vertices ``design mesh`` builds (the tallest shipped design at 0.4 mm
+#: and 0.4 deg has 404,100; a mesh of this size takes ~0.3 GB and ~2 s).
+MAX_GRAFT_VERTICES = 500_000
 
 
 def add_design_commands(sub: Any) -> None:
@@ -26,10 +38,33 @@ def add_design_commands(sub: Any) -> None:
     p.set_defaults(func=_cmd_design_show)
     p = dsub.add_parser("mesh", help="build a design's reference mesh and write it")
     p.add_argument("design", type=design_arg, help="design YAML file or shipped design name")
-    p.add_argument("--out", required=True, type=Path, help="output .ply, .stl or .obj file")
-    p.add_argument("--height-step-mm", type=float, default=1.0, help="graft ring spacing")
-    p.add_argument("--angle-step-deg", type=float, default=1.0, help="graft angular step")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=output_file(MESH_SUFFIXES),
+        help="output .ply, .stl or .obj file",
+    )
+    p.add_argument(
+        "--height-step-mm",
+        type=float_in(MIN_MESH_STEP, 50.0),
+        default=1.0,
+        help=f"graft ring spacing, {MIN_MESH_STEP:g}..50 mm (default 1)",
+    )
+    p.add_argument(
+        "--angle-step-deg",
+        type=_angle_step,
+        default=1.0,
+        help=f"graft angular step, {MIN_MESH_STEP:g}..45 deg dividing 360 (default 1)",
+    )
     p.set_defaults(func=_cmd_design_mesh)
+
+
+def _angle_step(value: str) -> float:
+    """``--angle-step-deg``: a number in range that divides 360 degrees."""
+    step = float_in(MIN_MESH_STEP, 45.0)(value)
+    if abs(round(360.0 / step) * step - 360.0) > 1e-9:
+        raise argparse.ArgumentTypeError(f"must divide 360 (1, 0.5, 2.5, ...), got {shown(value)}")
+    return step
 
 
 def _cmd_design_list(args: argparse.Namespace) -> int:
@@ -82,9 +117,16 @@ def design_text(design: Design) -> str:
 
 
 def _cmd_design_mesh(args: argparse.Namespace) -> int:
-    from stent_instantiation.geometry.mesh import build_mesh, export_mesh
+    from stent_instantiation.geometry.mesh import build_mesh, export_mesh, graft_grid
 
     design = load_design(args.design)
+    rows, cols = graft_grid(design, args.height_step_mm, args.angle_step_deg)
+    if len(rows) * len(cols) > MAX_GRAFT_VERTICES:
+        raise LimitError(
+            f"{args.design}: --height-step-mm {args.height_step_mm:g} and --angle-step-deg "
+            f"{args.angle_step_deg:g} give {len(rows)} x {len(cols)} graft vertices, more "
+            f"than {MAX_GRAFT_VERTICES}: use larger steps"
+        )
     mesh = build_mesh(design, args.height_step_mm, args.angle_step_deg)
     path = export_mesh(mesh, args.out)
     counts = mesh.counts()

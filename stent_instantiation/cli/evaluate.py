@@ -9,16 +9,32 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
-from stent_instantiation.io.resources import resolve_carm
+from stent_instantiation.cli.arguments import carm_arg, int_in, output_folder, seed_arg, shown
+
+#: The most deployments per graft ``--setups`` takes.
+MAX_SETUPS = 1_000
+
+
+def _preset_arg(value: str) -> str:
+    """``--preset``: the name of an evaluation preset (``evaluation.protocol.PRESETS``)."""
+    from stent_instantiation.evaluation.protocol import PRESETS
+
+    if value not in PRESETS:
+        raise argparse.ArgumentTypeError(f"must be one of {', '.join(PRESETS)}, got {shown(value)}")
+    return value
 
 
 def add_evaluate_command(sub: Any) -> None:
     """Add ``evaluate`` to the sub-parsers ``sub``."""
     p = sub.add_parser("evaluate", help="the paper's evaluation protocol on the simulator")
-    p.add_argument("--preset", default="paper", help="paper, rigid, quick or mild (default paper)")
+    p.add_argument(
+        "--preset",
+        type=_preset_arg,
+        default="paper",
+        help="paper, rigid, quick or mild (default paper)",
+    )
     p.add_argument(
         "--detector",
         choices=["onnx", "weighted", "classical"],
@@ -26,15 +42,20 @@ def add_evaluate_command(sub: Any) -> None:
         help="evaluate this detector on the held-out set and take the protocol's centres "
         "from it on rendered frames (default: synthetic centres, no detector)",
     )
-    p.add_argument("--carm", type=resolve_carm, default=None, help="C-arm file or name")
-    p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
-    p.add_argument("--setups", type=int, default=None, help="deployments per graft")
+    p.add_argument("--carm", type=carm_arg, default=None, help="C-arm file or name")
+    p.add_argument("--seed", type=seed_arg, default=None, help="override the preset's seed (>= 0)")
+    p.add_argument(
+        "--setups",
+        type=int_in(1, MAX_SETUPS),
+        default=None,
+        help=f"deployments per graft, 1..{MAX_SETUPS} (default: the preset's)",
+    )
     p.add_argument(
         "--no-radial-scale",
         action="store_true",
         help="rigid segment poses at the design radius (for comparison; docs/pose.md)",
     )
-    p.add_argument("--out", type=Path, default=Path("out/evaluation"), help="output folder")
+    p.add_argument("--out", type=output_folder, default="out/evaluation", help="output folder")
     p.add_argument(
         "--quiet", action="store_true", help="no progress bars and no summary table on stderr"
     )

@@ -8,11 +8,22 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
-from stent_instantiation.cli.arguments import add_design_and_carm, add_scene_arguments
+from stent_instantiation.cli.arguments import (
+    add_design_and_carm,
+    add_scene_arguments,
+    float_in,
+    int_in,
+    output_folder,
+    seed_arg,
+    shown,
+)
 from stent_instantiation.geometry.design import load_design
+
+#: The most views and scenes one ``simulate`` run takes (each view is one rendering).
+MAX_VIEWS = 10_000
+MAX_SCENES = 10_000
 
 
 def add_simulate_command(sub: Any) -> None:
@@ -23,18 +34,31 @@ def add_simulate_command(sub: Any) -> None:
         "--views",
         type=_views_arg,
         default="paper",
-        help="'paper' (13 views, -90..90 deg primary in 15 deg steps) or N random views",
+        help="'paper' (13 views, -90..90 deg primary in 15 deg steps) or N random views "
+        f"(1..{MAX_VIEWS})",
     )
-    p.add_argument("--scenes", type=int, default=1, help="deployments to simulate")
-    p.add_argument("--seed", type=int, default=0, help="random seed (recorded in index.json)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument(
+        "--scenes",
+        type=int_in(1, MAX_SCENES),
+        default=1,
+        help=f"deployments to simulate, 1..{MAX_SCENES} (default 1)",
+    )
+    p.add_argument(
+        "--seed", type=seed_arg, default=0, help="random seed, >= 0 (recorded in index.json)"
+    )
+    p.add_argument("--out", required=True, type=output_folder, help="output folder")
     add_scene_arguments(p)
-    p.add_argument("--motion-px", type=float, default=0.0, help="motion blur length (px)")
+    p.add_argument(
+        "--motion-px",
+        type=float_in(0.0, 100.0),
+        default=0.0,
+        help="motion blur length, 0..100 px (default 0)",
+    )
     p.add_argument(
         "--quanta",
-        type=float,
+        type=float_in(1.0, 1e9),
         default=400.0,
-        help="mean quanta per pixel behind the patient, the dose (default 400)",
+        help="mean quanta per pixel behind the patient, the dose, 1..1e9 (default 400)",
     )
     p.add_argument("--no-noise", action="store_true", help="noise-free images")
     p.add_argument("--contrast", action="store_true", help="contrast-filled aorta")
@@ -43,18 +67,15 @@ def add_simulate_command(sub: Any) -> None:
 
 
 def _views_arg(value: str) -> str | int:
-    """``--views``: ``"paper"`` or a count >= 1."""
+    """``--views``: ``"paper"`` or a count from 1 to :data:`MAX_VIEWS`."""
     if value == "paper":
         return value
     try:
-        n = int(value)
-    except ValueError:
+        return int_in(1, MAX_VIEWS)(value)
+    except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
-            f"--views must be 'paper' or a count, got {value!r}"
+            f"must be 'paper' or a count from 1 to {MAX_VIEWS}, got {shown(value)}"
         ) from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"--views must be >= 1, got {n}")
-    return n
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -64,8 +85,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from stent_instantiation.sim.scene import SceneOptions
     from stent_instantiation.sim.simulator import RenderOptions, Simulator, write_dataset
 
-    if args.scenes < 1:
-        raise ValueError(f"--scenes must be >= 1, got {args.scenes}")
     design = load_design(args.design)
     carm = load_carm(args.carm)
     rng = np.random.default_rng(args.seed)
@@ -91,7 +110,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         ),
     )
     index = write_dataset(
-        args.out, sim, rng, args.scenes, views, preview=args.preview, seed=args.seed
+        args.out,
+        sim,
+        rng,
+        args.scenes,
+        views,
+        preview=args.preview,
+        log=sys.stderr,  # today's stderr, not the one bound when the module was imported
+        seed=args.seed,
     )
     print(f"wrote {len(index['frames'])} frames to {args.out}/index.json", file=sys.stderr)
     return 0

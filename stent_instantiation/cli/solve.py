@@ -2,7 +2,8 @@
 
 The marker input is :mod:`stent_instantiation.io.markers_json`, the result document
 :mod:`stent_instantiation.io.solve_json` (both DESIGN.md, "Contracts"); the mesh is
-written beside it (``.ply`` unless ``--mesh`` says otherwise).
+written beside it (``.ply`` unless ``--mesh`` says otherwise). A bad-input error about the
+markers (reading them, or no segment with a usable pose) names the markers file.
 """
 
 from __future__ import annotations
@@ -12,7 +13,14 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from stent_instantiation.cli.arguments import add_design_and_carm
+from stent_instantiation.cli.arguments import (
+    MESH_SUFFIXES,
+    add_design_and_carm,
+    input_file,
+    output_file,
+)
+from stent_instantiation.cli.boundary import errors_naming
+from stent_instantiation.errors import UsageError
 from stent_instantiation.geometry.design import Design, load_design
 
 if TYPE_CHECKING:
@@ -26,17 +34,30 @@ def add_solve_command(sub: Any) -> None:
     p.add_argument(
         "--markers",
         required=True,
-        type=Path,
+        type=input_file,
         help='{"markers": [{"u", "v", "segment": int|null, "type": int|null}]} (pixels)',
     )
-    p.add_argument("--out", required=True, type=Path, help="result JSON (DESIGN.md contract)")
-    p.add_argument("--mesh", type=Path, default=None, help="mesh file (default: OUT with .ply)")
+    p.add_argument(
+        "--out", required=True, type=output_file(), help="result JSON (DESIGN.md contract)"
+    )
+    p.add_argument(
+        "--mesh",
+        type=output_file(MESH_SUFFIXES),
+        default=None,
+        help=f"mesh file, {' '.join(MESH_SUFFIXES)} (default: OUT with .ply)",
+    )
     p.set_defaults(func=_cmd_solve)
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
     from stent_instantiation.geometry.carm import load_carm
 
+    mesh = args.mesh or args.out.with_suffix(".ply")
+    if mesh.absolute() == args.out.absolute():
+        raise UsageError(
+            f"argument --out: {args.out}: the mesh would overwrite it (give --mesh)",
+            "stent-instantiation solve",
+        )
     out = solve_files(
         load_design(args.design), load_carm(args.carm), args.markers, args.out, args.mesh
     )
@@ -71,7 +92,8 @@ def solve_files(
 
     Raises:
         MarkerInputError: the markers file is unreadable or malformed.
-        StentInstantiationError: no segment could be posed.
+        StentInstantiationError: no segment could be posed (the message, like every
+            bad-input error about the markers, starts with ``markers_path``).
     """
     # Imported here: every command builds this parser, few of them solve.
     import numpy as np
@@ -81,8 +103,10 @@ def solve_files(
     from stent_instantiation.io.solve_json import solve_document, write_solve_json
     from stent_instantiation.pipeline import Instantiator
 
-    uv, known = read_markers_file(markers_path, design)
-    result = Instantiator(design, carm).solve(uv, known=known if np.any(known >= 0) else None)
+    with errors_naming(markers_path):
+        uv, known = read_markers_file(markers_path, design)
+        labels = known if np.any(known >= 0) else None
+        result = Instantiator(design, carm).solve(uv, known=labels)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     mesh_path = Path(mesh_path) if mesh_path else out_path.with_suffix(".ply")

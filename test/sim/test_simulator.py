@@ -142,6 +142,7 @@ def test_simulate_cli_writes_the_contract(tmp_path: Path) -> None:
 
 def test_simulate_cli_rejects_bad_arguments(tmp_path: Path, capsys) -> None:
     assert main(["simulate", "--design", "iliac", "--scenes", "0", "--out", str(tmp_path)]) == 2
-    assert "--scenes must be >= 1" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["simulate", "--design", "iliac", "--views", "many", "--out", str(tmp_path)])
+    assert (
+        "argument --scenes: must be an integer from 1 to 10000, got '0'" in capsys.readouterr().err
+    )
+    assert main(["simulate", "--design", "iliac", "--views", "many", "--out", str(tmp_path)]) == 2
