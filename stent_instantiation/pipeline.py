@@ -6,6 +6,14 @@
 then build the shape, mesh, centreline and target paths (:mod:`stent_instantiation.shape.builder`).
 Everything it returns is in the X-ray source frame (``xray_source``), mm.
 
+Nothing implausible gets through: a frame whose detections look like noise is refused
+(:mod:`stent_instantiation.classify.noise_frame`, :class:`NoiseFrameError`), detections
+too far from any others to be markers are left out of the classification
+(:mod:`stent_instantiation.classify.isolated_detections`; labelled ``(-1, -1)``), and every
+segment that would be ``ok`` or ``ambiguous`` must have a pose that is physically
+possible for the C-arm (:mod:`stent_instantiation.pose.plausibility`), or it is
+``failed`` with the reason, before the shape stage and again on the shape stage's poses.
+
 Files are not read or written here: the ``solve`` command's marker input and result
 document (DESIGN.md, "Contracts") are :mod:`stent_instantiation.io.markers_json` and
 :mod:`stent_instantiation.io.solve_json`.
@@ -14,7 +22,7 @@ document (DESIGN.md, "Contracts") are :mod:`stent_instantiation.io.markers_json`
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,24 +31,42 @@ from stent_instantiation.classify import (
     ClassifierConfig,
     classify_markers,
 )
+from stent_instantiation.classify.isolated_detections import (
+    IsolatedDetectionsConfig,
+    isolated_detections,
+    pattern_reach_px,
+)
+from stent_instantiation.classify.noise_frame import (
+    NoiseFrameConfig,
+    NoiseFrameError,
+    assess_noise_frame,
+)
 from stent_instantiation.geometry.carm import CArm, pixels_to_normalized
 from stent_instantiation.geometry.design import Design
 from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh
 from stent_instantiation.pose.neighbour_prior import NeighbourPriorConfig, check_weak_segments
+from stent_instantiation.pose.plausibility import (
+    Plausibility,
+    PlausibilityConfig,
+    segment_plausibility,
+)
 from stent_instantiation.pose.radial_scale import RadialScaleConfig, estimate_radial_scale
 from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
-from stent_instantiation.shape.builder import Shape, ShapeBuilder, ShapeConfig
+from stent_instantiation.shape.builder import Shape, ShapeBuilder, ShapeConfig, ShapeError
 from stent_instantiation.stopwatch import Stopwatch, elapsed_ms
 
 
 @dataclass(frozen=True)
 class InstantiatorConfig:
-    """Options of the classification, pose and shape stages."""
+    """Options of the noise test, the classification, pose, plausibility and shape stages."""
 
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
     neighbour_prior: NeighbourPriorConfig = field(default_factory=NeighbourPriorConfig)
     radial_scale: RadialScaleConfig = field(default_factory=RadialScaleConfig)
     shape: ShapeConfig = field(default_factory=ShapeConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
+    noise: NoiseFrameConfig = field(default_factory=NoiseFrameConfig)
+    isolated: IsolatedDetectionsConfig = field(default_factory=IsolatedDetectionsConfig)
 
 
 @dataclass(frozen=True)
@@ -60,6 +86,8 @@ class SegmentResult:
             scale, type order.
         radial_scale: the segment's radial scale (1: as designed; < 1: compressed by
             the vessel), :mod:`stent_instantiation.pose.radial_scale`.
+        reason: why the segment is not ``ok`` (the classification's reason, the
+            neighbours' re-solve, an implausible pose: "; "-joined), "" when ok.
     """
 
     index: int
@@ -71,6 +99,7 @@ class SegmentResult:
     n_markers: int
     markers_mm: np.ndarray
     radial_scale: float = 1.0
+    reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -132,6 +161,13 @@ class Instantiator:
     ) -> Instantiation:
         """Instantiate the graft from one frame's marker centres.
 
+        First the frame's detections are tested for noise (not when every centre is
+        labelled), then classified (without the isolated ones; labelled centres are
+        always kept) and posed; every segment that would be ``ok`` or
+        ``ambiguous`` must pass the plausibility checks, before the shape stage and again
+        with the shape stage's poses, or it is ``failed`` with the reason (and the shape
+        stage interpolates it).
+
         Args:
             uv_px: ``(N, 2)`` marker centres (pixels, DESIGN.md convention).
             known: ``(N, 2)`` int (segment, type) per centre, -1 where unknown (classified
@@ -140,57 +176,252 @@ class Instantiator:
             previous: the previous frame's result, to warm-start the classification.
 
         Raises:
-            StentInstantiationError: malformed input, or no segment could be posed.
+            NoiseFrameError: the detections look like noise (the message says why).
+            ShapeError: no segment has a usable, plausible pose (the message gives each
+                segment's reason).
+            StentInstantiationError: malformed input (e.g. ``ClassificationError``).
         """
         start = time.perf_counter()
         watch = Stopwatch()
-        classification = classify_markers(
+        classification = classify_frame(
             self.design,
             self.carm,
             uv_px,
             scores,
             previous=previous.classification if previous is not None else None,
-            config=self.config.classifier,
+            config=self.config,
             known=known,
         )
         watch.lap("classify_and_pose")
-        segs = classification.segments
         refined = refine_segment_poses(
             self.design, self.carm, uv_px, classification, self.config, self._markers_local
         )
-        R, t, scale, rms = refined.R, refined.t, refined.radial_scale, refined.rms_px
         watch.lap("refine_poses")
         statuses = refined.statuses(classification)
-        shape = self.shape_builder.build(R, t, statuses, scale)
+        reasons = list(refined.reasons(classification))
+        shape = self._plausible_shape(refined, statuses, reasons)
         watch.lap("shape")
         results = []
-        for s, sp in zip(segs, shape.segments, strict=True):
+        for s, sp in zip(classification.segments, shape.segments, strict=True):
             interpolated = sp.status == SegmentStatus.INTERPOLATED
+            confidence = float(s.confidence)
+            if sp.status != SegmentStatus.OK:
+                confidence = cap_ambiguous(confidence)
+            if sp.status in (SegmentStatus.FAILED, SegmentStatus.INTERPOLATED):
+                confidence = 0.0
             results.append(
                 SegmentResult(
                     index=s.index,
                     R=sp.R,
                     t=sp.t,
                     status=sp.status,
-                    confidence=0.0
-                    if interpolated
-                    else float(
-                        cap_ambiguous(s.confidence)
-                        if refined.resolved_from_neighbours[s.index]
-                        else s.confidence
-                    ),
-                    reprojection_rms_px=float(rms[s.index]),
+                    confidence=confidence,
+                    reprojection_rms_px=float(refined.rms_px[s.index]),
                     n_markers=0 if interpolated else int(s.n_markers),
                     markers_mm=shape.markers_mm[s.index],
                     radial_scale=sp.radial_scale,
+                    reason=reasons[s.index],
                 )
             )
         timings = {
-            **watch.ms,  # classify_and_pose, refine_poses, shape
+            **watch.ms,  # classify_and_pose (with the noise test), refine_poses, shape
             **{f"shape.{k}": v for k, v in shape.timings_ms.items()},
             "total": elapsed_ms(start),
         }
         return Instantiation(tuple(results), shape, classification, timings)
+
+    def _plausible_shape(
+        self, refined: RefinedPoses, statuses: list[SegmentStatus], reasons: list[str]
+    ) -> Shape:
+        """The shape, every ``ok`` / ``ambiguous`` segment of it plausible as published.
+
+        The shape stage moves segments (continuity constraints, cheapest along the
+        viewing ray); a segment it moves out of plausibility -- out of the
+        source-detector range or the field of view, or onto another segment (two
+        segments explaining the same detections at different depths are pulled
+        together) -- is made ``failed`` (its reason appended to ``reasons``, in place)
+        and the shape built again, until none is. The neighbours' check here is
+        :attr:`PlausibilityConfig.neighbours_after_shape`.
+
+        Raises:
+            ShapeError: no segment has a usable, plausible pose.
+        """
+        centres = np.array([s.center_height_mm for s in self.design.segments])
+        while True:
+            _require_usable(statuses, reasons)
+            shape = self.shape_builder.build(refined.R, refined.t, statuses, refined.radial_scale)
+            R = np.array([sp.R for sp in shape.segments])
+            t = np.array([sp.t for sp in shape.segments])
+            scale = np.array([sp.radial_scale for sp in shape.segments])
+            posed = np.array([sp.status in _POSED for sp in shape.segments])
+            check = segment_plausibility(
+                R,
+                t,
+                scale,
+                self._markers_local,
+                centres,
+                self.carm,
+                posed,
+                self.config.plausibility,
+                self.config.radial_scale,
+                neighbours=self.config.plausibility.neighbours_after_shape,
+            )
+            if check.plausible.all():
+                return shape
+            statuses = list(statuses)
+            for i in np.flatnonzero(~check.plausible):
+                statuses[i] = SegmentStatus.FAILED
+                reasons[i] = _join(reasons[i], f"after the shape stage: {check.reasons[i]}")
+
+
+def classify_frame(
+    design: Design,
+    carm: CArm,
+    uv_px: np.ndarray,
+    scores: np.ndarray | None = None,
+    *,
+    previous: Classification | None = None,
+    config: InstantiatorConfig | None = None,
+    known: np.ndarray | None = None,
+) -> Classification:
+    """One frame's classification, noise frames refused, isolated detections left out.
+
+    :func:`~stent_instantiation.classify.classify_markers` after two tests of the
+    detections: the frame is refused when they look like noise
+    (:func:`~stent_instantiation.classify.noise_frame.assess_noise_frame`; not tested
+    when every centre is labelled), and unlabelled detections too far from any others
+    to be markers are left out of the classification
+    (:func:`~stent_instantiation.classify.isolated_detections.isolated_detections`) and
+    labelled ``(-1, -1)``. The ``Instantiator`` calls this (so should the
+    ``segment_pose`` node, in place of ``classify_markers``).
+
+    Args:
+        design: the design.
+        carm: the view.
+        uv_px: ``(N, 2)`` the frame's centres (px).
+        scores: ``(N,)`` detection scores, or None.
+        previous: the previous frame's classification (warm start), or None.
+        config: the options (:class:`InstantiatorConfig`: ``noise``, ``isolated``,
+            ``classifier``).
+        known: ``(N, 2)`` (segment, type) per centre, -1 unknown; None: all unknown.
+
+    Returns:
+        The :class:`~stent_instantiation.classify.Classification`, its detection indices
+        and labels over all ``N`` centres.
+
+    Raises:
+        NoiseFrameError: the detections look like noise (the message says why).
+        ClassificationError: malformed input (names the argument and the value).
+    """
+    cfg = config or InstantiatorConfig()
+    arrays = _frame_arrays(uv_px, known, scores)
+    keep = None
+    if arrays is not None:
+        uv, kn, sc = arrays
+        if kn is None or not len(kn) or (kn[:, 0] < 0).any():
+            n_markers = len(design.segments) * len(design.markers)
+            verdict = assess_noise_frame(uv, n_markers, carm.image_size_px, sc, cfg.noise)
+            if verdict.is_noise:
+                raise NoiseFrameError(verdict.reason)
+        keep = _kept_detections(design, carm, uv, kn, cfg.isolated)
+    if keep is None:
+        return classify_markers(
+            design, carm, uv_px, scores, previous=previous, config=cfg.classifier, known=known
+        )
+    sub = classify_markers(
+        design,
+        carm,
+        uv[keep],
+        None if sc is None else sc[keep],
+        previous=previous,
+        config=cfg.classifier,
+        known=None if kn is None else kn[keep],
+    )
+    return _on_all_detections(sub, np.flatnonzero(keep), len(uv))
+
+
+def _kept_detections(
+    design: Design,
+    carm: CArm,
+    uv: np.ndarray,
+    known: np.ndarray | None,
+    cfg: IsolatedDetectionsConfig,
+) -> np.ndarray | None:
+    """``(N,)`` bool, the detections to classify: all but the unlabelled isolated ones.
+
+    None when every detection is kept (the classification then sees the frame as it is).
+    """
+    if not cfg.enabled or len(uv) == 0:
+        return None
+    reach = pattern_reach_px(design, carm, cfg.magnification_margin)
+    drop = isolated_detections(uv, reach, cfg.min_neighbours)
+    if known is not None:
+        drop &= known[:, 0] < 0
+    return None if not drop.any() else ~drop
+
+
+#: The statuses of a segment posed from its own markers.
+_POSED = (SegmentStatus.OK, SegmentStatus.AMBIGUOUS)
+
+
+def _frame_arrays(
+    uv_px: np.ndarray, known: np.ndarray | None, scores: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None:
+    """``(uv (N, 2) float, known (N, 2) int or None, scores (N,) or None)``; None if malformed.
+
+    Malformed arguments are left to :func:`classify_markers`, which names them.
+    """
+    try:
+        uv = np.asarray(uv_px, dtype=float)
+        sc = None if scores is None else np.asarray(scores, dtype=float)
+        kn = None if known is None else np.asarray(known)
+    except (TypeError, ValueError):
+        return None
+    if uv.ndim != 2 or uv.shape[1] != 2 or not np.isfinite(uv).all():
+        return None
+    if sc is not None and (sc.shape != (len(uv),) or not np.isfinite(sc).all()):
+        return None
+    if kn is not None:
+        if kn.shape != uv.shape or not np.issubdtype(kn.dtype, np.integer):
+            return None
+        kn = kn.astype(np.int64)
+    return uv, kn, sc
+
+
+def _reindexed(detections: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """``detections`` (indices into ``kept``, -1: none) as indices into all detections."""
+    out = np.full_like(detections, -1)
+    found = detections >= 0
+    out[found] = kept[detections[found]]
+    return out
+
+
+def _on_all_detections(sub: Classification, kept: np.ndarray, n: int) -> Classification:
+    """A classification of the detections ``kept`` (indices into all ``n``), re-indexed.
+
+    Detection indices of the segments point into all detections; the left-out ones are
+    labelled ``(-1, -1)``.
+    """
+    segments = tuple(replace(s, detections=_reindexed(s.detections, kept)) for s in sub.segments)
+    labels = np.full((n, 2), -1, dtype=np.int64)
+    labels[kept] = sub.labels
+    return replace(sub, segments=segments, labels=labels)
+
+
+def _join(*parts: str) -> str:
+    """The non-empty ``parts`` joined with "; "."""
+    return "; ".join(p for p in parts if p)
+
+
+def _require_usable(statuses: list[SegmentStatus], reasons: list[str]) -> None:
+    """Raise :class:`ShapeError` unless some segment is ``ok`` or ``ambiguous``."""
+    if any(s in _POSED for s in statuses):
+        return
+    why = "; ".join(
+        f"segment {i}: {r or s.value}"
+        for i, (s, r) in enumerate(zip(statuses, reasons, strict=True))
+    )
+    raise ShapeError(f"no stent segment has a usable pose: cannot instantiate the graft ({why})")
 
 
 @dataclass(frozen=True)
@@ -203,6 +434,9 @@ class RefinedPoses:
         resolved_from_neighbours: ``(n,)`` bool, four-marker segments whose pose came
             from the neighbours' prediction (:mod:`stent_instantiation.pose.neighbour_prior`);
             they are reported ``ambiguous`` (:meth:`statuses`).
+        plausibility: the plausibility of the posed segments' poses
+            (:mod:`stent_instantiation.pose.plausibility`); an implausible one is
+            reported ``failed`` (:meth:`statuses`). None: not checked.
     """
 
     R: np.ndarray
@@ -210,22 +444,67 @@ class RefinedPoses:
     radial_scale: np.ndarray
     rms_px: np.ndarray
     resolved_from_neighbours: np.ndarray
+    plausibility: Plausibility | None = None
 
     #: Reason given for a segment whose pose came from its neighbours.
     NEIGHBOUR_REASON = "four markers: pose taken from the neighbours' prediction"
 
-    def statuses(self, classification: Classification) -> list[SegmentStatus]:
-        """The classification's statuses, each neighbour-resolved ``ok`` made ``ambiguous``.
+    def _implausible(self, index: int) -> bool:
+        return self.plausibility is not None and not self.plausibility.plausible[index]
 
-        A segment whose pose came from the neighbours is downgraded because its markers
-        alone chose another pose.
+    def statuses(self, classification: Classification) -> list[SegmentStatus]:
+        """The classification's statuses, with the pose stage's doubts.
+
+        A segment whose pose came from the neighbours is downgraded from ``ok`` to
+        ``ambiguous`` because its markers alone chose another pose; an ``ok`` or
+        ``ambiguous`` segment whose pose is implausible becomes ``failed``.
         """
-        return [
-            SegmentStatus.AMBIGUOUS
-            if self.resolved_from_neighbours[s.index] and s.status == SegmentStatus.OK
-            else s.status
-            for s in classification.segments
-        ]
+        out = []
+        for s in classification.segments:
+            status = s.status
+            if self._implausible(s.index) and status in _POSED:
+                status = SegmentStatus.FAILED
+            elif self.resolved_from_neighbours[s.index] and status == SegmentStatus.OK:
+                status = SegmentStatus.AMBIGUOUS
+            out.append(status)
+        return out
+
+    def reasons(self, classification: Classification) -> tuple[str, ...]:
+        """Per segment, why it is not ``ok`` ("" when it is), "; "-joined.
+
+        The classification's reason, then :data:`NEIGHBOUR_REASON` for a pose taken
+        from the neighbours, then the plausibility's reason for an implausible pose.
+        """
+        out = []
+        for s in classification.segments:
+            i = s.index
+            implausible = self._implausible(i) and s.status in _POSED
+            out.append(
+                _join(
+                    s.reason,
+                    self.NEIGHBOUR_REASON if self.resolved_from_neighbours[i] else "",
+                    self.plausibility.reasons[i] if implausible else "",
+                )
+            )
+        return tuple(out)
+
+    def confidences(self, classification: Classification) -> tuple[float, ...]:
+        """Per segment, the classification's confidence as :meth:`statuses` leaves it.
+
+        Capped (:func:`~stent_instantiation.pose.status.cap_ambiguous`) for a segment
+        that is not ``ok``, 0 for a ``failed`` one.
+        """
+        out = []
+        for s, status in zip(classification.segments, self.statuses(classification), strict=True):
+            c = float(s.confidence)
+            out.append(
+                0.0
+                if status == SegmentStatus.FAILED
+                else c
+                if status == SegmentStatus.OK
+                else cap_ambiguous(c)
+            )
+        return tuple(out)
 
 
 def refine_segment_poses(
@@ -239,8 +518,9 @@ def refine_segment_poses(
     """The poses a frame publishes, from its classification's RPnP poses.
 
     Every pose is refined with its segment's radial scale, then weak (four-marker)
-    segments are checked against their neighbours. The ``Instantiator`` and the
-    ``segment_pose`` node both call this.
+    segments are checked against their neighbours, then every posed segment's
+    plausibility is judged (:mod:`stent_instantiation.pose.plausibility`). The
+    ``Instantiator`` and the ``segment_pose`` node both call this.
 
     Args:
         design: the design.
@@ -259,7 +539,7 @@ def refine_segment_poses(
     t = np.array([s.t for s in segs])
     rms = np.array([s.reprojection_rms_px for s in segs], dtype=float)
     det = np.array([s.detections for s in segs], dtype=np.int64)
-    usable = np.array([s.status in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in segs])
+    usable = np.array([s.status in _POSED for s in segs])
     usable &= np.all(np.isfinite(R), axis=(1, 2)) & np.all(np.isfinite(t), axis=1)
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
     seen = det >= 0
@@ -285,4 +565,7 @@ def refine_segment_poses(
         X = scaled[i][seen[i]] @ R[i].T + t[i]
         r = (X[:, :2] / X[:, 2:3] - xy[i][seen[i]]) * carm.f_px
         rms[i] = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
-    return RefinedPoses(R, t, scale, rms, changed)
+    plausibility = segment_plausibility(
+        R, t, scale, markers_local, centers, carm, usable, cfg.plausibility, cfg.radial_scale
+    )
+    return RefinedPoses(R, t, scale, rms, changed, plausibility)

@@ -87,8 +87,12 @@ def _wp_fit(
     # the centroid's): the polar decomposition of the affine camera is not its
     # least-squares fit, and is poor when the assigned points are nearly coplanar
     # (4 markers).
+    # A fit the step cannot improve (its affine camera degenerate, fewer than 3 assigned
+    # markers: its normal equations may be singular) may be left as it is; every caller
+    # discards fits that are not ``ok`` or have fewer than 4 markers.
+    steppable = ok & (cnt >= 3)
     for _ in range(iterations):
-        R, scale = _scaled_orthographic_step(R, scale, Pc, qc, maskf)
+        R, scale = _scaled_orthographic_step(R, scale, Pc, qc, maskf, steppable)
     R2 = R[..., :2, :]
     PR = P @ np.swapaxes(R2, -1, -2)  # (..., m, 2)
     centre = qbar - scale[..., None] * np.einsum("...ij,...j->...i", R2, Pbar)
@@ -126,12 +130,21 @@ def _polar_camera(a1: np.ndarray, a2: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _scaled_orthographic_step(
-    R: np.ndarray, scale: np.ndarray, Pc: np.ndarray, qc: np.ndarray, maskf: np.ndarray
+    R: np.ndarray,
+    scale: np.ndarray,
+    Pc: np.ndarray,
+    qc: np.ndarray,
+    maskf: np.ndarray,
+    steppable: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One Gauss-Newton step on the residual ``s (R P_c)_xy - q_c``.
 
     Parameters: the rotation (left-multiplied exponential) and the log scale (step
-    clipped to ±0.5).
+    clipped to ±0.5). The batch never raises :class:`numpy.linalg.LinAlgError`: when
+    some fit's normal equations are numerically singular (rank below 4 after the 1e-9
+    ridge), the fits outside ``steppable`` and the singular ones take no step
+    (:func:`_solve_steps`). Every other fit's step is the one it would get alone (each
+    system is solved on its own).
 
     Args:
         R: ``(..., 3, 3)`` current rotations.
@@ -139,6 +152,7 @@ def _scaled_orthographic_step(
         Pc: ``(..., m, 3)`` centred model points, zero where unassigned (mm).
         qc: ``(..., m, 2)`` centred detections, zero where unassigned (fx-pixels).
         maskf: ``(..., m)`` 1.0 where assigned, else 0.0.
+        steppable: ``(...,)`` bool, the fits to step (None: all).
 
     Returns:
         The updated ``R`` and ``scale``.
@@ -159,8 +173,39 @@ def _scaled_orthographic_step(
     H = np.swapaxes(Jf, -1, -2) @ Jf
     g = np.einsum("...ki,...k->...i", Jf, rf)
     H = H + 1e-9 * np.eye(4)
-    delta = -np.linalg.solve(H, g[..., None])[..., 0]
+    delta = _solve_steps(H, g, steppable)
     # Below 1e-9 rad so3.exp's series is exactly 1 and 1/2 in float64 (the former cut-off).
     R = so3.exp(delta[..., :3], 1e-9) @ R
     scale = scale * np.exp(np.clip(delta[..., 3], -0.5, 0.5))
     return R, scale
+
+
+def _solve_steps(H: np.ndarray, g: np.ndarray, steppable: np.ndarray | None) -> np.ndarray:
+    """``-H^{-1} g`` per fit (``H (..., 4, 4)``, ``g (..., 4)``); 0 where it cannot be taken.
+
+    One batched solve. Only if LAPACK finds a singular pivot: the fits outside
+    ``steppable`` (and those with a non-finite system) get the identity system, a zero
+    step, and the batch is solved again; should that fail too, the fits are solved one
+    by one and the singular ones keep a zero step.
+    """
+    try:
+        return -np.linalg.solve(H, g[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        pass
+    keep = np.isfinite(H).all(axis=(-2, -1)) & np.isfinite(g).all(axis=-1)
+    if steppable is not None:
+        keep &= np.asarray(steppable, dtype=bool)
+    H = np.where(keep[..., None, None], H, np.eye(4))
+    g = np.where(keep[..., None], g, 0.0)
+    try:
+        return -np.linalg.solve(H, g[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        pass
+    Hf, gf = H.reshape(-1, 4, 4), g.reshape(-1, 4)
+    out = np.zeros_like(gf)
+    for k in range(len(Hf)):
+        try:
+            out[k] = -np.linalg.solve(Hf[k], gf[k])
+        except np.linalg.LinAlgError:
+            out[k] = 0.0
+    return out.reshape(g.shape)

@@ -6,7 +6,8 @@ one Gauss-Newton / Levenberg-Marquardt pose refinement (``refine``, used by RPnP
 classifier's warm start and the radial-scale fit), the radial compression of the
 segments (``radial_scale``), the neighbours' check of four-marker segments
 (``neighbour_prior``), pose smoothing over a stream (``smoothing``), Umeyama rigid
-alignment (``rigid_align``), pose metrics (``metrics``) and the status enums
+alignment (``rigid_align``), pose metrics (``metrics``), the physical plausibility of a
+segment pose for the C-arm (``plausibility``) and the status enums
 (``solver_status``: per PnP problem; ``status``: per segment).
 
 May import: ``geometry``, ``errors`` (the foundation), numpy, scipy. Never imports

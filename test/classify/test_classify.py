@@ -445,3 +445,97 @@ def test_timings_are_reported(designs, carm) -> None:
     res = classify_markers(design, view, case.uv)
     for key in ("seeds", "growth", "verify", "pose", "total"):
         assert res.timings_ms[key] >= 0.0
+
+
+def test_weak_perspective_fit_never_raises_on_degenerate_hypotheses() -> None:
+    """Issue #19: a hypothesis of the 164-detection repro frame raised LinAlgError.
+
+    Two assigned markers (the others' table columns are those of another pattern) give a
+    degenerate affine camera; its Gauss-Newton system was exactly singular.
+    """
+    from stent_instantiation.classify.weak_perspective import _wp_fit
+
+    far = [-239.26475349430206, -219.05479202870873]
+    q = np.array(
+        [
+            [-170.47209643490106, -58.72615201795034],
+            far,
+            far,
+            [-167.8504408367018, -59.39313460239387],
+            far,
+        ]
+    )
+    mask = np.array([True, False, False, True, False])
+    W = np.array(
+        [
+            [
+                0.027542564418569768,
+                0.0,
+                -0.05186498605856003,
+                0.012949111434575658,
+                0.01137331020541457,
+            ],
+            [0.12758822109126464, 0.0, -0.11161296790788641, 0.1371733730012915, -0.15314862618467],
+            [
+                0.15448515603549365,
+                0.0,
+                -0.2437634036069816,
+                0.30091820749260073,
+                -0.21163995992111315,
+            ],
+            [
+                0.5318403226214345,
+                0.0,
+                0.045644795401899335,
+                0.4783313934354349,
+                -0.055816511458768946,
+            ],
+        ]
+    )
+    P = np.array(
+        [
+            [10.364428106511149, 8.696787801536939, -6.0],
+            [-6.952999999999998, 12.042949265026405, 5.0],
+            [-13.700800000000001, 1.6778640865758057e-15, -1.0],
+            [-8.982571172803576, -10.705011465921844, 7.0],
+            [10.574017866148498, -8.87265449154718, 2.0],
+        ]
+    )
+    fx = 1474.3589743589744
+    fit = _wp_fit(q[None], mask[None], W[None], P[None], fx)
+    assert not fit.ok[0]  # every caller discards it
+    # A well-posed fit in the same batch gets what it gets alone.
+    rng = np.random.default_rng(3)
+    q2 = np.stack([q, q + rng.normal(0, 5, q.shape)])
+    full = np.ones(5, bool)
+    W2 = np.stack([W, np.linalg.pinv(np.column_stack([P, np.ones(5)]))])
+    both = _wp_fit(q2, np.stack([mask, full]), W2, np.stack([P, P]), fx)
+    alone = _wp_fit(q2[1:], full[None], W2[1:], P[None], fx)
+    np.testing.assert_array_equal(both.R[1], alone.R[0])
+    np.testing.assert_array_equal(both.scale[1], alone.scale[0])
+    assert both.ok[1]
+
+
+def test_singular_normal_equations_take_no_step() -> None:
+    from stent_instantiation.classify.weak_perspective import _solve_steps
+
+    H = np.stack([np.eye(4) * 2.0, np.zeros((4, 4)), np.diag([1.0, 1.0, 1.0, 0.0])])
+    g = np.ones((3, 4))
+    delta = _solve_steps(H, g, None)  # LAPACK finds the singular pivots: one by one
+    np.testing.assert_array_equal(delta, [[-0.5] * 4, [0.0] * 4, [0.0] * 4])
+    delta = _solve_steps(H, g, np.array([True, False, False]))
+    np.testing.assert_array_equal(delta, [[-0.5] * 4, [0.0] * 4, [0.0] * 4])
+
+
+def test_the_singular_repro_frame_classifies(carm) -> None:
+    """The 164-detection real-background frame of issue #19 (LinAlgError before)."""
+    from pathlib import Path
+
+    from stent_instantiation.geometry.carm import load_carm
+    from stent_instantiation.io.markers_json import read_markers_file
+
+    data = Path(__file__).resolve().parents[1] / "data" / "fuzz" / "solve"
+    design = load_design(config_dir() / "designs" / "fenestrated.yaml")
+    uv, _ = read_markers_file(data / "solve_singular_markers.json", design)
+    res = classify_markers(design, load_carm(data / "carm_1150_780.yaml"), uv)
+    assert len(res.segments) == 5 and res.labels.shape == (164, 2)
