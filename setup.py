@@ -90,6 +90,8 @@ setup(
     entry_points={
         "console_scripts": [
             f"stent-instantiation = {PACKAGE}.cli.main:main",
+            # The one-process graph (launch/bringup.launch.py starts it as a launch_ros Node).
+            f"stent_instantiation_bringup = {PACKAGE}.nodes.bringup:bringup_main",
             *(
                 f"{node} = {PACKAGE}.nodes.bringup:{node}_main"
                 for node in ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh")

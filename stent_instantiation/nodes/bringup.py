@@ -33,6 +33,8 @@ from rclpy.executors import (
     MultiThreadedExecutor,
     SingleThreadedExecutor,
 )
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.parameter import Parameter
 
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
@@ -72,6 +74,7 @@ def create_pipeline(
     context: Context | None = None,
     names: Sequence[str] | None = None,
     namespace: str | None = None,
+    autostart: bool | None = None,
     **kwargs: Any,
 ) -> list[PipelineNode]:
     """The graph's nodes (all, or ``names``, upstream first), created in ``context``.
@@ -79,14 +82,19 @@ def create_pipeline(
     A node that fails to start (bad design file, say) destroys the ones already made and
     re-raises. ``namespace`` (e.g. ``"/cath1"``; None or ``""``: the root, or whatever a
     ``__ns`` remapping says) applies to every node, and with it to every topic but
-    ``/diagnostics``. ``kwargs`` go to every node's constructor (``parameter_overrides``,
-    ...).
+    ``/diagnostics``. ``autostart`` overrides the nodes' ``autostart`` parameter (None:
+    the parameter, true unless a parameter file or ``-p autostart:=false`` says so;
+    False: the nodes stay unconfigured for a lifecycle manager, :func:`drive_lifecycle`).
+    ``kwargs`` go to every node's constructor (``parameter_overrides``, ...).
 
     Raises:
         ValueError: an unknown node name.
     """
     if namespace:
         kwargs["namespace"] = namespace
+    if autostart is not None:
+        overrides = list(kwargs.get("parameter_overrides") or [])
+        kwargs["parameter_overrides"] = [*overrides, Parameter("autostart", value=autostart)]
     nodes: list[PipelineNode] = []
     try:
         for name in names or NODE_CLASSES:
@@ -98,6 +106,41 @@ def create_pipeline(
             node.destroy_node()
         raise
     return nodes
+
+
+#: The transitions ``drive_lifecycle`` runs for ``bringup --lifecycle auto``.
+BRINGUP_TRANSITIONS = ("configure", "activate")
+
+
+def drive_lifecycle(nodes: Sequence[PipelineNode], transitions: Sequence[str]) -> None:
+    """Run lifecycle ``transitions`` on every node, as a lifecycle manager would.
+
+    ``configure`` and ``cleanup`` go upstream first; ``activate`` goes downstream first
+    (every consumer is processing before its producer starts), ``deactivate`` upstream
+    first (a producer stops before its consumers).
+
+    Raises:
+        RuntimeError: a transition failed (naming the node and the reason).
+        ValueError: an unknown transition.
+    """
+    known = {"configure", "activate", "deactivate", "cleanup", "shutdown"}
+    for name in transitions:
+        if name not in known:
+            raise ValueError(f"transition must be one of {', '.join(sorted(known))}, got {name!r}")
+        order = list(reversed(nodes)) if name == "activate" else list(nodes)
+        for node in order:
+            try:
+                result = getattr(node, f"trigger_{name}")()
+            except Exception as exc:  # rclpy: not a valid transition from this state
+                raise RuntimeError(
+                    f"{node.get_name()}: {name} failed: not valid in state "
+                    f"{node.lifecycle_state()!r} ({exc})"
+                ) from exc
+            if result != TransitionCallbackReturn.SUCCESS:
+                reason = node.configure_error if name == "configure" else None
+                raise RuntimeError(
+                    f"{node.get_name()}: {name} failed" + (f": {reason}" if reason else "")
+                )
 
 
 class PerNodeExecutors:
@@ -203,13 +246,20 @@ def spin(
 def run_bringup(args: argparse.Namespace) -> int:
     """``stent-instantiation bringup``: the whole graph in this process."""
     rclpy.init(args=ros_args(args.params, args.ros_args or ()))
+    lifecycle = getattr(args, "lifecycle", "auto")
+    nodes: list[PipelineNode] = []
     try:
-        nodes = create_pipeline(names=args.nodes, namespace=args.namespace)
+        nodes = create_pipeline(names=args.nodes, namespace=args.namespace, autostart=False)
+        if lifecycle == "auto":
+            drive_lifecycle(nodes, BRINGUP_TRANSITIONS)
     except Exception:
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         raise
+    state = "running" if lifecycle == "auto" else "unconfigured, waiting for a lifecycle manager"
     print(
-        f"bringup: {', '.join(n.get_fully_qualified_name() for n in nodes)} running "
+        f"bringup: {', '.join(n.get_fully_qualified_name() for n in nodes)} {state} "
         f"(parameters {args.params}); Ctrl-C stops",
         file=sys.stderr,
     )
@@ -236,6 +286,14 @@ def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="ROS namespace of every node and topic but /diagnostics (e.g. /cath1; "
         "default: the root, or a __ns remapping)",
+    )
+    parser.add_argument(
+        "--lifecycle",
+        choices=["auto", "manual"],
+        default="auto",
+        help="auto: bringup configures and activates every node (default); manual: the "
+        "nodes stay unconfigured for a lifecycle manager (lifecycle_msgs/srv/ChangeState "
+        "on <node>/change_state)",
     )
     parser.add_argument(
         "--executor",
@@ -265,6 +323,24 @@ def _node_main(name: str, argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     return spin([node], threads=2)
+
+
+def bringup_main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``stent_instantiation_bringup``: ``stent-instantiation bringup``.
+
+    Takes the options of :func:`add_bringup_arguments`; ROS arguments after
+    ``--ros-args`` (as ``launch_ros`` passes them: ``-r __ns:=/cath1``, ``--params-file``).
+    """
+    parser = argparse.ArgumentParser(
+        prog="stent_instantiation_bringup", description="the whole graph in one process"
+    )
+    add_bringup_arguments(parser)
+    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        return run_bringup(args)
+    except Exception as exc:
+        print(f"stent_instantiation_bringup: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def fluoro_ingest_main() -> int:

@@ -117,22 +117,34 @@ class GraftMeshNode(PipelineNode):
     DIAGNOSTIC_TASK = "graft shape"
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("graft_mesh", PARAMS, **kwargs)
-        self.check_choices()
-        self.carm_source = CArmSource(self)
+        self._design: Design | None = None
+        self._pub_targets: dict[str, Any] = {}
         self._statuses: OrderedDict[Stamp, list[SegmentReport]] = OrderedDict()
         self._pending: OrderedDict[Stamp, PoseArray] = OrderedDict()
         self._last_mesh_time = -np.inf
-        self._pub_centerline = self.create_publisher(Path, "stent/centerline", LATCHED_QOS)
-        self._pub_markers = self.create_publisher(MarkerArray, "stent/target_paths", LATCHED_QOS)
-        self._pub_mesh = self.create_publisher(Marker, "stent/graft_mesh", LATCHED_QOS)
-        self._pub_shape = self.create_publisher(Mesh, "stent/graft_mesh_shape", LATCHED_QOS)
-        self._pub_wires = self.create_publisher(MarkerArray, "stent/stent_wires", LATCHED_QOS)
+        super().__init__("graft_mesh", PARAMS, **kwargs)
+
+    def configure(self) -> None:
+        """Load the design (its mesh, its target topics) and the C-arm; create the topics."""
+        self.carm_source = CArmSource(self, intrinsics_topic=None)  # extrinsics only
+        self._pub_centerline = self.output(Path, "stent/centerline", LATCHED_QOS)
+        self._pub_markers = self.output(MarkerArray, "stent/target_paths", LATCHED_QOS)
+        self._pub_mesh = self.output(Marker, "stent/graft_mesh", LATCHED_QOS)
+        self._pub_shape = self.output(Mesh, "stent/graft_mesh_shape", LATCHED_QOS)
+        self._pub_wires = self.output(MarkerArray, "stent/stent_wires", LATCHED_QOS)
         self._setup_design(self.param("design_file"), {})
-        self._status_sub = self.create_subscription(
-            DiagnosticArray, "stent/segment_status", self._on_status, RELIABLE_QOS
+        # Statuses are not counted as frames: the poses are.
+        self._status_sub = self.subscribe(
+            DiagnosticArray, "stent/segment_status", self._on_status, RELIABLE_QOS, frames=False
         )
-        self.create_subscription(PoseArray, "stent/segment_poses", self._on_poses, RELIABLE_QOS)
+        self.subscribe(PoseArray, "stent/segment_poses", self._on_poses, RELIABLE_QOS)
+
+    def release(self) -> None:
+        """Drop the design, its mesh and the statuses and poses waiting to be paired."""
+        self._design = None
+        self._pub_targets = {}
+        self._statuses.clear()
+        self._pending.clear()
 
     def _setup_design(self, design_file: str, changes: Mapping[str, Any]) -> None:
         get = lambda k: changes.get(k, self.param(k))  # noqa: E731
@@ -140,12 +152,10 @@ class GraftMeshNode(PipelineNode):
         mesh = build_mesh(design, get("mesh_height_step_mm"), get("mesh_angle_step_deg"), 4)
         self._design = design
         self._builder = ShapeBuilder(design, mesh)
-        for pub in getattr(self, "_pub_targets", {}).values():
-            self.destroy_publisher(pub)  # the previous design's holes
+        for pub in self._pub_targets.values():
+            self.drop_output(pub)  # the previous design's holes
         self._pub_targets = {
-            hole.name: self.create_publisher(
-                Path, f"stent/targets/{topic_name(hole.name)}", LATCHED_QOS
-            )
+            hole.name: self.output(Path, f"stent/targets/{topic_name(hole.name)}", LATCHED_QOS)
             for hole in design.holes
         }
 
@@ -158,10 +168,14 @@ class GraftMeshNode(PipelineNode):
 
     def diagnostic_values(self) -> dict[str, Any]:
         """The ``design`` name and its number of ``targets`` (fenestrations, scallops)."""
+        if self._design is None:
+            return {"design": "", "targets": 0}
         return {"design": self._design.name, "targets": len(self._design.holes)}
 
     # ------------------------------------------------------------------ callbacks
     def _on_status(self, msg: DiagnosticArray) -> None:
+        if not self.active:  # its poses are not processed either
+            return
         try:
             reports = msg_to_segment_statuses(msg)
         except Exception as exc:  # the decoder names the status, the key and the value

@@ -72,8 +72,13 @@ class MarkerSegmentationNode(PipelineNode):
     DIAGNOSTIC_TASK = "marker detection"
 
     def __init__(self, **kwargs: Any) -> None:
+        self._detector: MarkerDetector | ClassicalDetector | None = None
+        self._fallback = False
+        self._last_count = 0
         super().__init__("marker_segmentation", PARAMS, **kwargs)
-        self.check_choices()
+
+    def configure(self) -> None:
+        """Load the C-arm and the detector (the ONNX model); create the topics."""
         self.carm_source = CArmSource(self)
         # At start-up a missing model falls back to the classical detector, loudly (log
         # and a WARN diagnostic); a run-time change to a missing model is refused instead.
@@ -91,9 +96,12 @@ class MarkerSegmentationNode(PipelineNode):
             self.get_logger().warning(
                 "marker model not found: using the classical detector (less accurate)"
             )
-        self._pub = self.create_publisher(PointCloud2, "stent/markers_2d", RELIABLE_QOS)
-        self.create_subscription(Image, "stent/image", self._on_image, RELIABLE_QOS)
-        self._last_count = 0
+        self._pub = self.output(PointCloud2, "stent/markers_2d", RELIABLE_QOS)
+        self.subscribe(Image, "stent/image", self._on_image, RELIABLE_QOS)
+
+    def release(self) -> None:
+        """Drop the detector (the model's session)."""
+        self._detector = None
 
     def _make_detector(
         self, kind: str, model_path: str, threshold: float, resample: bool, fallback: bool = False
@@ -136,7 +144,7 @@ class MarkerSegmentationNode(PipelineNode):
     def diagnostic_values(self) -> dict[str, Any]:
         """The detector class and model, the last frame's marker count, the fallback flag."""
         return {
-            "detector": type(self._detector).__name__,
+            "detector": type(self._detector).__name__ if self._detector is not None else "",
             "model": str(getattr(self._detector, "model_path", "") or ""),
             "markers_last_frame": self._last_count,
             "fallback_to_classical": self._fallback,
@@ -150,7 +158,7 @@ class MarkerSegmentationNode(PipelineNode):
             image = msg_to_image(msg)
         except Exception as exc:
             raise FrameRejectedError(str(exc)) from exc
-        det = self._detector.detect(image, self.carm_source.carm)
+        det = self._detector.detect(image, self.carm_source.carm_at(msg.header.stamp))
         for stage, ms in det.timings_ms.items():
             self.stats.add_latency(f"detect_{stage}", ms)
         self._last_count = len(det)

@@ -13,6 +13,16 @@ under it. ``/diagnostics`` alone is absolute, as ROS expects (one aggregator for
 robot). Every node has the parameters ``source_frame`` and ``isocenter_frame`` (the two
 frame ids, msg_adapters.frames) and ``hardware_id``.
 
+Lifecycle: every node is a ``rclpy.lifecycle.LifecycleNode`` (a managed node). The
+constructor only declares parameters and the diagnostics publisher; ``configure`` loads
+what the node needs (design, C-arm, model: :meth:`PipelineNode.configure`) and creates
+its publishers (lifecycle publishers) and subscriptions; ``activate`` starts processing;
+``deactivate`` stops it (frames arriving meanwhile are counted as ``frames_inactive`` and
+not processed) and keeps every state (design, model, smoother); ``cleanup`` releases it
+all; ``shutdown`` cleans up from any state. With the read-only parameter ``autostart``
+(default true) the node configures and activates itself at construction, so plain
+start-up needs no lifecycle manager; a failed autostart raises the configure error.
+
 Diagnostics are named as diagnostic_updater names them: ``"<node name>: <task>"``
 (the node's :attr:`PipelineNode.DIAGNOSTIC_TASK`, e.g. ``"segment_pose: segment poses"``),
 with ``hardware_id`` the parameter, or the C-arm's name when it is empty. Levels of the
@@ -40,8 +50,14 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.node import Node
+from rclpy.lifecycle import (
+    LifecycleNode,
+    LifecyclePublisher,
+    LifecycleState,
+    TransitionCallbackReturn,
+)
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -157,12 +173,17 @@ class Param:
 
 @dataclass
 class NodeStats:
-    """Counters and latency windows of one node (ms)."""
+    """Counters and latency windows of one node (ms).
+
+    ``inactive`` counts input frames that arrived while the node was not active (they
+    are not processed and not in ``frames_in``).
+    """
 
     frames_in: int = 0
     frames_out: int = 0
     dropped: int = 0
     rejected: int = 0
+    inactive: int = 0
     last_reason: str = ""
     latency_ms: dict[str, deque] = field(default_factory=dict)
 
@@ -221,11 +242,25 @@ COMMON_PARAMS = (
         "",
         "hardware_id of the diagnostics ('' = the C-arm's name)",
     ),
+    Param(
+        "autostart",
+        True,
+        "configure and activate at start-up (false: wait for a lifecycle manager)",
+        read_only=True,
+    ),
 )
 
 
-class PipelineNode(Node):
+def _state_label(state: Any) -> str:
+    return state[1] if isinstance(state, tuple) else str(state)
+
+
+class PipelineNode(LifecycleNode):
     """Base of the graph's nodes (module docstring).
+
+    Subclasses put everything they load and every publisher and subscription in
+    :meth:`configure` (run by the ``configure`` transition), and drop what they loaded in
+    :meth:`release` (``cleanup``); their constructor only calls this one.
 
     Args:
         node_name: the node's name.
@@ -233,9 +268,12 @@ class PipelineNode(Node):
         **kwargs: passed to ``rclpy.node.Node`` (``context``, ``namespace``,
             ``parameter_overrides``, ...).
 
+    Raises:
+        Exception: with ``autostart``, the error that made ``configure`` fail.
+
     Attributes:
         DIAGNOSTIC_TASK: the task part of the summary's name, ``"<node>: <task>"``.
-        carm_source: the node's C-arm (set by the nodes that follow one).
+        carm_source: the node's C-arm (set by the nodes that follow one, once configured).
     """
 
     DIAGNOSTIC_TASK = "frames"
@@ -247,6 +285,10 @@ class PipelineNode(Node):
             self.declare_parameter(p.name, p.default, p.descriptor())
         self.stats = NodeStats()
         self.carm_source: CArmSource | None = None
+        self.configured = False
+        self.active = False
+        self.configure_error: BaseException | None = None
+        self._entities: list[Any] = []  # publishers and subscriptions made in configure
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RELIABLE_QOS)
         self._diag_timer = self.create_timer(
             self.param("diagnostics_period_s"), self.publish_diagnostics
@@ -254,6 +296,131 @@ class PipelineNode(Node):
         self._last_stamp: Any = None
         self._last_input = -math.inf  # time.monotonic() of the last frame
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        change = getattr(self, "_service_change_state", None)
+        if change is not None:  # an invalid transition id answers failure, not an exception
+            change.callback = self._guarded(change.callback)
+        if self.param("autostart"):
+            self.autostart()
+
+    # ------------------------------------------------------------------ lifecycle
+    @staticmethod
+    def _guarded(callback: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+        def change_state(request: Any, response: Any) -> Any:
+            try:
+                return callback(request, response)
+            except Exception:  # rclpy raises RCLError for a transition not valid here
+                response.success = False
+                return response
+
+        return change_state
+
+    def autostart(self) -> None:
+        """Configure and activate (``autostart``); raises what made ``configure`` fail."""
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise self.configure_error or RuntimeError(f"{self.get_name()}: configure failed")
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise RuntimeError(f"{self.get_name()}: activate failed")
+
+    def lifecycle_state(self) -> str:
+        """The current state's label (``unconfigured``, ``inactive``, ``active``, ...)."""
+        return _state_label(self._state_machine.current_state)
+
+    def configure(self) -> None:
+        """Load what the node needs and create its topics (override; raise to refuse)."""
+
+    def release(self) -> None:
+        """Drop what :meth:`configure` loaded (override; publishers are destroyed here)."""
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``configure``: validate the parameters and run :meth:`configure`."""
+        self.configure_error = None
+        try:
+            self.check_choices()
+            self.configure()
+        except Exception as exc:  # refused: back to unconfigured, the reason logged
+            self.configure_error = exc
+            self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+            self._release_all()
+            return TransitionCallbackReturn.FAILURE
+        self.configured = True
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``activate``: enable the lifecycle publishers and start processing frames."""
+        result = super().on_activate(state)
+        self.active = result == TransitionCallbackReturn.SUCCESS
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``deactivate``: stop processing; every loaded state is kept."""
+        self.active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``cleanup``: destroy the topics and drop what ``configure`` loaded."""
+        self._release_all()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``shutdown`` (from any state): stop and release everything."""
+        self.active = False
+        if self.configured:
+            self._release_all()
+        return super().on_shutdown(state)
+
+    def _release_all(self) -> None:
+        self.active = False
+        for entity in reversed(self._entities):
+            if isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif isinstance(entity, Publisher):
+                self.destroy_publisher(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._entities.clear()
+        self.release()
+        self.carm_source = None
+        self.configured = False
+
+    def output(self, msg_type: Any, topic: str, qos: QoSProfile) -> LifecyclePublisher:
+        """A lifecycle publisher (publishes only while active), released on cleanup."""
+        pub = self.create_lifecycle_publisher(msg_type, topic, qos)
+        if self.active:  # made while active (a new design's topics): enable it now
+            pub.on_activate(None)
+        self._entities.append(pub)
+        return pub
+
+    def drop_output(self, pub: LifecyclePublisher) -> None:
+        """Destroy a publisher made by :meth:`output` before cleanup."""
+        if pub in self._entities:
+            self._entities.remove(pub)
+        self.destroy_lifecycle_publisher(pub)
+
+    def subscribe(
+        self,
+        msg_type: Any,
+        topic: str,
+        callback: Callable[[Any], None],
+        qos: QoSProfile,
+        frames: bool = True,
+    ) -> Any:
+        """A subscription released on cleanup; ``frames``: processed only while active.
+
+        A message of a ``frames`` input that arrives while the node is not active is
+        counted (``stats.inactive``, the ``frames_inactive`` diagnostic value) and dropped.
+        """
+        if frames:
+            inner = callback
+
+            def callback(msg: Any) -> None:
+                if self.active:
+                    inner(msg)
+                else:
+                    self.stats.inactive += 1
+
+        sub = self.create_subscription(msg_type, topic, callback, qos)
+        self._entities.append(sub)
+        return sub
 
     # ------------------------------------------------------------------ parameters
     def param(self, name: str) -> Any:
@@ -276,7 +443,7 @@ class PipelineNode(Node):
                     reason=f"{p.name}: {p.value!r} is not one of {', '.join(spec.choices)}",
                 )
             values[p.name] = p.value
-        if not values:
+        if not values or not self.configured:  # unconfigured: read at configure
             return SetParametersResult(successful=True)
         try:
             self.apply_parameters(values)
@@ -357,6 +524,11 @@ class PipelineNode(Node):
         self.get_logger().warning(f"rejected frame {t:.6f}: {reason}", throttle_duration_sec=1.0)
         self._publish([self._status(level, f"rejected frame: {reason}")], stamp)
 
+    def warn(self, message: str, stamp: Any = None) -> None:
+        """Publish a WARN status on ``/diagnostics`` at once (not a rejected frame)."""
+        self.get_logger().warning(message, throttle_duration_sec=1.0)
+        self._publish([self._status(DiagnosticLevel.WARN, message)], stamp)
+
     # ------------------------------------------------------------------ diagnostics
     def diagnostic_values(self) -> dict[str, Any]:
         """Extra key/values of the node's summary status (override to add)."""
@@ -373,6 +545,8 @@ class PipelineNode(Node):
             "frames_out": s.frames_out,
             "dropped": s.dropped,
             "rejected": s.rejected,
+            "frames_inactive": s.inactive,
+            "lifecycle_state": self.lifecycle_state(),
             "last_reject_reason": s.last_reason,
             **s.percentiles(),
             **self.diagnostic_values(),
@@ -388,6 +562,8 @@ class PipelineNode(Node):
     def summary_level(self) -> tuple[DiagnosticLevel, str]:
         """Level and message of the periodic summary (levels: module docstring)."""
         s = self.stats
+        if not self.active:
+            return DiagnosticLevel.STALE, f"{self.lifecycle_state()}: not processing"
         if s.frames_in == 0:
             return DiagnosticLevel.STALE, "waiting for input"
         quiet_s = time.monotonic() - self._last_input

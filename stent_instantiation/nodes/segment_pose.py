@@ -1,11 +1,12 @@
 """``segment_pose``: classify the markers and pose every stent segment (RPnP).
 
 Subscribes ``stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
--1 = classify automatically), runs :func:`stent_instantiation.classify.classify_markers`
-(warm-started from the previous frame's solution when ``warm_start``), refines the poses
+-1 = classify automatically), runs :func:`stent_instantiation.pipeline.classify_frame`
+(a frame whose detections look like noise is rejected; warm-started from the previous
+frame's solution when ``warm_start``), refines the poses
 (:func:`stent_instantiation.pipeline.refine_segment_poses`: four-marker segments
 checked against their neighbours, each pose with its segment's radial scale when
-``radial_scale``), optionally smooths
+``radial_scale``, every pose checked for physical plausibility, docs/pose.md), optionally smooths
 the poses over a short window and flags jumps (:mod:`stent_instantiation.pose.smoothing`),
 and publishes, all stamped with the image's stamp:
 
@@ -54,7 +55,8 @@ from msg_adapters import (
     poses_to_msg,
     segment_status_msg,
 )
-from stent_instantiation.classify import Classification, classify_markers
+from stent_instantiation.classify import Classification
+from stent_instantiation.classify.noise_frame import NoiseFrameError
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import resolve_design
 from stent_instantiation.nodes.carm_source import CArmSource
@@ -69,11 +71,12 @@ from stent_instantiation.nodes.pipeline_node import (
 from stent_instantiation.pipeline import (
     InstantiatorConfig,
     RefinedPoses,
+    classify_frame,
     refine_segment_poses,
 )
 from stent_instantiation.pose.radial_scale import RadialScaleConfig
 from stent_instantiation.pose.smoothing import PoseSmoother
-from stent_instantiation.pose.status import SegmentStatus, cap_ambiguous
+from stent_instantiation.pose.status import SegmentStatus
 
 PARAMS = (
     design_file_param(),
@@ -97,7 +100,13 @@ PARAMS = (
         "frame-to-frame turn flagged as a jump (deg)",
         bounds=(0.0, 180.0),
     ),
-    Param("publish_ambiguous", True, "publish the poses of ambiguous segments"),
+    Param(
+        "publish_ambiguous",
+        False,
+        "publish the poses of ambiguous segments too (default false, the safe choice: only "
+        "ok segments, whose poses passed every check, reach the planner; ambiguous ones "
+        "are still reported on stent/segment_status)",
+    ),
     Param(
         "failed_encoding",
         "omit",
@@ -115,22 +124,27 @@ class SegmentPoseNode(PipelineNode):
     DIAGNOSTIC_TASK = "segment poses"
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("segment_pose", PARAMS, **kwargs)
-        self.check_choices()
-        self._set_design(load_design(resolve_design(self.param("design_file"))))
+        self._design: Any = None
         self._previous: Classification | None = None
-        self._smoother = self._new_smoother()
-        self.carm_source = CArmSource(self, self._on_view_change)
         self._status_counts = {s.value: 0 for s in SegmentStatus}
         self._jumps = 0
-        self._pub_status = self.create_publisher(
-            DiagnosticArray, "stent/segment_status", RELIABLE_QOS
-        )
-        self._pub_labeled = self.create_publisher(
-            PointCloud2, "stent/markers_2d_labeled", RELIABLE_QOS
-        )
-        self._pub_poses = self.create_publisher(PoseArray, "stent/segment_poses", RELIABLE_QOS)
-        self.create_subscription(PointCloud2, "stent/markers_2d", self._on_markers, RELIABLE_QOS)
+        super().__init__("segment_pose", PARAMS, **kwargs)
+
+    def configure(self) -> None:
+        """Load the design and the C-arm, start the smoother; create the topics."""
+        self._set_design(load_design(resolve_design(self.param("design_file"))))
+        self._previous = None
+        self._smoother = self._new_smoother()
+        self.carm_source = CArmSource(self, self._on_view_change)
+        self._pub_status = self.output(DiagnosticArray, "stent/segment_status", RELIABLE_QOS)
+        self._pub_labeled = self.output(PointCloud2, "stent/markers_2d_labeled", RELIABLE_QOS)
+        self._pub_poses = self.output(PoseArray, "stent/segment_poses", RELIABLE_QOS)
+        self.subscribe(PointCloud2, "stent/markers_2d", self._on_markers, RELIABLE_QOS)
+
+    def release(self) -> None:
+        """Drop the design, the warm start and the smoother's history."""
+        self._design = None
+        self._previous = None
 
     def _new_smoother(self, changes: Mapping[str, Any] | None = None) -> PoseSmoother:
         """A smoother from the parameters, with ``changes`` (not yet set) taking precedence."""
@@ -171,8 +185,8 @@ class SegmentPoseNode(PipelineNode):
     def diagnostic_values(self) -> dict[str, Any]:
         """Design, C-arm updates, jumps and the running count of each segment status."""
         return {
-            "design": self._design.name,
-            "carm_updates": self.carm_source.updates,
+            "design": self._design.name if self._design is not None else "",
+            "carm_updates": self.carm_source.updates if self.carm_source is not None else 0,
             "jumps": self._jumps,
             **{f"segments_{k}": v for k, v in self._status_counts.items()},
         }
@@ -186,15 +200,23 @@ class SegmentPoseNode(PipelineNode):
         except Exception as exc:
             raise FrameRejectedError(str(exc)) from exc
         known = np.column_stack([markers.segment, markers.type])
-        carm = self.carm_source.carm
-        cls = classify_markers(
-            self._design,
-            carm,
-            markers.uv,
-            None if np.all(np.isnan(markers.score)) else np.nan_to_num(markers.score, nan=0.0),
-            previous=self._previous if self.param("warm_start") else None,
-            known=known if np.any(known >= 0) else None,
+        carm = self.carm_source.carm_at(msg.header.stamp)
+        config = InstantiatorConfig(
+            radial_scale=RadialScaleConfig(enabled=self.param("radial_scale"))
         )
+        try:  # noise frames refused, isolated detections left out (as Instantiator.solve)
+            cls = classify_frame(
+                self._design,
+                carm,
+                markers.uv,
+                None if np.all(np.isnan(markers.score)) else np.nan_to_num(markers.score, nan=0.0),
+                previous=self._previous if self.param("warm_start") else None,
+                config=config,
+                known=known if np.any(known >= 0) else None,
+            )
+        except NoiseFrameError as exc:
+            self._previous = None
+            raise FrameRejectedError(f"detections look like noise: {exc}") from exc
         for stage, ms in cls.timings_ms.items():
             self.stats.add_latency(f"classify_{stage}", ms)
         if cls.n_ok == 0 and not any(s.status == SegmentStatus.AMBIGUOUS for s in cls.segments):
@@ -207,11 +229,17 @@ class SegmentPoseNode(PipelineNode):
             carm,
             markers.uv,
             cls,
-            InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=self.param("radial_scale"))),
+            config,
             self._markers_local,
         )
         R, t = refined.R, refined.t
-        statuses = refined.statuses(cls)
+        statuses = refined.statuses(cls)  # implausible poses are failed (pose.plausibility)
+        if not any(s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in statuses):
+            self._previous = None
+            raise FrameRejectedError(
+                "no stent segment has a plausible pose: "
+                + "; ".join(r for r in refined.reasons(cls) if r)
+            )
         for s in statuses:
             self._status_counts[s.value] += 1
         valid = np.array(
@@ -266,11 +294,9 @@ class SegmentPoseNode(PipelineNode):
         frame_id: str,
     ) -> DiagnosticArray:
         reports = []
+        reasons, confidences = refined.reasons(cls), refined.confidences(cls)
         for s, status, j in zip(cls.segments, statuses, jump, strict=True):
-            reason, confidence = s.reason, float(s.confidence)
-            if refined.resolved_from_neighbours[s.index]:
-                reason = "; ".join(r for r in (reason, RefinedPoses.NEIGHBOUR_REASON) if r)
-                confidence = cap_ambiguous(confidence)
+            reason, confidence = reasons[s.index], confidences[s.index]
             reports.append(
                 SegmentReport(
                     segment=int(s.index),
