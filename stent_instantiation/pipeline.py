@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from itertools import pairwise
 
 import numpy as np
 
@@ -248,7 +249,7 @@ class Instantiator:
         """
         centres = np.array([s.center_height_mm for s in self.design.segments])
         while True:
-            _require_usable(statuses, reasons)
+            require_enough_posed(statuses, reasons, self.config.plausibility.require_adjacent_pair)
             shape = self.shape_builder.build(refined.R, refined.t, statuses, refined.radial_scale)
             R = np.array([sp.R for sp in shape.segments])
             t = np.array([sp.t for sp in shape.segments])
@@ -413,9 +414,28 @@ def _join(*parts: str) -> str:
     return "; ".join(p for p in parts if p)
 
 
-def _require_usable(statuses: list[SegmentStatus], reasons: list[str]) -> None:
-    """Raise :class:`ShapeError` unless some segment is ``ok`` or ``ambiguous``."""
-    if any(s in _POSED for s in statuses):
+def require_enough_posed(
+    statuses: list[SegmentStatus], reasons: list[str], adjacent_pair: bool = False
+) -> None:
+    """Raise :class:`ShapeError` unless enough segments are ``ok`` or ``ambiguous``.
+
+    The rule of :meth:`Instantiator.solve` and of the ``segment_pose`` node, applied to
+    the statuses before the shape stage and after each of its passes.
+
+    Some segment must be; with ``adjacent_pair``
+    (:attr:`PlausibilityConfig.require_adjacent_pair`) and two or more segments, two
+    adjacent ones must be.
+    """
+    posed = [s in _POSED for s in statuses]
+    if len(posed) >= 2 and adjacent_pair and any(posed):
+        if any(a and b for a, b in pairwise(posed)):
+            return
+        lone = ", ".join(str(i) for i, p in enumerate(posed) if p)
+        raise ShapeError(
+            f"no two adjacent stent segments have a usable pose (only segment(s) {lone}): "
+            "too little to instantiate the graft"
+        )
+    if any(posed):
         return
     why = "; ".join(
         f"segment {i}: {r or s.value}"

@@ -73,10 +73,12 @@ from stent_instantiation.pipeline import (
     RefinedPoses,
     classify_frame,
     refine_segment_poses,
+    require_enough_posed,
 )
 from stent_instantiation.pose.radial_scale import RadialScaleConfig
 from stent_instantiation.pose.smoothing import PoseSmoother
 from stent_instantiation.pose.status import SegmentStatus
+from stent_instantiation.shape.builder import ShapeError
 
 PARAMS = (
     design_file_param(),
@@ -234,12 +236,13 @@ class SegmentPoseNode(PipelineNode):
         )
         R, t = refined.R, refined.t
         statuses = refined.statuses(cls)  # implausible poses are failed (pose.plausibility)
-        if not any(s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) for s in statuses):
-            self._previous = None
-            raise FrameRejectedError(
-                "no stent segment has a plausible pose: "
-                + "; ".join(r for r in refined.reasons(cls) if r)
+        try:  # the Instantiator's rule: two adjacent segments posed, or nothing is built
+            require_enough_posed(
+                statuses, list(refined.reasons(cls)), config.plausibility.require_adjacent_pair
             )
+        except ShapeError as exc:
+            self._previous = None
+            raise FrameRejectedError(str(exc)) from exc
         for s in statuses:
             self._status_counts[s.value] += 1
         valid = np.array(

@@ -79,6 +79,12 @@ class PlausibilityConfig:
             poses before it. The shape stage's continuity constraints move segments
             along the viewing ray; two segments that explain the same detections at
             different depths end up on top of each other there.
+        require_adjacent_pair: a graft of two or more segments is instantiated only when
+            two adjacent segments are posed (``ok`` / ``ambiguous``), each confirming the
+            other through the neighbours' check; one posed segment among interpolated
+            ones is what a classifier finds in noise (a lone five-point pattern among a
+            hundred or more detections), and a graft built from it would be almost all
+            interpolation.
 
     Raises:
         PlausibilityError: a field out of its range (names the field and the value).
@@ -91,6 +97,7 @@ class PlausibilityConfig:
     neighbour_max_lateral: float = 2.0
     neighbour_min_distance: float = 0.15
     neighbours_after_shape: bool = True
+    require_adjacent_pair: bool = True
 
     def __post_init__(self) -> None:
         for name in ("depth_margin_mm", "fov_margin_fraction", "neighbour_min_distance"):

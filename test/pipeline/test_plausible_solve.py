@@ -76,13 +76,21 @@ def test_uniform_centres_give_no_graft(solvers) -> None:
     """56 uniform centres: "error: Singular matrix" before.
 
     Fewer than 2.5 x the design's 25 markers, so not a noise frame by count; the
-    classifier finds two segments on the same detections, which the shape stage puts
-    on top of each other.
+    classifier poses two segments, 0 and 4, far apart: no two adjacent segments confirm
+    each other (``PlausibilityConfig.require_adjacent_pair``). Without that rule the
+    shape stage puts two segments found on the same detections on top of each other.
     """
     solver = solvers["fenestrated"]
     uv, _ = read_markers_file(REPRO / "fenestrated_singular_uniform.json", solver.design)
-    with pytest.raises(ShapeError, match=r"implausible pose: centre 1\.7 mm away"):
+    with pytest.raises(ShapeError, match=r"no two adjacent stent segments .* \(only segment"):
         solver.solve(uv)
+    lax = Instantiator(
+        solver.design,
+        solver.carm,
+        InstantiatorConfig(plausibility=PlausibilityConfig(require_adjacent_pair=False)),
+    )
+    with pytest.raises(ShapeError, match=r"implausible pose: centre 1\.7 mm away"):
+        lax.solve(uv)
     noisy = np.vstack([uv, uv[:10] + [[37.0, -53.0]]])  # 66 detections: tested
     with pytest.raises(NoiseFrameError, match="detections look like noise: 66 detections"):
         solver.solve(noisy)
