@@ -5,13 +5,17 @@
 /**:
   ros__parameters:
     design_file: fenestrated        # design YAML path or shipped name
-    carm_file: flat_panel_512       # C-arm YAML path or shipped name (start value;
-                                    # /fluoro/carm messages update the view)
+    carm_file: flat_panel_512       # C-arm YAML path or shipped name (start value; the
+                                    # view from /tf_static wins, then fluoro/carm messages;
+                                    # a frame's CameraInfo wins for the intrinsics)
     diagnostics_period_s: 1.0
     source_frame: xray_source       # frame id of the X-ray source (REP 103 optical axes) when
                                     # the input image's header.frame_id is empty
     isocenter_frame: carm_isocenter
     hardware_id: ""                 # diagnostics hardware_id ("" = the C-arm's name)
+    autostart: true                 # configure and activate at start-up; false: stay
+                                    # unconfigured for a lifecycle manager (read-only;
+                                    # launch: lifecycle:=manual, bringup --lifecycle)
 
 /**/fluoro_ingest:
   ros__parameters:
@@ -22,6 +26,10 @@
     in_flight_timeout_s: 0.5
     min_dynamic_range: 0.000001     # below: all-black / constant frame, refused
     marker_polarity: bright         # bright: log image | dark: markers dark | transmission: raw counts
+    camera_info_required: false     # true: reject a frame without a CameraInfo of its stamp
+                                    # (false: the configured C-arm's intrinsics)
+    camera_info_tolerance_px: 0.5   # CameraInfo fx/fy/cx/cy further than this from the
+                                    # C-arm's: a WARN diagnostic (the CameraInfo is used)
 
 /**/marker_segmentation:
   ros__parameters:
@@ -42,7 +50,7 @@
     smoothing_window: 1             # poses averaged per segment (1 = none)
     jump_threshold_mm: 5.0
     jump_threshold_deg: 10.0
-    publish_ambiguous: true
+    publish_ambiguous: false        # true: ambiguous segments' poses too (default false: ok only)
     failed_encoding: omit           # omit (NaN-free, status pose_index maps entries) | "nan" | zero
 
 /**/graft_mesh:

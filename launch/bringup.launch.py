@@ -1,14 +1,17 @@
-"""The stent_instantiation graph in one process (``stent-instantiation bringup``).
+"""The stent_instantiation graph in one process (``stent_instantiation_bringup``).
 
     ros2 launch stent_instantiation bringup.launch.py namespace:=cath1
 
 The four nodes in one process, each on its own executor thread (docs/ros.md,
-"Executors"): the lowest latency, no DDS transport between the stages. The package has
-no console script of its own for this graph, so the ``stent-instantiation`` command's
-``bringup`` subcommand runs as a process (``lib/stent_instantiation/stent-instantiation``,
-where ``ros2 run`` finds it), with the ROS arguments that ``launch_ros`` would give a
-node: ``-r __ns:=`` (the namespace pushed here, nested namespaces included), the
-remappings and ``--log-level``. The arguments are those of ``stent_instantiation.launch.py``
+"Executors"): the lowest latency, no DDS transport between the stages. It is the
+package's console script ``stent_instantiation_bringup`` (``lib/stent_instantiation/``,
+where ``ros2 run`` finds it), started as a ``launch_ros`` Node: the namespace pushed here
+reaches it as ``-r __ns:=`` (nested namespaces included), the input remappings and
+``--log-level`` as ROS arguments. The parameter file and the lifecycle mode are the
+script's own options (``--params``, ``--lifecycle auto|manual``: bringup drives the
+transitions itself, so ``lifecycle:=manual`` leaves the nodes unconfigured for a
+lifecycle manager). The Node has no ``name``: a ``__node`` remapping would rename all
+four nodes of the process. The arguments are those of ``stent_instantiation.launch.py``
 (its helpers are reused), RViz and the Fast DDS profile too (one process needs no
 profile, but ``play`` or RViz in another process does, docs/ros.md).
 """
@@ -17,11 +20,13 @@ import importlib.util
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import ExecuteProcess, GroupAction, OpaqueFunction
+from launch.actions import GroupAction, OpaqueFunction
 from launch.launch_description import LaunchDescription
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import PushRosNamespace
-from launch_ros.substitutions import ExecutableInPackage
+from launch_ros.actions import Node, PushRosNamespace
+
+#: The one-process graph's console script (setup.py).
+EXECUTABLE = "stent_instantiation_bringup"
 
 
 def _graph_launch():
@@ -36,25 +41,16 @@ def _graph_launch():
 GRAPH = _graph_launch()
 
 
-def bringup_process(context) -> list:
-    """``stent-instantiation bringup`` with the launch arguments as ROS arguments."""
-    ros_args = ["--log-level", LaunchConfiguration("log_level").perform(context)]
-    for topic, target in GRAPH.input_remappings():
-        ros_args += ["-r", f"{topic}:={target.perform(context)}"]
-    namespace = context.launch_configurations.get("ros_namespace", "")
-    if namespace:
-        ros_args += ["-r", f"__ns:={namespace}"]
+def bringup_node(context) -> list:
+    """``stent_instantiation_bringup`` with the launch arguments."""
+    lifecycle = "auto" if GRAPH.autostart(context) else "manual"
     return [
-        ExecuteProcess(
-            cmd=[
-                ExecutableInPackage(executable="stent-instantiation", package=GRAPH.PACKAGE),
-                "bringup",
-                "--params",
-                LaunchConfiguration("params_file"),
-                "--ros-args",
-                *ros_args,
-            ],
-            name="bringup",
+        Node(
+            package=GRAPH.PACKAGE,
+            executable=EXECUTABLE,
+            arguments=["--params", LaunchConfiguration("params_file"), "--lifecycle", lifecycle],
+            remappings=GRAPH.input_remappings(context),
+            ros_arguments=["--log-level", LaunchConfiguration("log_level")],
             output="screen",
         )
     ]
@@ -67,7 +63,7 @@ def generate_launch_description() -> LaunchDescription:
         [
             PushRosNamespace(LaunchConfiguration("namespace")),
             GRAPH.dds_environment(share),
-            OpaqueFunction(function=bringup_process),
+            OpaqueFunction(function=bringup_node),
             GRAPH.rviz_node(share),
         ]
     )

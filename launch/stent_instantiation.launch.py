@@ -7,7 +7,12 @@ package's console scripts), each with the shipped ``config/pipeline.yaml`` (or
 ``params_file``), all under ``namespace``. The node topics are relative names
 (``fluoro/image_raw``, ``stent/...``), so the namespace applies to every one of them:
 ``namespace:=cath1`` gives ``/cath1/stent/graft_mesh``. ``image_topic`` / ``carm_topic``
-remap the two inputs (a relative name resolves in the namespace, an absolute one does not).
+remap the two inputs (a relative name resolves in the namespace, an absolute one does not);
+``camera_info_topic`` remaps the ingest node's CameraInfo input, which is otherwise the
+image's sibling as image_transport names it (``/carm/camera_info`` for
+``image_topic:=/carm/image_raw``). ``lifecycle:=manual`` sets every node's ``autostart``
+parameter to false (the nodes wait, unconfigured, for a lifecycle manager); ``auto`` (the
+default) lets each configure and activate itself.
 
 Several processes on one host need the Fast DDS profile that docs/ros.md prescribes
 (``config/fastdds_large_messages.xml``: a 512 x 512 mono16 frame does not fit Fast DDS's
@@ -19,7 +24,12 @@ is already set. The one-process graph is ``bringup.launch.py``. Arguments:
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
+from launch.actions import (
+    DeclareLaunchArgument,
+    GroupAction,
+    OpaqueFunction,
+    SetEnvironmentVariable,
+)
 from launch.conditions import IfCondition
 from launch.launch_description import LaunchDescription
 from launch.substitutions import EnvironmentVariable, LaunchConfiguration
@@ -30,14 +40,10 @@ PACKAGE = "stent_instantiation"
 NODES = ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh")
 #: The inputs the nodes subscribe to (relative names) and the argument remapping each.
 INPUTS = (("fluoro/image_raw", "image_topic"), ("fluoro/carm", "carm_topic"))
-#: Topics of config/stent_instantiation.rviz besides the image, as the graph names them.
-RVIZ_TOPICS = (
-    "stent/graft_mesh",
-    "stent/target_paths",
-    "stent/stent_wires",
-    "stent/centerline",
-    "stent/segment_poses",
-)
+#: The ingest node's CameraInfo input (the sibling of ``fluoro/image_raw``).
+CAMERA_INFO = "fluoro/camera_info"
+#: ``lifecycle`` argument -> the nodes' ``autostart`` parameter.
+LIFECYCLE_AUTOSTART = {"auto": True, "manual": False}
 #: docs/ros.md, "Several processes on one host": the variable and the shipped profile.
 DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 DDS_PROFILE = os.path.join("config", "fastdds_large_messages.xml")
@@ -76,6 +82,19 @@ def launch_arguments(share: str) -> list[DeclareLaunchArgument]:
             "the namespace)",
         ),
         DeclareLaunchArgument(
+            "camera_info_topic",
+            default_value="",
+            description="input sensor_msgs/CameraInfo topic of the ingest node; empty: the "
+            "image's sibling, <image_topic's namespace>/camera_info (image_transport's rule)",
+        ),
+        DeclareLaunchArgument(
+            "lifecycle",
+            default_value="auto",
+            choices=list(LIFECYCLE_AUTOSTART),
+            description="auto: every node configures and activates itself (autostart); "
+            "manual: the nodes stay unconfigured for a lifecycle manager",
+        ),
+        DeclareLaunchArgument(
             "log_level",
             default_value="info",
             description="log level of the nodes: debug, info, warn, error or fatal",
@@ -96,20 +115,65 @@ def dds_environment(share: str) -> SetEnvironmentVariable:
     )
 
 
-def input_remappings() -> list[tuple[str, LaunchConfiguration]]:
-    """``image_topic`` / ``carm_topic`` applied to the inputs' names."""
-    return [(topic, LaunchConfiguration(argument)) for topic, argument in INPUTS]
+def camera_info_sibling(image_topic: str) -> str:
+    """The CameraInfo topic beside ``image_topic`` (image_transport: same namespace)."""
+    parent = image_topic.rstrip("/").rpartition("/")[0]
+    if not parent:
+        return "/camera_info" if image_topic.startswith("/") else "camera_info"
+    return parent + "/camera_info"
+
+
+def input_remappings(context) -> list[tuple[str, str]]:
+    """``image_topic`` / ``carm_topic`` / ``camera_info_topic`` applied to the inputs.
+
+    A ``camera_info_topic`` remaps both ``fluoro/camera_info`` and the sibling of a
+    remapped image (the name the ingest node then asks for); empty, neither.
+    """
+    remaps = [(topic, LaunchConfiguration(arg).perform(context)) for topic, arg in INPUTS]
+    camera_info = LaunchConfiguration("camera_info_topic").perform(context)
+    if camera_info:
+        remaps.append((CAMERA_INFO, camera_info))
+        sibling = camera_info_sibling(remaps[0][1])
+        if sibling != CAMERA_INFO:
+            remaps.append((sibling, camera_info))
+    return remaps
+
+
+def autostart(context) -> bool:
+    """The nodes' ``autostart`` for the ``lifecycle`` argument."""
+    value = LaunchConfiguration("lifecycle").perform(context)
+    if value not in LIFECYCLE_AUTOSTART:
+        known = ", ".join(LIFECYCLE_AUTOSTART)
+        raise RuntimeError(f"lifecycle must be one of {known}, got {value!r}")
+    return LIFECYCLE_AUTOSTART[value]
+
+
+def graph_nodes(context) -> list[Node]:
+    """The four nodes with the parameter file, ``autostart`` and the input remappings."""
+    remappings = input_remappings(context)
+    parameters = [LaunchConfiguration("params_file"), {"autostart": autostart(context)}]
+    return [
+        Node(
+            package=PACKAGE,
+            executable=name,
+            name=name,
+            parameters=parameters,
+            remappings=remappings,
+            ros_arguments=["--log-level", LaunchConfiguration("log_level")],
+            output="screen",
+        )
+        for name in NODES
+    ]
 
 
 def rviz_node(share: str) -> Node:
-    """rviz2 with the shipped config, its absolute topics mapped into the namespace.
+    """rviz2 with the shipped config, in the namespace of the graph.
 
-    The config names ``/fluoro/image_raw`` and ``/stent/...``; each is remapped to the
-    graph's relative name (the image to ``image_topic``), so RViz shows the graph of its
-    namespace. With relative names in the config these rules match nothing and do no harm.
+    The config names the graph's topics relatively (``stent/graft_mesh``, ...), so RViz
+    resolves them in its own namespace, the graph's; only the image follows
+    ``image_topic``.
     """
-    remappings = [("/fluoro/image_raw", LaunchConfiguration("image_topic"))]
-    remappings += [("/" + topic, topic) for topic in RVIZ_TOPICS]
+    remappings = [("fluoro/image_raw", LaunchConfiguration("image_topic"))]
     return Node(
         package="rviz2",
         executable="rviz2",
@@ -124,23 +188,11 @@ def rviz_node(share: str) -> Node:
 def generate_launch_description() -> LaunchDescription:
     """The four nodes and optional RViz in one namespace, with the DDS profile."""
     share = get_package_share_directory(PACKAGE)
-    nodes = [
-        Node(
-            package=PACKAGE,
-            executable=name,
-            name=name,
-            parameters=[LaunchConfiguration("params_file")],
-            remappings=input_remappings(),
-            ros_arguments=["--log-level", LaunchConfiguration("log_level")],
-            output="screen",
-        )
-        for name in NODES
-    ]
     group = GroupAction(
         [
             PushRosNamespace(LaunchConfiguration("namespace")),
             dds_environment(share),
-            *nodes,
+            OpaqueFunction(function=graph_nodes),
             rviz_node(share),
         ]
     )

@@ -5,8 +5,9 @@ messages (metres, REP 103): stamps and headers (``header``), the graph's frame i
 the map from the X-ray source frame to the isocenter frame (``frames``), unit conversion
 (``units``), images (``image``), segment poses (``poses``), 2D markers as PointCloud2
 (``markers_2d``), meshes (``mesh``), paths (``path``), RViz markers (``rviz``),
-diagnostics (``diagnostics``), the per-segment statuses (``segment_status``) and their
-errors (``errors``). docs/msg_adapters.md.
+diagnostics (``diagnostics``), the per-segment statuses (``segment_status``), a
+CameraInfo's intrinsics (``camera_info``), the C-arm pose as a ``/tf_static`` transform
+(``transforms``) and their errors (``errors``). docs/msg_adapters.md.
 
 May import: numpy, the ROS message packages (``*_msgs``, ``builtin_interfaces``) and the
 core's types and errors (``stent_instantiation.errors``, ``geometry``, ``shape``).
@@ -17,6 +18,14 @@ import ROS message packages.
 
 from __future__ import annotations
 
+from msg_adapters.camera_info import (
+    CameraInfoConversionError,
+    Intrinsics,
+    camera_info_to_intrinsics,
+    carm_with_intrinsics,
+    intrinsics_differences,
+    intrinsics_to_camera_info,
+)
 from msg_adapters.diagnostics import (
     DiagnosticLevel,
     as_level,
@@ -80,6 +89,13 @@ from msg_adapters.segment_status import (
     segment_report,
     segment_status_msg,
 )
+from msg_adapters.transforms import (
+    TF_STATIC_TOPIC,
+    TransformConversionError,
+    carm_to_transform,
+    tf_message_class,
+    transform_to_carm,
+)
 from msg_adapters.units import MM_PER_M, m_to_mm, mm_to_m
 
 __all__ = [
@@ -91,13 +107,16 @@ __all__ = [
     "GRAPH_FRAMES",
     "MARKER_FIELDS",
     "MM_PER_M",
+    "TF_STATIC_TOPIC",
     "UNKNOWN",
     "XRAY_SOURCE_FRAME",
+    "CameraInfoConversionError",
     "DiagnosticLevel",
     "DiagnosticsConversionError",
     "FrameMap",
     "HeaderConversionError",
     "ImageConversionError",
+    "Intrinsics",
     "MarkerDetections",
     "MeshConversionError",
     "MessageConversionError",
@@ -107,13 +126,19 @@ __all__ = [
     "SegmentPoses",
     "SegmentReport",
     "StampLike",
+    "TransformConversionError",
     "as_level",
+    "camera_info_to_intrinsics",
+    "carm_to_transform",
+    "carm_with_intrinsics",
     "cloud_to_markers",
     "delete_all_marker",
     "diagnostic_array",
     "diagnostic_status",
     "format_value",
     "image_to_msg",
+    "intrinsics_differences",
+    "intrinsics_to_camera_info",
     "m_to_mm",
     "make_header",
     "make_stamp",
@@ -145,4 +170,6 @@ __all__ = [
     "status_values",
     "tangent_quaternions",
     "targets_to_marker_array",
+    "tf_message_class",
+    "transform_to_carm",
 ]

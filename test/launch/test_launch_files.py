@@ -32,7 +32,17 @@ GRAPH = "stent_instantiation.launch.py"
 BRINGUP = "bringup.launch.py"
 FILES = (GRAPH, BRINGUP)
 NODES = ("fluoro_ingest", "marker_segmentation", "segment_pose", "graft_mesh")
-ARGUMENTS = {"namespace", "params_file", "use_rviz", "image_topic", "carm_topic", "log_level"}
+ARGUMENTS = {
+    "namespace",
+    "params_file",
+    "use_rviz",
+    "image_topic",
+    "carm_topic",
+    "camera_info_topic",
+    "lifecycle",
+    "log_level",
+}
+BRINGUP_EXECUTABLE = "stent_instantiation_bringup"
 DDS_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: Executables of other packages a launch file may start (faked only if package.xml
 #: declares the package).
@@ -154,6 +164,8 @@ class RosArgs:
     node: str | None = None
     remaps: dict[str, str] = field(default_factory=dict)
     params_files: list[str] = field(default_factory=list)
+    #: ``--params-file`` and ``-p`` in order: ``("file", path)`` / ``("param", "k:=v")``.
+    params: list[tuple[str, str]] = field(default_factory=list)
     log_levels: list[str] = field(default_factory=list)
 
 
@@ -172,6 +184,9 @@ def ros_args(cmd: list[str]) -> RosArgs:
                 parsed.remaps[source] = target
         elif flag == "--params-file":
             parsed.params_files.append(value)
+            parsed.params.append(("file", value))
+        elif flag == "-p":
+            parsed.params.append(("param", value))
         elif flag == "--log-level":
             parsed.log_levels.append(value)
         else:
@@ -227,10 +242,35 @@ def test_the_graph_starts_the_four_console_scripts(standins: Any, install: Insta
             f"{PACKAGE}.nodes.bringup:{process.executable}_main"
         )
         assert process.cmd[0] == str(install.lib / process.executable)
-        assert ros_args(process.cmd).node == process.executable  # the name the code uses
+        args = ros_args(process.cmd)
+        assert args.node == process.executable  # the name the code uses
+        # autostart after the parameter file (a later entry wins, and the file lists it)
+        assert args.params == [
+            ("file", str(install.share / "config" / "pipeline.yaml")),
+            ("param", "autostart:=true"),
+        ]
 
 
-def test_bringup_runs_the_bringup_subcommand(standins: Any, install: Install) -> None:
+@pytest.mark.parametrize(("lifecycle", "autostart"), [("auto", "true"), ("manual", "false")])
+def test_the_lifecycle_argument_sets_autostart(
+    standins: Any, install: Install, lifecycle: str, autostart: str
+) -> None:
+    pytest.importorskip("rclpy")
+    from stent_instantiation.nodes.pipeline_node import COMMON_PARAMS
+
+    assert "autostart" in {p.name for p in COMMON_PARAMS}  # the parameter exists
+    params_file = yaml.safe_load((ROOT / "config" / "pipeline.yaml").read_text(encoding="utf-8"))
+    assert "autostart" in params_file["/**"]["ros__parameters"]  # hence: after the file
+    graph = run_launch(standins, install.share / "launch" / GRAPH, lifecycle=lifecycle)
+    for process in graph:
+        assert ros_args(process.cmd).params[-1] == ("param", f"autostart:={autostart}")
+    (bringup,) = run_launch(standins, install.share / "launch" / BRINGUP, lifecycle=lifecycle)
+    assert bringup.cmd[bringup.cmd.index("--lifecycle") + 1] == lifecycle
+    with pytest.raises(RuntimeError, match="lifecycle"):
+        run_launch(standins, install.share / "launch" / GRAPH, lifecycle="managed")
+
+
+def test_bringup_starts_the_bringup_console_script(standins: Any, install: Install) -> None:
     pytest.importorskip("rclpy")
     from stent_instantiation.nodes.bringup import add_bringup_arguments
 
@@ -238,17 +278,22 @@ def test_bringup_runs_the_bringup_subcommand(standins: Any, install: Install) ->
         standins, install.share / "launch" / BRINGUP, namespace="cath1", log_level="warn"
     )
     assert len(processes) == 1
-    cmd = processes[0].cmd
-    assert cmd[0] == str(install.lib / "stent-instantiation")
-    assert install.scripts["stent-instantiation"] == f"{PACKAGE}.cli.main:main"
-    assert cmd[1] == "bringup"
+    (process,) = processes
+    cmd = process.cmd
+    assert process.package == PACKAGE and process.executable == BRINGUP_EXECUTABLE
+    assert cmd[0] == str(install.lib / BRINGUP_EXECUTABLE)
+    assert install.scripts[BRINGUP_EXECUTABLE] == f"{PACKAGE}.nodes.bringup:bringup_main"
     parser = argparse.ArgumentParser()
     add_bringup_arguments(parser)
-    args = parser.parse_args(cmd[2:])
+    args = parser.parse_args(cmd[1:])  # bringup_main's own options, then --ros-args
     assert args.params == install.share / "config" / "pipeline.yaml"
+    assert args.lifecycle == "auto"
     assert args.ros_args == cmd[cmd.index("--ros-args") + 1 :]
-    assert ros_args(cmd).namespace == "/cath1"
-    assert ros_args(cmd).log_levels == ["warn"]
+    parsed = ros_args(cmd)
+    assert parsed.namespace == "/cath1"
+    assert parsed.log_levels == ["warn"]
+    assert parsed.node is None  # a __node remapping would rename all four nodes
+    assert parsed.params_files == []  # the file is bringup's --params
 
 
 @pytest.mark.parametrize("name", FILES)
@@ -306,12 +351,34 @@ def test_input_remappings_and_log_level_reach_every_node(
     )
     expected = {"fluoro/image_raw": "/carm/image_raw", "fluoro/carm": "carm/geometry"}
     for process in ours(install, processes):
-        assert ros_args(process.cmd).remaps == expected
+        assert ros_args(process.cmd).remaps == expected  # CameraInfo: the image's sibling
         assert ros_args(process.cmd).log_levels == ["debug"]
     # the remapped names are the relative names the nodes subscribe to
     source = _node_source()
-    for topic in expected:
+    for topic in [*expected, "fluoro/camera_info"]:
         assert re.search(rf"[\"']{re.escape(topic)}[\"']", source), topic
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_camera_info_topic_remaps_the_ingest_nodes_camera_info(
+    standins: Any, install: Install, name: str
+) -> None:
+    pytest.importorskip("rclpy")
+    from stent_instantiation.nodes.fluoro_ingest import camera_info_topic
+
+    path = install.share / "launch" / name
+    processes = run_launch(standins, path, camera_info_topic="driver/info")
+    for process in ours(install, processes):
+        assert ros_args(process.cmd).remaps["fluoro/camera_info"] == "driver/info"
+    # with a remapped image the node asks for the image's sibling: that name is remapped too
+    processes = run_launch(
+        standins, path, image_topic="/carm/image_raw", camera_info_topic="/carm/info"
+    )
+    sibling = camera_info_topic("/carm/image_raw")
+    assert sibling == "/carm/camera_info"
+    for process in ours(install, processes):
+        remaps = ros_args(process.cmd).remaps
+        assert remaps["fluoro/camera_info"] == remaps[sibling] == "/carm/info"
 
 
 def _rviz_topics(config: Path) -> set[str]:
@@ -342,14 +409,14 @@ def test_rviz_starts_only_when_asked_and_shows_the_namespaced_graph(
     assert rviz.executable == "rviz2" and "rviz2" in _exec_depends()
     config = Path(rviz.arguments[rviz.arguments.index("-d") + 1])
     topics = _rviz_topics(config)
-    assert "/stent/graft_mesh" in topics and "/fluoro/image_raw" in topics
+    assert "stent/graft_mesh" in topics and "fluoro/image_raw" in topics
+    # relative names: RViz resolves them in its namespace, the graph's; no remap needed
+    assert not [t for t in topics if t.startswith("/")], topics
     remaps = ros_args(rviz.cmd).remaps
+    assert remaps == {"fluoro/image_raw": "/carm/image_raw"}  # only the image follows
     source = _node_source()
-    for topic in topics - {"/fluoro/image_raw"}:
-        relative = topic.lstrip("/")
-        assert remaps.get(topic, topic) == relative, topic  # follows the namespace
-        assert f'"{relative}"' in source, f"no node publishes {relative}"
-    assert remaps.get("/fluoro/image_raw") == "/carm/image_raw"
+    for topic in topics - {"fluoro/image_raw"}:
+        assert f'"{topic}"' in source, f"no node publishes {topic}"
 
 
 @pytest.mark.parametrize("name", FILES)

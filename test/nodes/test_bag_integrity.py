@@ -97,7 +97,7 @@ def test_shipped_bag_is_checksummed_and_reads_like_rosbags(clean_messages) -> No
     (f,) = report.files
     assert report.storage == "mcap" and report.checksummed and unchecked_note(report) == ""
     assert f.chunks == f.chunks_with_crc > 1 and f.data_crc and f.summary_crc and f.has_summary
-    assert report.messages == len(clean_messages) == 121
+    assert report.messages == len(clean_messages) == 122
     assert f.messages_per_topic["/fluoro/image_raw"] == 20
     assert _play_all(SHIPPED_BAG) == clean_messages
     bag = VerifiedBag(SHIPPED_BAG)
@@ -329,7 +329,7 @@ def test_rosbag2_folder_metadata_is_checked(tmp_path) -> None:
     meta = folder / "metadata.yaml"
     head = "rosbag2_bagfile_information:\n  storage_identifier: mcap\n"
     meta.write_text(head + "  relative_file_paths: [bag_0.mcap]\n")
-    assert verify_bag(folder).messages == 121
+    assert verify_bag(folder).messages == 122
     for files, text in (
         ("[../outside.mcap]", "not a file name"),
         ("[missing.mcap]", "does not exist"),
@@ -359,7 +359,7 @@ def test_play_refuses_a_corrupt_bag_with_exit_2_and_one_line(tmp_path, shipped_b
     assert bag_play.main([str(bad), "--fast"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("play: error: cannot read bag "), err
-    assert str(bad) in err[0] and "CRC mismatch" in err[0] and "at byte 2935715" in err[0]
+    assert str(bad) in err[0] and "CRC mismatch" in err[0] and "at byte 2936260" in err[0]
     assert cli_main.main(["play", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "at byte" in err[0], err

@@ -13,16 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+from geometry_msgs.msg import TransformStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rosbags.interfaces import QosDurability
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import cloud_to_markers, msg_to_image, msg_to_poses
+from msg_adapters.transforms import transform_to_carm
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.nodes.tools import bag_record
@@ -52,7 +55,9 @@ from stent_instantiation.sim.stream import FluoroStream, MotionParams, move_scen
 CONFIG = config_dir()
 SHIPPED_BAG = Path(__file__).parents[1] / "data" / "sim_fenestrated.mcap"
 SHIPPED_FRAMES = 20
-PER_FRAME_TOPICS = [t for t in TOPICS if t != "/sim/design"]
+#: Written once at the start (``/tf_static`` again only when the view changes).
+START_TOPICS = ["/sim/design", "/tf_static"]
+PER_FRAME_TOPICS = [t for t in TOPICS if t not in START_TOPICS]
 
 
 @pytest.fixture(scope="module")
@@ -176,19 +181,26 @@ def test_record_sim_round_trip(design, small_carm, tmp_path) -> None:
     out = tmp_path / "tiny.mcap"
     result = record_sim(out, design, small_carm, n_frames=3, fps=15.0, seed=4, progress=None)
     assert result.path == out and out.is_file() and result.n_frames == 3
-    assert result.message_counts == {t: (1 if t == "/sim/design" else 3) for t in TOPICS}
+    assert result.message_counts == {t: (1 if t in START_TOPICS else 3) for t in TOPICS}
 
     with Reader(out) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         assert types == TOPICS
-        assert reader.message_count == 1 + 3 * len(PER_FRAME_TOPICS)
+        assert reader.message_count == 2 + 3 * len(PER_FRAME_TOPICS)
+        (tf_conn,) = [c for c in reader.connections if c.topic == "/tf_static"]
+        (qos,) = tf_conn.ext.offered_qos_profiles
+        assert qos.durability == QosDurability.TRANSIENT_LOCAL  # latched, as tf2 has it
     msgs = _messages(out)
-    assert [m[0] for m in msgs] == ["/sim/design"] + PER_FRAME_TOPICS * 3  # order in a frame
+    assert [m[0] for m in msgs] == START_TOPICS + PER_FRAME_TOPICS * 3  # order in a frame
 
     stream = FluoroStream(design, small_carm, fps=15.0, seed=4)  # the same defaults
     by_time: dict[int, dict[str, object]] = defaultdict(dict)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
     for topic, msgtype, ts, raw in msgs:
-        by_time[ts][topic] = deserialize_message(raw, message_class(msgtype))
+        if topic == "/tf_static":  # tf2_msgs does not import here: rosbags reads it
+            by_time[ts][topic] = typestore.deserialize_cdr(raw, msgtype)
+        else:
+            by_time[ts][topic] = deserialize_message(raw, message_class(msgtype))
     stamps = sorted(by_time)
     assert stamps == [frame_stamp_ns(k, 15.0) for k in range(3)]
     assert stamps[0] == DEFAULT_START_NS and stamps[1] - stamps[0] == 66_666_667
@@ -198,10 +210,10 @@ def test_record_sim_round_trip(design, small_carm, tmp_path) -> None:
     assert design_doc["design_yaml"] == (CONFIG / "designs" / "fenestrated.yaml").read_text()
     assert design_doc["generator"]["seed"] == 4 and design_doc["generator"]["n_frames"] == 3
 
-    typestore = get_typestore(Stores.ROS2_JAZZY)
+    _check_tf_static(by_time[stamps[0]]["/tf_static"], stream.frame(0).view, stamps[0])
     for k, ts in enumerate(stamps):
         group = by_time[ts]
-        assert set(group) - {"/sim/design"} == set(PER_FRAME_TOPICS)
+        assert set(group) - set(START_TOPICS) == set(PER_FRAME_TOPICS)
         sec, nsec = divmod(ts, 1_000_000_000)
         for topic in ("/fluoro/camera_info", "/fluoro/image_raw") + tuple(
             t for t in PER_FRAME_TOPICS if t.startswith("/sim/ground_truth/") and "frame" not in t
@@ -252,7 +264,35 @@ def test_record_sim_round_trip(design, small_carm, tmp_path) -> None:
     with pytest.raises(BagRecordError, match="exists"):
         record_sim(out, design, small_carm, 1, progress=None)
     record_sim(out, design, small_carm, 1, overwrite=True, progress=None)
-    assert len(_messages(out)) == 1 + len(PER_FRAME_TOPICS)
+    assert len(_messages(out)) == 2 + len(PER_FRAME_TOPICS)
+
+
+def _check_tf_static(msg, view: CArm, stamp_ns: int) -> None:
+    """``msg`` (a rosbags TFMessage) holds ``view``'s pose, isocenter -> source frame."""
+    (ts,) = msg.transforms
+    assert (ts.header.frame_id, ts.child_frame_id) == ("carm_isocenter", "xray_source")
+    assert ts.header.stamp.sec * 10**9 + ts.header.stamp.nanosec == stamp_ns
+    # carried over into an rclpy TransformStamped, it reads back as the view
+    raw = get_typestore(Stores.ROS2_JAZZY).serialize_cdr(ts, "geometry_msgs/msg/TransformStamped")
+    back = transform_to_carm(deserialize_message(bytes(raw), TransformStamped), view)
+    assert back.primary_angle_deg == pytest.approx(view.primary_angle_deg, abs=1e-9)
+    assert back.secondary_angle_deg == pytest.approx(view.secondary_angle_deg, abs=1e-9)
+    assert back.source_to_isocenter_mm == pytest.approx(view.source_to_isocenter_mm, abs=1e-9)
+    t = ts.transform.translation
+    np.testing.assert_allclose([t.x, t.y, t.z], view.source_position_mm / 1000.0, atol=1e-12)
+
+
+def test_record_sim_tf_static_follows_a_carm_sweep(design, small_carm, tmp_path) -> None:
+    out = tmp_path / "sweep.mcap"
+    motion = MotionParams(primary_rate_deg_per_s=3.0)
+    record_sim(out, design, small_carm, n_frames=3, fps=15.0, seed=1, motion=motion, progress=None)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    stream = FluoroStream(design, small_carm, fps=15.0, seed=1, motion=motion)
+    tfs = [(ts, raw) for topic, _, ts, raw in _messages(out) if topic == "/tf_static"]
+    assert [ts for ts, _ in tfs] == [frame_stamp_ns(k, 15.0) for k in range(3)]  # every view
+    for k, (ts, raw) in enumerate(tfs):
+        msg = typestore.deserialize_cdr(raw, "tf2_msgs/msg/TFMessage")
+        _check_tf_static(msg, stream.frame(k).view, ts)
 
 
 def test_record_sim_directory_bag_and_cli(small_carm, tmp_path, capsys) -> None:
@@ -262,7 +302,7 @@ def test_record_sim_directory_bag_and_cli(small_carm, tmp_path, capsys) -> None:
     meta = (bag / "metadata.yaml").read_text()
     assert "stent_instantiation.seed: '9'" in meta
     with Reader(bag) as reader:
-        assert reader.message_count == 1 + 2 * len(PER_FRAME_TOPICS)
+        assert reader.message_count == 2 + 2 * len(PER_FRAME_TOPICS)
         assert reader.duration == 200_000_000 + 1  # rosbags: end is one past the last stamp
 
     parser = argparse.ArgumentParser()
@@ -310,7 +350,7 @@ def _recorder_node(ctx, player: BagPlayer, echo: bool):
     node = rclpy.create_node("bag_test_sink", context=ctx)
     got: dict[str, list] = defaultdict(list)
     for topic, name in player.topics.items():
-        latched = topic in ("/sim/design", "/fluoro/carm")
+        latched = topic in ("/sim/design", "/tf_static", "/fluoro/carm")
         qos = QoSProfile(
             depth=100,
             reliability=ReliabilityPolicy.RELIABLE,
@@ -342,12 +382,17 @@ def test_player_fast_mode_publishes_every_message(ros_context) -> None:
     for topic, *_ in bag:
         counts[topic] += 1
     assert counts["/fluoro/image_raw"] == SHIPPED_FRAMES
+    assert counts["/tf_static"] == 1
 
     player = BagPlayer(
         SHIPPED_BAG,
         PlayOptions(rate=0.0, loops=2, wait_timeout_s=5.0, wait_for_subscribers_s=10.0),
         context=ros_context,
     )
+    # tf2_msgs does not import here: /tf_static is skipped, said once, everything else plays
+    assert set(player.skipped) == {"/tf_static"} and "tf2_msgs" in player.skipped["/tf_static"]
+    assert "/tf_static" not in player.topics
+    del counts["/tf_static"]
     sink, got = _recorder_node(ros_context, player, echo=True)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(player)
@@ -427,6 +472,9 @@ def test_player_bad_bag_gives_clear_errors(ros_context, tmp_path) -> None:
         BagPlayer(tmp_path / "empty", context=ros_context)
     with pytest.raises(BagPlayError, match="not in"):
         BagPlayer(SHIPPED_BAG, PlayOptions(topics=("/nope",)), context=ros_context)
+    # asked for by name, an optional type that does not import refuses the play
+    with pytest.raises(BagPlayError, match="tf2_msgs/msg/TFMessage"):
+        BagPlayer(SHIPPED_BAG, PlayOptions(topics=("/tf_static",)), context=ros_context)
     with pytest.raises(BagPlayError, match="rate"):
         PlayOptions(rate=-1.0)
     parser = argparse.ArgumentParser()
@@ -453,7 +501,7 @@ def test_record_sim_writes_checksums_and_deletes_only_its_own_folder(small_carm,
     record_sim(folder, "fenestrated", small_carm, 1, progress=None)
     assert verify_bag(folder).checksummed
     record_sim(folder, "fenestrated", small_carm, 2, overwrite=True, progress=None)
-    assert verify_bag(folder).messages == 1 + 2 * len(PER_FRAME_TOPICS)
+    assert verify_bag(folder).messages == 2 + 2 * len(PER_FRAME_TOPICS)
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         ".tiny.mcap.tmp",
         "folder_bag",

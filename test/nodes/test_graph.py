@@ -2,6 +2,11 @@
 parameters, the isocenter frame, and the nodes in separate processes.
 
 Every test runs DDS on loopback in a domain of its own (domain ids 131-139).
+
+The shipped bag's segments are all ``ambiguous`` today (calibrating ``ok`` is issue #15):
+with the safe default ``publish_ambiguous: false`` the graph publishes no pose for them,
+so every test that replays the bag and checks poses or paths sets
+``publish_ambiguous:=true`` (:data:`REPLAY`); one test checks the default itself.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
@@ -43,9 +49,14 @@ HOLES = [h.name for h in DESIGN.holes]
 # Large best-effort messages over UDP lose fragments under load (sensor-data QoS is the
 # right default for a live C-arm, not for a test that counts every frame).
 RELIABLE = ("-p", "image_qos:=reliable")
+# The bag's segments are all ambiguous until #15 calibrates `ok`: without this the safe
+# default publishes no pose and no path for them (test_the_safe_default_...).
+PUBLISH_AMBIGUOUS = ("-p", "publish_ambiguous:=true")
+REPLAY = (*RELIABLE, *PUBLISH_AMBIGUOUS)
 # Several processes on one host: frames larger than Fast DDS's default shared-memory
 # segment need the shipped profile (docs/ros.md).
-DDS_PROFILE = str(Path(__file__).parents[2] / "config" / "fastdds_large_messages.xml")
+DDS_PROFILE_DIR = Path(__file__).parents[2] / "config"
+DDS_PROFILE = str(DDS_PROFILE_DIR / "fastdds_large_messages.xml")
 
 
 def rotation_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -61,7 +72,7 @@ def bag_frames():
 @pytest.fixture(scope="module")
 def one_process_run(bag_frames):
     """The shipped bag through the one-process graph, as fast as it takes it."""
-    with GraphHarness(131, target_names=HOLES, ros_arguments=RELIABLE) as g:
+    with GraphHarness(131, target_names=HOLES, ros_arguments=REPLAY) as g:
         g.nodes[3].set_parameters([Parameter("mesh_period_s", value=0.0)])  # mesh every frame
         assert g.wait_for_graph()
         g.publish_carm(bag_frames[0].carm_json)
@@ -136,6 +147,35 @@ def test_one_process_graph_replays_the_bag(one_process_run, bag_frames) -> None:
     assert float(summary["detect_network_p50_ms"]) > 0
 
 
+def test_the_safe_default_publishes_no_ambiguous_pose_and_no_path_from_one(bag_frames) -> None:
+    """``publish_ambiguous`` false (the default): only ``ok`` segments reach the PoseArray
+    (the others' pose_index is -1), and no target path comes from an ambiguous segment."""
+    frames_in = bag_frames[:3]
+    with GraphHarness(138, target_names=HOLES, ros_arguments=RELIABLE) as g:
+        assert g.nodes[2].param("publish_ambiguous") is False
+        assert g.wait_for_graph()
+        g.publish_carm(bag_frames[0].carm_json)
+        g.settle(0.3)
+        g.feed([f.image for f in frames_in], expect_output=[False] * len(frames_in))
+        g.settle(1.0)
+        frames = dict(g.frames)
+    ambiguous = 0
+    for bf in frames_in:
+        out = frames[stamp_key(bf.image.header)]
+        assert out.status is not None and out.poses is not None
+        reports = msg_to_segment_statuses(out.status)
+        assert len(reports) == len(DESIGN.segments)
+        ok = [r for r in reports if r.status == "ok"]
+        ambiguous += sum(r.status == "ambiguous" for r in reports)
+        assert len(out.poses.poses) == len(ok)
+        assert sorted(r.pose_index for r in ok) == list(range(len(ok)))
+        assert all(r.pose_index == -1 for r in reports if r.status != "ok")
+        if not ok:  # nothing but ambiguous or failed segments: no path of any kind
+            assert not out.targets and out.centerline is None
+            assert out.target_paths is None or not any(m.points for m in out.target_paths.markers)
+    assert ambiguous > 0  # the bag does have ambiguous segments (else the test is moot)
+
+
 @pytest.mark.slow
 def test_bad_frames_give_diagnostics_and_no_output(bag_frames) -> None:
     good = bag_frames[0].image
@@ -152,7 +192,7 @@ def test_bad_frames_give_diagnostics_and_no_output(bag_frames) -> None:
         "no markers": image_to_msg(rng.normal(1000, 5, (h, w)).astype(np.uint16), "mono16", (5, 0)),
     }
     bad["encoding"].encoding = "rgb8"  # a colour frame
-    with GraphHarness(132, ros_arguments=RELIABLE) as g:
+    with GraphHarness(132, ros_arguments=REPLAY) as g:
         assert g.wait_for_graph()
         g.publish_carm(bag_frames[0].carm_json)
         g.settle(0.3)
@@ -170,8 +210,17 @@ def test_bad_frames_give_diagnostics_and_no_output(bag_frames) -> None:
     assert "256x256" in joined
     assert "finite" in joined or "NaN" in joined
     assert "contrast" in joined
-    # A noise-only frame: too few blobs for the detector, or blobs no segment explains.
-    assert "markers found" in joined or "no stent segment could be posed" in joined
+    # A noise-only frame: too few blobs for the detector, detections that look like
+    # noise, or blobs no two adjacent segments explain.
+    assert any(
+        reason in joined
+        for reason in (
+            "markers found",
+            "no stent segment could be posed",
+            "look like noise",
+            "no two adjacent stent segments",
+        )
+    ), joined
     assert stats["fluoro_ingest"].rejected == 4
     assert stats["marker_segmentation"].rejected + stats["segment_pose"].rejected == 1
     assert stats["graft_mesh"].frames_out == 2
@@ -227,9 +276,7 @@ def test_ingest_turns_a_dark_marker_frame_into_the_bright_one(bag_frames) -> Non
 @pytest.mark.slow
 def test_isocenter_output_frame(bag_frames) -> None:
     params = Path(__file__).parents[1] / "data" / "isocenter_params.yaml"
-    with GraphHarness(
-        134, params_file=str(params), target_names=HOLES, ros_arguments=RELIABLE
-    ) as g:
+    with GraphHarness(134, params_file=str(params), target_names=HOLES, ros_arguments=REPLAY) as g:
         assert g.nodes[2].param("output_frame") == "carm_isocenter"
         assert g.wait_for_graph()
         g.publish_carm(bag_frames[0].carm_json)
@@ -259,7 +306,7 @@ def test_nodes_in_separate_processes(bag_frames, tmp_path: Path, monkeypatch) ->
         log = (tmp_path / f"{node}.log").open("w")
         procs.append(
             subprocess.Popen(
-                [str(bindir / node), "--ros-args", "-p", "mesh_period_s:=0.0", *RELIABLE],
+                [str(bindir / node), "--ros-args", "-p", "mesh_period_s:=0.0", *REPLAY],
                 env=env,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -375,8 +422,18 @@ def test_bringup_and_play_commands(tmp_path: Path) -> None:
     }
     exe = str(Path(sys.executable).parent / "stent-instantiation")
     log = (tmp_path / "bringup.log").open("w")
+    # bringup reads config/pipeline.yaml, whose per-node keys (/**/segment_pose) win over a
+    # `-p` on the command line: REPLAY's values go into a copy of the file instead.
+    params = yaml.safe_load((DDS_PROFILE_DIR / "pipeline.yaml").read_text(encoding="utf-8"))
+    params["/**/fluoro_ingest"]["ros__parameters"]["image_qos"] = "reliable"
+    params["/**/segment_pose"]["ros__parameters"]["publish_ambiguous"] = True
+    params_file = tmp_path / "pipeline.yaml"
+    params_file.write_text(yaml.safe_dump(params), encoding="utf-8")
     bringup = subprocess.Popen(
-        [exe, "bringup", "--ros-args", *RELIABLE], env=env, stdout=log, stderr=subprocess.STDOUT
+        [exe, "bringup", "--params", str(params_file)],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
     )
     try:
         play = subprocess.run(

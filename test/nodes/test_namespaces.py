@@ -24,7 +24,16 @@ from stent_instantiation.nodes.tools.graph_run import GraphHarness, read_bag_fra
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 BAG = Path(__file__).parents[1] / "data" / "sim_fenestrated.mcap"
-ARGS = ("-p", "image_qos:=reliable", "-p", "mesh_period_s:=0.0")
+# publish_ambiguous: the shipped bag's segments are all ambiguous until #15 calibrates
+# `ok`; with the safe default (false) the graphs would answer with no pose at all.
+ARGS = (
+    "-p",
+    "image_qos:=reliable",
+    "-p",
+    "mesh_period_s:=0.0",
+    "-p",
+    "publish_ambiguous:=true",
+)
 CATH1_FRAME = "cath1_xray_optical"
 
 
@@ -125,6 +134,8 @@ def test_a_ns_remapping_moves_a_node_and_its_topics() -> None:
             time.sleep(0.05)
         assert {"/cath3/fluoro/image_raw", "/cath3/fluoro/carm", "/cath3/stent/centerline"} <= subs
         assert {"/cath3/stent/image", "/diagnostics"} <= pubs
+        # the image's sibling CameraInfo in, the intrinsics used out: both in the namespace
+        assert "/cath3/fluoro/camera_info" in subs and "/cath3/stent/camera_info" in pubs
         # No frame yet: the summary is STALE, named "<node>: <task>".
         assert node.summary_level() == (DiagnosticLevel.STALE, "waiting for input")
         assert node.diagnostic_name() == "fluoro_ingest: image ingest"

@@ -7,8 +7,15 @@ the bag and the byte offset), then reads the verified messages, deserialises eac
 rclpy class
 (:func:`rclpy.serialization.deserialize_message`; the class is imported from the type
 name, ``sensor_msgs/msg/Image`` -> ``sensor_msgs.msg.Image``) and publishes it on its
-topic. Publishers are reliable, keep-last 10; ``/sim/design`` and ``/fluoro/carm`` are
-also transient-local, so a node that starts late still gets the design and the C-arm.
+topic. Publishers are reliable, keep-last 10; ``/sim/design``, ``/tf_static`` and
+``/fluoro/carm`` are also transient-local, so a node that starts late still gets the
+design, the C-arm pose and the C-arm.
+
+``/tf_static`` (``tf2_msgs/msg/TFMessage``) is published where ``tf2_msgs`` imports; where
+it does not (a PyPI install without it), the player skips that topic and says so once (a
+warning naming the topic; :attr:`BagPlayer.skipped`). Types of :data:`OPTIONAL_TYPES` are
+skipped this way; any other type without an rclpy class refuses the bag, as does an
+optional one that ``PlayOptions.topics`` asks for by name.
 
 Two modes (:class:`PlayOptions`):
 
@@ -66,6 +73,7 @@ __all__ = [
     "DEFAULT_LATCHED_TOPICS",
     "DEFAULT_WAIT_TOPIC",
     "DEFAULT_WAIT_TYPE",
+    "OPTIONAL_TYPES",
     "BagError",
     "BagPlayError",
     "BagPlayer",
@@ -84,7 +92,9 @@ DEFAULT_IMAGE_TOPIC = "/fluoro/image_raw"
 DEFAULT_WAIT_TOPIC = "/stent/target_paths"
 DEFAULT_WAIT_TYPE = "visualization_msgs/msg/MarkerArray"
 #: Topics published transient-local.
-DEFAULT_LATCHED_TOPICS = ("/sim/design", "/fluoro/carm")
+DEFAULT_LATCHED_TOPICS = ("/sim/design", "/tf_static", "/fluoro/carm")
+#: Message types skipped (with one warning) where their package does not import.
+OPTIONAL_TYPES = frozenset({"tf2_msgs/msg/TFMessage"})
 
 Stamp = tuple[int, int]
 
@@ -300,10 +310,15 @@ class BagPlayer(Node):
         #: What the verify pass checked (:class:`~.bag_verify.BagReport`).
         self.report = self._bag.report
         _check_checksums(self.report, self.options.require_checksums)
-        self._connections = self._select_connections(self._bag.channels)
-        classes = {c.topic: message_class(c.msgtype) for c in self._connections}
+        connections = self._select_connections(self._bag.channels)
+        classes, skipped = self._message_classes(connections)
+        self._connections = [c for c in connections if c.topic in classes]
+        #: Bag topic -> why it is not published (an optional type that does not import).
+        self.skipped = skipped
         wait_cls = message_class(self.options.wait_type) if self.options.fast else None
         super().__init__(node_name, context=context, **node_kwargs)
+        for topic, reason in skipped.items():
+            self.get_logger().warning(f"skipping {topic}: {reason}")
         self._classes = classes
         self._publishers_by_topic: dict[str, Publisher] = {}
         for topic, cls in classes.items():
@@ -352,6 +367,23 @@ class BagPlayer(Node):
         if missing:
             raise BagPlayError(f"topics {missing} are not in {self.bag_path}; it has {have}")
         return [c for c in conns if c.topic in wanted]
+
+    def _message_classes(
+        self, connections: Iterable[BagChannel]
+    ) -> tuple[dict[str, type], dict[str, str]]:
+        """Topic -> rclpy class, and topic -> reason for the optional types skipped."""
+        classes: dict[str, type] = {}
+        skipped: dict[str, str] = {}
+        asked = set(self.options.topics or ())
+        for c in connections:
+            try:
+                classes[c.topic] = message_class(c.msgtype)
+            except BagPlayError:
+                if c.msgtype not in OPTIONAL_TYPES or c.topic in asked:
+                    raise
+                package = c.msgtype.split("/")[0]
+                skipped[c.topic] = f"{c.msgtype} is not available here ({package} does not import)"
+        return classes, skipped
 
     @property
     def topics(self) -> dict[str, str]:

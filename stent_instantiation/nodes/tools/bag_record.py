@@ -10,6 +10,8 @@ writes it with the ``rosbags`` library, messages serialised by rclpy
 topic                                     type                        when
 ========================================  ==========================  ======================
 ``/sim/design``                           std_msgs/String (JSON)      once, at the start
+``/tf_static``                            tf2_msgs/TFMessage          at the start (and when
+                                                                      the view changes)
 ``/fluoro/carm``                          std_msgs/String (JSON)      every frame
 ``/fluoro/camera_info``                   sensor_msgs/CameraInfo      every frame
 ``/fluoro/image_raw``                     sensor_msgs/Image mono16    every frame
@@ -23,6 +25,14 @@ Every message of frame ``k`` has the header stamp (and the bag log time)
 (:data:`DEFAULT_START_NS`, 2026-01-01T00:00:00Z), never the wall clock, so two recordings
 with the same arguments are identical. Within a frame the messages are written in the
 order of the table, so the C-arm and the camera info of a frame come before its image.
+
+``/tf_static`` carries one ``geometry_msgs/TransformStamped``: the pose of the source
+frame (``xray_source``) in the isocenter frame (``carm_isocenter``) of the view, written
+by :func:`msg_adapters.transforms.carm_to_transform` and offered transient-local, as tf2's
+static broadcaster does. ``tf2_msgs`` need not import: the message is built with the
+``rosbags`` typestore's ``tf2_msgs/msg/TFMessage`` (:func:`tf_static_cdr`). It is written
+once, stamped with frame 0, and again before a frame whose view differs from the last one
+written (a C-arm sweep, ``MotionParams`` rates; none in the default stream).
 
 An output path ending in ``.mcap`` gives one MCAP file (what ``rosbags``' ``Reader`` and
 ``ros2 bag`` read directly); any other path gives a rosbag2 directory (``metadata.yaml``
@@ -70,6 +80,7 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import String
 
 from msg_adapters import (
+    CARM_ISOCENTER_FRAME,
     XRAY_SOURCE_FRAME,
     MarkerDetections,
     image_to_msg,
@@ -77,6 +88,7 @@ from msg_adapters import (
     markers_to_cloud,
     poses_to_msg,
 )
+from msg_adapters.transforms import TF_STATIC_TOPIC, carm_to_transform
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
@@ -98,6 +110,7 @@ __all__ = [
     "TOPIC_GT_MARKERS",
     "TOPIC_GT_POSES",
     "TOPIC_IMAGE",
+    "TOPIC_TF_STATIC",
     "BagRecordError",
     "RecordResult",
     "add_record_sim_arguments",
@@ -105,6 +118,7 @@ __all__ = [
     "frame_stamp_ns",
     "record_sim",
     "run_record_sim",
+    "tf_static_cdr",
 ]
 
 #: Version of the layout of the bags this module writes (in ``/sim/design``).
@@ -113,6 +127,7 @@ BAG_FORMAT_VERSION = 1
 DEFAULT_START_NS = 1_767_225_600 * 1_000_000_000
 
 TOPIC_DESIGN = "/sim/design"
+TOPIC_TF_STATIC = TF_STATIC_TOPIC
 TOPIC_CARM = "/fluoro/carm"
 TOPIC_CAMERA_INFO = "/fluoro/camera_info"
 TOPIC_IMAGE = "/fluoro/image_raw"
@@ -123,6 +138,7 @@ TOPIC_GT_FRAME = "/sim/ground_truth/frame"
 #: Topic -> ROS 2 message type (typestore name), in the order written within a frame.
 TOPICS: dict[str, str] = {
     TOPIC_DESIGN: "std_msgs/msg/String",
+    TOPIC_TF_STATIC: "tf2_msgs/msg/TFMessage",
     TOPIC_CARM: "std_msgs/msg/String",
     TOPIC_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
     TOPIC_IMAGE: "sensor_msgs/msg/Image",
@@ -131,7 +147,9 @@ TOPICS: dict[str, str] = {
     TOPIC_GT_FRAME: "std_msgs/msg/String",
 }
 #: Topics offered transient-local (a late subscriber still gets them).
-LATCHED_TOPICS = (TOPIC_DESIGN, TOPIC_CARM)
+LATCHED_TOPICS = (TOPIC_DESIGN, TOPIC_TF_STATIC, TOPIC_CARM)
+#: Topics written at the start only (``/tf_static`` also when the view changes).
+START_TOPICS = (TOPIC_DESIGN, TOPIC_TF_STATIC)
 #: History depth of the offered QoS profiles.
 QOS_DEPTH = 10
 
@@ -189,6 +207,28 @@ def camera_info_msg(carm: CArm, stamp_ns: int, frame_id: str = XRAY_SOURCE_FRAME
     msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     msg.p = [float(x) for x in np.column_stack([K, np.zeros(3)]).reshape(-1)]
     return msg
+
+
+def tf_static_cdr(
+    carm: CArm,
+    stamp_ns: int,
+    typestore: Any,
+    isocenter_frame: str = CARM_ISOCENTER_FRAME,
+    source_frame: str = XRAY_SOURCE_FRAME,
+) -> bytes:
+    """CDR bytes of a ``tf2_msgs/msg/TFMessage`` holding the view of ``carm``.
+
+    The one transform is :func:`msg_adapters.transforms.carm_to_transform`'s (isocenter
+    frame -> source frame, metres), carried over into the ``rosbags`` typestore's types, so
+    no ``tf2_msgs`` Python package is needed.
+    """
+    ts_type = "geometry_msgs/msg/TransformStamped"
+    msg = carm_to_transform(carm, _stamp(stamp_ns), isocenter_frame, source_frame)
+    raw = serialize_message(msg)
+    transform = typestore.deserialize_cdr(raw, ts_type)
+    msgtype = TOPICS[TOPIC_TF_STATIC]
+    tf_message = typestore.types[msgtype](transforms=[transform])
+    return bytes(typestore.serialize_cdr(tf_message, msgtype))
 
 
 def _string(doc: Any) -> String:
@@ -428,6 +468,7 @@ class _TopicWriter:
     def __init__(self, writer: Writer) -> None:
         self._writer = writer
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._tf_view: CArm | None = None
         #: Topic -> messages written.
         self.counts = dict.fromkeys(TOPICS, 0)
         self._conns = {
@@ -447,6 +488,15 @@ class _TopicWriter:
         raw = self._typestore.serialize_cdr(self._typestore.deserialize_cdr(raw, msgtype), msgtype)
         self._writer.write(self._conns[topic], stamp_ns, raw)
         self.counts[topic] += 1
+
+    def write_view(self, view: CArm, stamp_ns: int) -> None:
+        """``/tf_static`` with ``view``, unless it is the view written last."""
+        if self._tf_view is not None and self._tf_view == view:
+            return
+        raw = tf_static_cdr(view, stamp_ns, self._typestore)
+        self._writer.write(self._conns[TOPIC_TF_STATIC], stamp_ns, raw)
+        self.counts[TOPIC_TF_STATIC] += 1
+        self._tf_view = view
 
 
 def _write_frames(
@@ -479,6 +529,7 @@ def _write_frame(bag: _TopicWriter, sf: StreamFrame, ns: int, design_name: str) 
     """One frame's messages, stamped ``ns``, in the order of :data:`TOPICS`."""
     stamp = _stamp(ns)
     frame = sf.frame
+    bag.write_view(sf.view, ns)
     bag.write(TOPIC_CARM, ns, _string(sf.view.to_dict()))
     bag.write(TOPIC_CAMERA_INFO, ns, camera_info_msg(sf.view, ns))
     bag.write(TOPIC_IMAGE, ns, image_to_msg(frame.image, "mono16", stamp))

@@ -5,7 +5,11 @@
    bag given with ``--bag``.
 2. Bring up the four nodes in this process (DDS on loopback, the domain of
    ``ROS_DOMAIN_ID``), publish the bag's frames as fast as the graph takes them, and
-   collect every output.
+   collect every output. The demo sets ``publish_ambiguous: true``
+   (:data:`DEMO_PARAMETERS`): the simulated stream's segments come out ``ambiguous``
+   until the classifier's confidence is calibrated (issue #15), and the node's safe
+   default (``false``, ok segments only) would publish no pose and no path; the report
+   says so.
 3. Write, under ``OUT``:
 
    - ``overlays/frame_NNN.png``: the frame with the detected markers (circles), the
@@ -103,7 +107,7 @@ def run_demo_job(
 
     print(f"[3/4] running the graph on {len(bag_frames)} frames", file=log)
     domain = int(os.environ.get("ROS_DOMAIN_ID", "57"))
-    params = ("-p", "image_qos:=reliable", "-p", f"design_file:={design_name}")
+    params = ("-p", f"design_file:={design_name}", *DEMO_PARAMETERS)
     holes = [h.name for h in design.holes]
     with GraphHarness(domain, target_names=holes, ros_arguments=params) as g:
         g.nodes[3].set_parameters([_param("mesh_period_s", 0.0)])
@@ -145,6 +149,19 @@ def run_demo_job(
     (out / "report.md").write_text(_markdown(report), encoding="utf-8")
     print(f"report: {out / 'report.md'}", file=log)
     return report
+
+
+#: Parameters of the demo's graph besides the design (module docstring, step 2): every
+#: frame delivered (reliable images), and ambiguous segments' poses published (#15).
+DEMO_PARAMETERS = ("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true")
+#: What report.md says about ``publish_ambiguous`` (the demo overrides the safe default).
+AMBIGUOUS_NOTE = (
+    "This demo runs `segment_pose` with `publish_ambiguous: true`: on this simulated "
+    "stream the segments come out `ambiguous` (the classifier's confidence is not "
+    "calibrated yet, issue #15), and with the node's safe default (`false`: only `ok` "
+    "segments are posed) the graph would publish no pose and no target path. A "
+    "deployment keeps the default until `ok` is calibrated."
+)
 
 
 def _param(name: str, value: Any) -> Any:
@@ -424,6 +441,8 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
         "Segment statuses over all frames: "
         + ", ".join(f"{v} {k}" for k, v in sorted(r["segment_statuses"].items())),
+        "",
+        AMBIGUOUS_NOTE,
         "",
         "## Latency, image published -> target paths received (one frame in flight)",
         "",

@@ -24,6 +24,15 @@ class PushRosNamespace(Action):
         context.launch_configurations["ros_namespace"] = namespace.rstrip("/")
 
 
+def _yaml_value(value: Any) -> str:
+    """A parameter value as YAML text (what ``-p name:=value`` parses back)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float, str)):
+        return str(value)
+    raise NotImplementedError(f"stand-in: parameter value {value!r}")
+
+
 def _performed(context: Any, items: Any) -> list[str]:
     return [perform_substitutions(context, item) for item in items or []]
 
@@ -51,8 +60,8 @@ class Node(ExecuteProcess):
         self.node_name = name
         self.node_namespace = namespace
         for item in parameters or []:
-            if isinstance(item, dict):
-                raise NotImplementedError("stand-in: parameter dictionaries")
+            if isinstance(item, dict) and not all(isinstance(k, str) for k in item):
+                raise NotImplementedError("stand-in: parameter dictionaries with non-str keys")
         self.parameters = list(parameters or [])
         self.remappings = list(remappings or [])
         self.ros_arguments = list(ros_arguments or [])
@@ -74,7 +83,10 @@ class Node(ExecuteProcess):
             exe = ExecutableInPackage(self.executable, self.package).perform(context)
         name = None if self.node_name is None else perform_substitutions(context, self.node_name)
         namespace = self._namespace(context)
-        params = _performed(context, self.parameters)
+        params = [
+            item if isinstance(item, dict) else perform_substitutions(context, item)
+            for item in self.parameters
+        ]
         remaps = [
             (perform_substitutions(context, k), perform_substitutions(context, v))
             for k, v in self.remappings
@@ -83,8 +95,12 @@ class Node(ExecuteProcess):
         args = _performed(context, self.arguments)
         cmd = [exe, *args, "--ros-args", *ros_args]
         cmd += ["-r", f"__node:={name}"] if name is not None else []
-        for path in params:
-            cmd += ["--params-file", path]
+        for item in params:  # in order: a later file or dictionary wins, as in launch_ros
+            if isinstance(item, dict):  # launch_ros writes a temporary file; recorded as -p
+                for key, value in item.items():
+                    cmd += ["-p", f"{key}:={_yaml_value(value)}"]
+            else:
+                cmd += ["--params-file", item]
         for k, v in remaps:
             cmd += ["-r", f"{k}:={v}"]
         cmd += ["-r", f"__ns:={namespace}"] if namespace else []
