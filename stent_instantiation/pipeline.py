@@ -32,6 +32,7 @@ from stent_instantiation.classify import (
     ClassifierConfig,
     classify_markers,
 )
+from stent_instantiation.classify.inputs import MAX_ABS_PX
 from stent_instantiation.classify.isolated_detections import (
     IsolatedDetectionsConfig,
     isolated_detections,
@@ -379,6 +380,8 @@ def _frame_arrays(
     except (TypeError, ValueError):
         return None
     if uv.ndim != 2 or uv.shape[1] != 2 or not np.isfinite(uv).all():
+        return None
+    if (np.abs(uv) > MAX_ABS_PX).any():
         return None
     if sc is not None and (sc.shape != (len(uv),) or not np.isfinite(sc).all()):
         return None

@@ -14,6 +14,11 @@ from stent_instantiation.classify.config import ClassificationError
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.geometry.design import Design
 
+#: Largest ``|u|`` or ``|v|`` accepted (px): far outside any detector (8192 px a side at
+#: most, docs/design-format.md "Limits"), and small enough that the solvers' products of
+#: coordinates cannot overflow.
+MAX_ABS_PX = 1.0e6
+
 
 def _check_inputs(
     design: Design,
@@ -62,6 +67,12 @@ def _check_uv(uv_px: Any) -> np.ndarray:
     if bad.size:
         raise ClassificationError(
             f"uv_px contains non-finite values (NaN or inf) at detection {int(bad[0])}"
+        )
+    far = np.flatnonzero((np.abs(uv) > MAX_ABS_PX).any(axis=1))
+    if far.size:
+        raise ClassificationError(
+            f"uv_px at detection {int(far[0])} is {uv[far[0]].tolist()}: beyond "
+            f"{MAX_ABS_PX:g} px from the image origin"
         )
     return uv
 

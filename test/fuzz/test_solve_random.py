@@ -115,11 +115,16 @@ def test_solve_random_default_config() -> None:
 def test_repro_inputs_end_cleanly(carm, name, markers, carm_file) -> None:
     """The three marker sets of issue #19 (segments ``ok`` at 7.5 m; LinAlgError twice).
 
-    Each now ends in the documented error of a frame without a plausible segment.
+    Each now ends in the documented error of a frame without a plausible graft: no
+    segment with a plausible pose, or no two adjacent ones.
     """
     design = load_design(resolve_design(name))
     view = load_carm(REPRO / carm_file) if carm_file else carm
     uv, known = read_markers_file(REPRO / markers, design)
-    with pytest.raises(ShapeError, match="no stent segment has a usable pose") as err:
+    with pytest.raises(
+        ShapeError, match="no stent segment has a usable pose|no two adjacent stent segments"
+    ) as err:
         Instantiator(design, view).solve(uv, known=known if (known >= 0).any() else None)
-    assert "\n" not in str(err.value) and "implausible pose" in str(err.value)
+    message = str(err.value)
+    assert "\n" not in message
+    assert "implausible pose" in message or "no two adjacent" in message
