@@ -80,7 +80,7 @@ setup(
             "pytest>=8",
             # property-based tests of the parsers and the per-frame API (test/fuzz)
             "hypothesis>=6.100",
-            "ruff>=0.6",
+            "ruff>=0.17,<0.18",  # pinned: new releases add rules to the selected sets
             # colcon, to prove in a test that the package builds in a ROS 2 workspace.
             "colcon-common-extensions>=0.3",
             "ros-jazzy-ament-package>=0.16,<0.17",

@@ -67,4 +67,7 @@ def generate_launch_description() -> LaunchDescription:
             GRAPH.rviz_node(share),
         ]
     )
-    return LaunchDescription([*GRAPH.launch_arguments(share), group])
+    # The frame-id arguments are the four-node file's: the one process takes them from
+    # its params file (docs/ros.md, "Biplane").
+    arguments = [a for a in GRAPH.launch_arguments(share) if a.name not in GRAPH.FRAME_PARAMETERS]
+    return LaunchDescription([*arguments, group])

@@ -44,6 +44,8 @@ INPUTS = (("fluoro/image_raw", "image_topic"), ("fluoro/carm", "carm_topic"))
 CAMERA_INFO = "fluoro/camera_info"
 #: ``lifecycle`` argument -> the nodes' ``autostart`` parameter.
 LIFECYCLE_AUTOSTART = {"auto": True, "manual": False}
+#: Parameters of every node a launch argument may set (when not empty).
+FRAME_PARAMETERS = ("source_frame", "isocenter_frame", "hardware_id")
 #: docs/ros.md, "Several processes on one host": the variable and the shipped profile.
 DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 DDS_PROFILE = os.path.join("config", "fastdds_large_messages.xml")
@@ -93,6 +95,16 @@ def launch_arguments(share: str) -> list[DeclareLaunchArgument]:
             choices=list(LIFECYCLE_AUTOSTART),
             description="auto: every node configures and activates itself (autostart); "
             "manual: the nodes stay unconfigured for a lifecycle manager",
+        ),
+        *(
+            DeclareLaunchArgument(
+                name,
+                default_value="",
+                description=f"the nodes' {name} parameter (empty: as the params file says); "
+                "give each plane of a biplane system its own, since /tf_static and "
+                "/diagnostics are global",
+            )
+            for name in FRAME_PARAMETERS
         ),
         DeclareLaunchArgument(
             "log_level",
@@ -151,7 +163,12 @@ def autostart(context) -> bool:
 def graph_nodes(context) -> list[Node]:
     """The four nodes with the parameter file, ``autostart`` and the input remappings."""
     remappings = input_remappings(context)
-    parameters = [LaunchConfiguration("params_file"), {"autostart": autostart(context)}]
+    overrides = {"autostart": autostart(context)}
+    for name in FRAME_PARAMETERS:
+        value = LaunchConfiguration(name).perform(context)
+        if value:
+            overrides[name] = value
+    parameters = [LaunchConfiguration("params_file"), overrides]
     return [
         Node(
             package=PACKAGE,

@@ -134,10 +134,13 @@ def radial_scale_band(
     """``(lo, hi)``: the plausible radial scales, open at the fit's clipping bounds.
 
     The prior's band ``exp(±scale_sigmas * sigma)`` (``sigma`` the graft's and a
-    segment's standard deviations combined; ``segment_sigma`` alone without a graft
-    prior) intersected with ``[min_scale, max_scale]``.
+    segment's standard deviations combined) intersected with ``[min_scale, max_scale]``.
+    Without a graft prior (``graft_sigma`` None) the common scale is free, and so is
+    every segment's within the clipping range.
     """
-    sigma = math.hypot(scale_config.graft_sigma or 0.0, scale_config.segment_sigma)
+    if scale_config.graft_sigma is None:
+        return scale_config.min_scale, scale_config.max_scale
+    sigma = math.hypot(scale_config.graft_sigma, scale_config.segment_sigma)
     half = config.scale_sigmas * sigma
     return (
         max(scale_config.min_scale, math.exp(-half)),

@@ -122,7 +122,7 @@ def test_repro_inputs_end_cleanly(carm, name, markers, carm_file) -> None:
     view = load_carm(REPRO / carm_file) if carm_file else carm
     uv, known = read_markers_file(REPRO / markers, design)
     with pytest.raises(
-        ShapeError, match="no stent segment has a usable pose|no two adjacent stent segments"
+        ShapeError, match=r"no stent segment has a usable pose|no two adjacent stent segments"
     ) as err:
         Instantiator(design, view).solve(uv, known=known if (known >= 0).any() else None)
     message = str(err.value)

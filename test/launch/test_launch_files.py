@@ -226,7 +226,8 @@ def test_every_argument_has_a_default_and_a_description(
 
     source = PythonLaunchDescriptionSource(str(install.share / "launch" / name))
     declared = source.get_launch_description(None).get_launch_arguments()
-    assert {a.name for a in declared} == ARGUMENTS
+    frames = {"source_frame", "isocenter_frame", "hardware_id"} if name == GRAPH else set()
+    assert {a.name for a in declared} == ARGUMENTS | frames
     for argument in declared:
         assert argument.default_value is not None, argument.name
         assert argument.description != "no description given", argument.name
@@ -447,10 +448,21 @@ def test_the_biplane_example_of_the_docs_runs_two_separate_graphs(
     processes = ours(install, run_launch(standins, example))
     assert len(processes) == 8
     images: dict[str, set[str]] = {}
+    frames: dict[str, set[str]] = {}
     for process in processes:
         args = ros_args(process.cmd)
         images.setdefault(args.namespace, set()).add(args.remaps["fluoro/image_raw"])
+        params = [v for kind, v in args.params if kind == "param"]
+        frames.setdefault(args.namespace, set()).update(
+            v for v in params if v.split(":=")[0] in ("source_frame", "isocenter_frame")
+        )
+        assert args.params[0][0] == "file"  # the overrides come after the params file
     assert images == {"/carm_a": {"/carm_a/image_raw"}, "/carm_b": {"/carm_b/image_raw"}}
+    # /tf_static is global: each plane has its own frame ids
+    assert frames == {
+        f"/{p}": {f"source_frame:={p}_source", f"isocenter_frame:={p}_isocenter"}
+        for p in ("carm_a", "carm_b")
+    }
 
 
 def test_the_stand_in_refuses_executables_and_packages_that_do_not_exist(
