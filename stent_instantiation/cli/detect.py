@@ -26,6 +26,8 @@ from stent_instantiation.errors import DetectionError, StentInstantiationError
 #: The most onnxruntime intra-op threads ``--threads`` takes (0: onnxruntime's default,
 #: one per physical core).
 MAX_THREADS = 64
+#: ``--max-markers`` default: the ``marker_segmentation`` node's ``max_markers``.
+DEFAULT_MAX_MARKERS = 200
 
 
 def add_detect_command(sub: Any) -> None:
@@ -53,6 +55,14 @@ def add_detect_command(sub: Any) -> None:
         help="bright: more attenuation is brighter (log image, as the simulator writes it; "
         "default); dark: markers dark on grey (a fluoroscopy display); transmission: linear "
         "in the transmitted intensity (raw detector counts), converted by -log",
+    )
+    p.add_argument(
+        "--max-markers",
+        type=int_in(0, 100_000),
+        default=DEFAULT_MAX_MARKERS,
+        help="more markers than this: the frame is refused as noise-only or of the wrong "
+        f"polarity, exit 2, as the segmentation node does (0: no limit; default "
+        f"{DEFAULT_MAX_MARKERS})",
     )
     p.add_argument("--json", action="store_true", help='print {"markers": [...]} (DESIGN.md)')
     p.set_defaults(func=_cmd_detect)
@@ -129,6 +139,11 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         detector = _load_detector(args)
         with _model_run_errors(args.model), errors_naming(args.image):
             det = detector.detect(image, carm, args.polarity)
+    if args.max_markers and len(det) > args.max_markers:
+        raise DetectionError(
+            f"{args.image}: {len(det)} markers found, more than --max-markers "
+            f"{args.max_markers}: a noise-only frame or the wrong --polarity"
+        )
     if args.json:
         print(json.dumps(det.to_json()))
     else:

@@ -458,3 +458,20 @@ def test_unusable_model_is_bad_input(tmp_path: Path, capsys, content) -> None:
     if content in ("text", "truncated", "random"):  # the loader's words, or the CLI's
         assert line.startswith(f"stent-instantiation: error: {model}: ")
         assert "ONNX model (" in line
+
+
+def test_detect_refuses_a_noise_frame_with_more_markers_than_max_markers(tmp_path, capsys) -> None:
+    """Issue #19: ``detect`` returned 423 markers on salt-and-pepper noise with exit 0."""
+    import cv2
+
+    rng = np.random.default_rng(19)
+    img = np.full((512, 512), 20000, np.uint16)
+    flips = rng.random(img.shape)
+    img[flips < 0.02], img[flips > 0.98] = 0, 65535
+    path = tmp_path / "salt_and_pepper.png"
+    cv2.imwrite(str(path), img)
+    assert main(["detect", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and str(path) in err and "more than --max-markers 200" in err
+    assert main(["detect", str(path), "--max-markers", "0", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["markers"]) > 200
