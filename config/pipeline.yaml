@@ -30,6 +30,8 @@
                                     # (false: the configured C-arm's intrinsics)
     camera_info_tolerance_px: 0.5   # CameraInfo fx/fy/cx/cy further than this from the
                                     # C-arm's: a WARN diagnostic (the CameraInfo is used)
+    camera_info_wait_s: 0.1         # an image waits this long for its CameraInfo (drivers
+                                    # send the image first); 0: never. No wait without publisher
 
 /**/marker_segmentation:
   ros__parameters:

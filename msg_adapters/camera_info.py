@@ -15,6 +15,11 @@ becomes ``SID / f``). :func:`intrinsics_differences` names each value that diffe
 between a ``CameraInfo`` and a configured C-arm beyond a tolerance, both values given.
 :func:`intrinsics_to_camera_info` writes the effective intrinsics back (no binning, no
 ROI, ``plumb_bob`` with ``D = 0``, ``P = [K | 0]``).
+
+Distortion is **not corrected**: the poses assume an undistorted image (the pinhole of
+``K``; an X-ray flat panel has none, an image intensifier has). ``D`` is not part of the
+intrinsics; :func:`uncorrected_distortion` describes a non-zero ``D`` so that the node
+can say, once, that it is ignored (docs/ros.md, "Intrinsics: CameraInfo").
 """
 
 from __future__ import annotations
@@ -100,6 +105,19 @@ def camera_info_to_intrinsics(msg: CameraInfo) -> Intrinsics:
         width=roi_w // bx,
         height=roi_h // by,
     )
+
+
+def uncorrected_distortion(msg: CameraInfo) -> str:
+    """The distortion ``msg`` declares (not corrected here: module docstring); "" for none.
+
+    An empty ``d`` or one of zeros is no distortion; anything else (a non-finite value
+    too) is described as ``distortion_model <model>, d = [k1, k2, ...]``.
+    """
+    d = [float(v) for v in msg.d]
+    if all(v == 0.0 for v in d):
+        return ""
+    values = ", ".join(f"{v:.6g}" for v in d)
+    return f"distortion_model {msg.distortion_model or '(empty)'}, d = [{values}]"
 
 
 def intrinsics_to_camera_info(

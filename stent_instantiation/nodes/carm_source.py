@@ -11,15 +11,21 @@ Pose from TF: where ``tf2_msgs`` imports, the nodes also subscribe ``/tf_static`
 (transient-local); the transform from ``isocenter_frame`` to ``source_frame`` gives the
 view (angles, source-to-isocenter distance: msg_adapters.transforms), and **wins over
 ``fluoro/carm``** from then on (a later ``fluoro/carm`` message updates the rest of the
-geometry, the pose from TF is kept). Without ``tf2_msgs`` (this project's machines) the
-node logs once that it follows ``fluoro/carm`` only: ``fluoro/carm`` is the fallback.
+geometry, the pose from TF is kept). Never silently: a ``fluoro/carm`` message (or a new
+``carm_file``) whose view disagrees with the pose from TF (angles beyond
+``ANGLE_TOLERANCE_DEG``, SOD beyond ``SOD_TOLERANCE_MM``) is a WARN diagnostic naming
+both views, once per distinct disagreement, and counted (``tf_overrides``); so is a TF
+pose that replaces a different view taken from ``fluoro/carm``. Without ``tf2_msgs``
+(this project's machines) the node logs once that it follows ``fluoro/carm`` only:
+``fluoro/carm`` is the fallback.
 
 Intrinsics: ``fluoro_ingest`` matches each image with the driver's ``CameraInfo`` by stamp
 and publishes the intrinsics it used on ``stent/camera_info`` (same stamp as
 ``stent/image``). The downstream nodes keep the last few by stamp;
 :meth:`CArmSource.carm_at` gives the C-arm of a frame: the current geometry (SID, SOD,
 angles) with that frame's focal lengths, principal point and size (the latest received
-when the frame's own has not arrived; the configured ones before any).
+when the frame's own has not arrived, counted as ``intrinsics_fallbacks`` and a WARN
+diagnostic once until a frame's own arrives again; the configured ones before any).
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import String
 
-from msg_adapters import DiagnosticLevel
+from msg_adapters import DiagnosticLevel, stamp_to_seconds
 from msg_adapters.camera_info import (
     Intrinsics,
     camera_info_to_intrinsics,
@@ -50,6 +56,10 @@ CARM_TOPIC = "fluoro/carm"
 GRAPH_CAMERA_INFO_TOPIC = "stent/camera_info"
 #: Intrinsics kept by stamp.
 KEPT_INTRINSICS = 32
+#: A ``fluoro/carm`` view further than this from the pose from TF disagrees (degrees).
+ANGLE_TOLERANCE_DEG = 0.01
+#: Likewise for the source-to-isocenter distance (mm).
+SOD_TOLERANCE_MM = 0.1
 #: ``/tf_static`` as tf2 listeners subscribe it.
 TF_STATIC_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -62,6 +72,23 @@ TF_STATIC_QOS = QoSProfile(
 def stamp_key(stamp: Any) -> tuple[int, int]:
     """``(sec, nanosec)`` of a ``builtin_interfaces/Time``."""
     return (int(stamp.sec), int(stamp.nanosec))
+
+
+def view_text(carm: CArm) -> str:
+    """The view of ``carm`` as a diagnostic names it (angles, SOD)."""
+    return (
+        f"primary {carm.primary_angle_deg:.4g} deg, secondary {carm.secondary_angle_deg:.4g} "
+        f"deg, SOD {carm.source_to_isocenter_mm:.6g} mm"
+    )
+
+
+def views_disagree(a: CArm, b: CArm) -> bool:
+    """Whether the views of ``a`` and ``b`` differ beyond the tolerances (module docstring)."""
+    return (
+        abs(a.primary_angle_deg - b.primary_angle_deg) > ANGLE_TOLERANCE_DEG
+        or abs(a.secondary_angle_deg - b.secondary_angle_deg) > ANGLE_TOLERANCE_DEG
+        or abs(a.source_to_isocenter_mm - b.source_to_isocenter_mm) > SOD_TOLERANCE_MM
+    )
 
 
 def carm_from_json(text: str) -> CArm:
@@ -98,9 +125,14 @@ class CArmSource:
         self.updates = 0
         self._intrinsics: OrderedDict[tuple[int, int], Intrinsics] = OrderedDict()
         self._latest: Intrinsics | None = None
+        self._latest_key: tuple[int, int] | None = None
+        self._fallback_warned = False
+        self.intrinsics_fallbacks = 0
         self._cache: tuple[CArm, Intrinsics, CArm] | None = None
         self.tf_pose: Any = None  # the TransformStamped in use, None: fluoro/carm's view
         self.tf_updates = 0
+        self.tf_overrides = 0
+        self._override_warned: set[str] = set()
         node.subscribe(String, CARM_TOPIC, self._on_msg, LATCHED_QOS, frames=False)
         self._subscribe_tf()
         if intrinsics_topic is not None:
@@ -130,14 +162,36 @@ class CArmSource:
                 except Exception as exc:
                     self._node.warn(f"bad {TF_STATIC_TOPIC} transform ignored: {exc}")
                     return
+                if self.tf_pose is None and self.updates > 0:  # the view so far: fluoro/carm's
+                    self._check_override(self.carm, carm, CARM_TOPIC)
                 self.tf_pose = tf
                 self.tf_updates += 1
                 self._set(carm)
                 return
 
+    def _check_override(self, other: CArm, from_tf: CArm, what: str) -> None:
+        """WARN (once per distinct disagreement) that ``other``'s view yields to TF's."""
+        if not views_disagree(other, from_tf):
+            return
+        self.tf_overrides += 1
+        message = (
+            f"{what} view ({view_text(other)}) disagrees with the pose from "
+            f"{TF_STATIC_TOPIC} ({view_text(from_tf)}): using {TF_STATIC_TOPIC}"
+        )
+        if message not in self._override_warned:
+            if len(self._override_warned) >= KEPT_INTRINSICS:  # bounded: a drifting view
+                self._override_warned.clear()
+            self._override_warned.add(message)
+            self._node.warn(message)
+
     def carm_at(self, stamp: Any) -> CArm:
         """The C-arm of the frame stamped ``stamp`` (module docstring)."""
-        intrinsics = self._intrinsics.get(stamp_key(stamp), self._latest)
+        intrinsics = self._intrinsics.get(stamp_key(stamp))
+        if intrinsics is None and self._latest is not None:
+            intrinsics = self._latest
+            self._fell_back(stamp)
+        elif intrinsics is not None:
+            self._fallback_warned = False
         if intrinsics is None:
             return self.carm
         if self._cache is not None and self._cache[:2] == (self.carm, intrinsics):
@@ -146,14 +200,28 @@ class CArmSource:
         self._cache = (self.carm, intrinsics, carm)
         return carm
 
+    def _fell_back(self, stamp: Any) -> None:
+        """Count a fallback to the latest intrinsics; WARN once until a frame's own arrive."""
+        self.intrinsics_fallbacks += 1
+        if self._fallback_warned:
+            return
+        self._fallback_warned = True
+        sec, nanosec = self._latest_key or (0, 0)
+        self._node.warn(
+            f"no {GRAPH_CAMERA_INFO_TOPIC} with the frame's stamp {stamp_to_seconds(stamp):.6f}: "
+            f"using the latest received (stamp {sec + nanosec * 1e-9:.6f})",
+            stamp,
+        )
+
     def _on_info(self, msg: CameraInfo) -> None:
         try:
             intrinsics = camera_info_to_intrinsics(msg)
         except Exception as exc:
             self._node.warn(f"bad {GRAPH_CAMERA_INFO_TOPIC} message ignored: {exc}")
             return
-        self._intrinsics[stamp_key(msg.header.stamp)] = intrinsics
-        self._latest = intrinsics
+        key = stamp_key(msg.header.stamp)
+        self._intrinsics[key] = intrinsics
+        self._latest, self._latest_key = intrinsics, key
         while len(self._intrinsics) > KEPT_INTRINSICS:
             self._intrinsics.popitem(last=False)
 
@@ -161,7 +229,9 @@ class CArmSource:
         """Take the geometry of a C-arm file (raises on a bad file: the change is refused)."""
         carm = load_carm(resolve_carm(value))
         if self.tf_pose is not None:  # the view from TF wins
-            carm = transform_to_carm(self.tf_pose, carm)
+            from_tf = transform_to_carm(self.tf_pose, carm)
+            self._check_override(carm, from_tf, f"carm_file {value}")
+            carm = from_tf
         self._set(carm)
 
     def _set(self, carm: CArm) -> None:
@@ -179,9 +249,11 @@ class CArmSource:
             return
         if self.tf_pose is not None:  # the view from TF wins (module docstring)
             try:
-                carm = transform_to_carm(self.tf_pose, carm)
+                from_tf = transform_to_carm(self.tf_pose, carm)
             except Exception as exc:
                 self._node.warn(f"{CARM_TOPIC} does not fit the pose from TF, ignored: {exc}")
                 return
+            self._check_override(carm, from_tf, CARM_TOPIC)
+            carm = from_tf
         self.updates += 1
         self._set(carm)

@@ -11,13 +11,24 @@ Topic names are relative (they follow the node's namespace).
 Intrinsics: the node also subscribes the image's sibling ``CameraInfo`` topic, named as
 image_transport names it: ``<image namespace>/camera_info`` of the resolved (remapped)
 image topic (``/fluoro/camera_info`` for ``/fluoro/image_raw``, ``/carm/camera_info``
-for a remap to ``/carm/image_raw``). It keeps the last ``KEPT_CAMERA_INFOS`` by stamp and
-gives each image the one with exactly its stamp: ``K``, size, binning and ROI make the
-frame's intrinsics (msg_adapters.camera_info), **which win over the configured C-arm**;
-a difference from the configured C-arm beyond ``camera_info_tolerance_px`` is a WARN
-diagnostic naming both values (once per distinct difference). A frame without a
-matching CameraInfo uses the configured C-arm (``carm_file`` / ``fluoro/carm``), or is
-rejected when ``camera_info_required``. The intrinsics used go out on
+for a remap to ``/carm/image_raw``); an explicit remap of ``fluoro/camera_info`` itself
+wins over that sibling. It gives each image the CameraInfo with exactly its stamp
+(:mod:`stent_instantiation.nodes.camera_info_sync`): one that came first (the last
+``KEPT_CAMERA_INFOS`` are kept), or, as image_transport's ``CameraPublisher`` sends the
+image *before* its info, one that comes within ``camera_info_wait_s`` after it: the image
+is held (at most ``MAX_HELD_IMAGES``) and processed from the CameraInfo callback, or
+when the wait is over (a timer, every ``HOLD_TICK_S``). Nothing is held while the
+CameraInfo topic has no publisher (``count_publishers``): such frames go on at once.
+
+``K``, size, binning and ROI make the frame's intrinsics (msg_adapters.camera_info),
+**which win over the configured C-arm**; a difference from the configured C-arm beyond
+``camera_info_tolerance_px`` is a WARN diagnostic naming both values (once per distinct
+difference); a non-zero distortion ``D`` is a WARN too (once per distinct ``D``): it is
+not corrected. A frame without a matching CameraInfo uses the configured C-arm
+(``carm_file`` / ``fluoro/carm``), or is rejected when ``camera_info_required``; after a
+wait that ran out this is a WARN diagnostic (once until a CameraInfo matches again), and
+a CameraInfo that comes after its frame went on is counted (``camera_info_late``) and a
+WARN (once) suggesting a longer ``camera_info_wait_s``. The intrinsics used go out on
 ``stent/camera_info`` (same stamp, before ``stent/image``) to the downstream nodes.
 
 Back-pressure: a frame is in flight from its publication here until an output with its
@@ -43,6 +54,7 @@ from msg_adapters.camera_info import (
     camera_info_to_intrinsics,
     intrinsics_differences,
     intrinsics_to_camera_info,
+    uncorrected_distortion,
 )
 from stent_instantiation.detect import (
     POLARITIES,
@@ -50,6 +62,7 @@ from stent_instantiation.detect import (
     normalize_image,
     validate_image,
 )
+from stent_instantiation.nodes.camera_info_sync import CameraInfoSync, HeldImage
 from stent_instantiation.nodes.carm_source import (
     GRAPH_CAMERA_INFO_TOPIC,
     CArmSource,
@@ -115,6 +128,14 @@ PARAMS = (
         bounds=(0.0, 1e6),
     ),
     Param(
+        "camera_info_wait_s",
+        0.1,
+        "an image whose CameraInfo has not come yet waits this long for it (s; drivers "
+        "publish the image first); 0: never wait. No wait while the CameraInfo topic has "
+        "no publisher",
+        bounds=(0.0, 5.0),
+    ),
+    Param(
         "min_dynamic_range",
         1e-6,
         "refuse frames whose p99.5 - p0.5 range (input units) is below this (all black)",
@@ -124,6 +145,10 @@ PARAMS = (
 
 #: CameraInfos kept by stamp for the images to come.
 KEPT_CAMERA_INFOS = 32
+#: Images held at once for their CameraInfo (a further one pushes the oldest on).
+MAX_HELD_IMAGES = 4
+#: Period of the timer that sends on the held images whose wait is over (s).
+HOLD_TICK_S = 0.01
 
 
 def camera_info_topic(image_topic: str) -> str:
@@ -144,37 +169,54 @@ class FluoroIngestNode(PipelineNode):
 
     def __init__(self, **kwargs: Any) -> None:
         self._in_flight: OrderedDict[tuple[int, int], float] = OrderedDict()
-        self._infos: OrderedDict[tuple[int, int], Intrinsics] = OrderedDict()
+        self._sync = CameraInfoSync(KEPT_CAMERA_INFOS, MAX_HELD_IMAGES)
+        self._hold_timer: Any = None
         self._warned: set[str] = set()
+        self._warned_timeout = False
+        self._told_no_publisher = False
         self.camera_info_used = 0
         self.camera_info_missing = 0
+        self.camera_info_timeouts = 0
+        self.camera_info_late = 0
         self.camera_info_mismatch = ""
+        self.camera_info_distortion = ""
         super().__init__("fluoro_ingest", PARAMS, **kwargs)
 
     def configure(self) -> None:
-        """Load the C-arm; create ``stent/image`` and the image subscription."""
+        """Load the C-arm; create the outputs, the subscriptions and the hold timer."""
         self.carm_source = CArmSource(self, intrinsics_topic=None)
         self._pub_info = self.output(CameraInfo, GRAPH_CAMERA_INFO_TOPIC, RELIABLE_QOS)
         self._pub = self.output(Image, "stent/image", RELIABLE_QOS)
         qos = image_qos(self.param("image_qos"), self.param("queue_depth"))
-        # The CameraInfo subscription first: a frame's info is taken before its image.
+        info_topic = self.camera_info_topic_name()
+        # The CameraInfo subscription first: of an info and its image both waiting, the
+        # executor takes the info first.
         self.camera_info_sub = self.subscribe(
-            CameraInfo, "fluoro/camera_info", self._on_camera_info, qos, frames=False
+            CameraInfo, info_topic, self._on_camera_info, qos, frames=False
         )
-        image_sub = self.subscribe(Image, "fluoro/image_raw", self._on_image, qos)
-        derived = camera_info_topic(image_sub.topic_name)
-        if derived != self.camera_info_sub.topic_name:  # the image topic was remapped
-            self.destroy_subscription(self.camera_info_sub)
-            self._entities.remove(self.camera_info_sub)
-            self.camera_info_sub = self.subscribe(
-                CameraInfo, derived, self._on_camera_info, qos, frames=False
-            )
+        self.subscribe(Image, "fluoro/image_raw", self._on_image, qos)
+        self.get_logger().info(f"intrinsics from {self.camera_info_sub.topic_name}")
         self.subscribe(Path, "stent/centerline", self._on_done, RELIABLE_QOS, frames=False)
+        self._hold_timer = self.create_timer(HOLD_TICK_S, self._on_hold_timer, autostart=False)
+
+    def camera_info_topic_name(self) -> str:
+        """The CameraInfo topic: an explicit remap of ``fluoro/camera_info``, else the sibling.
+
+        The sibling is image_transport's ``<image namespace>/camera_info`` of the resolved
+        (remapped) ``fluoro/image_raw``.
+        """
+        remapped = self.resolve_topic_name("fluoro/camera_info")
+        if remapped != self.resolve_topic_name("fluoro/camera_info", only_expand=True):
+            return remapped  # -r fluoro/camera_info:=X names it
+        return camera_info_topic(self.resolve_topic_name("fluoro/image_raw"))
 
     def release(self) -> None:
-        """Forget the frames in flight and the CameraInfos."""
+        """Forget the frames in flight, the held images and the CameraInfos."""
+        if self._hold_timer is not None:
+            self.destroy_timer(self._hold_timer)
+            self._hold_timer = None
         self._in_flight.clear()
-        self._infos.clear()
+        self._sync.clear()
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         """A new ``carm_file`` is loaded at once (a bad file refuses the change)."""
@@ -189,7 +231,11 @@ class FluoroIngestNode(PipelineNode):
             "carm": "" if carm is None else carm.name or carm.source,
             "camera_info_used": self.camera_info_used,
             "camera_info_missing": self.camera_info_missing,
+            "camera_info_timeouts": self.camera_info_timeouts,
+            "camera_info_late": self.camera_info_late,
+            "camera_info_waiting": self._sync.pending,
             "camera_info_mismatch": self.camera_info_mismatch,
+            "camera_info_distortion": self.camera_info_distortion,
         }
 
     # ------------------------------------------------------------------ callbacks
@@ -201,48 +247,112 @@ class FluoroIngestNode(PipelineNode):
         timeout = self.param("in_flight_timeout_s")
         while self._in_flight and now - next(iter(self._in_flight.values())) > timeout:
             self._in_flight.popitem(last=False)
-        return len(self._in_flight) >= self.param("max_in_flight")
+        # a held image is in the graph too
+        return len(self._in_flight) + self._sync.pending >= self.param("max_in_flight")
 
     def _on_image(self, msg: Image) -> None:
         if self._behind():
             self.drop()
             return
-        self.run_frame(msg.header.stamp, lambda: self._process(msg))
+        key = stamp_key(msg.header.stamp)
+        if self._sync.info(key) is None and self._should_wait():
+            now = time.monotonic()
+            for held in self._sync.hold(key, msg, self.param("camera_info_wait_s"), now):
+                self._go(held, waited=True)  # pushed on: more images held than allowed
+            if self._hold_timer is not None and self._hold_timer.is_canceled():
+                self._hold_timer.reset()
+            return
+        self._run(msg, time.monotonic(), waited=False)
+
+    def _should_wait(self) -> bool:
+        """Whether an image without its CameraInfo waits for it (module docstring)."""
+        if self.param("camera_info_wait_s") <= 0.0:
+            return False
+        if self.count_publishers(self.camera_info_sub.topic_name) > 0:
+            return True
+        if not self._told_no_publisher:
+            self._told_no_publisher = True
+            self.get_logger().info(
+                f"no publisher of {self.camera_info_sub.topic_name}: frames use the "
+                f"configured C-arm's intrinsics"
+            )
+        return False
+
+    def _run(self, msg: Image, image_at: float, waited: bool) -> None:
+        self.run_frame(msg.header.stamp, lambda: self._process(msg, image_at, waited))
+
+    def _go(self, held: HeldImage, waited: bool) -> None:
+        """Process a held image now (counted as inactive while the node is not active)."""
+        if not self.active:
+            self.stats.inactive += 1
+            return
+        self._run(held.msg, held.held_at, waited)
+
+    def _on_hold_timer(self) -> None:
+        for held in self._sync.expired(time.monotonic()):
+            self._go(held, waited=True)
+        if self._sync.pending == 0 and self._hold_timer is not None:
+            self._hold_timer.cancel()
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
+        topic = self.camera_info_sub.topic_name
         try:
             intrinsics = camera_info_to_intrinsics(msg)
         except Exception as exc:  # the adapter names the field and the value
-            self.warn(f"bad {self.camera_info_sub.topic_name} message ignored: {exc}")
+            self.warn(f"bad {topic} message ignored: {exc}")
             return
-        self._infos[stamp_key(msg.header.stamp)] = intrinsics
-        while len(self._infos) > KEPT_CAMERA_INFOS:
-            self._infos.popitem(last=False)
+        distortion = uncorrected_distortion(msg)
+        self.camera_info_distortion = distortion
+        if distortion and f"d:{distortion}" not in self._warned:
+            self._remember_warned(f"d:{distortion}")
+            self.warn(
+                f"{topic} has {distortion}: not corrected, the poses assume an undistorted image",
+                msg.header.stamp,
+            )
+        arrival = self._sync.add_info(stamp_key(msg.header.stamp), intrinsics, time.monotonic())
+        if arrival.late_by_s is not None:
+            self.camera_info_late += 1
+            if "late" not in self._warned:
+                self._remember_warned("late")
+                self.warn(
+                    f"{topic} of frame {stamp_to_seconds(msg.header.stamp):.6f} came "
+                    f"{arrival.late_by_s * 1000.0:.0f} ms after its image, which went on "
+                    f"without it (camera_info_wait_s = {self.param('camera_info_wait_s'):g} "
+                    f"s: raise it)",
+                    msg.header.stamp,
+                )
+        if arrival.released is not None:
+            self._go(arrival.released, waited=False)
 
-    def frame_intrinsics(self, stamp: Any) -> Intrinsics:
+    def _remember_warned(self, key: str) -> None:
+        """Remember a WARN said once (bounded: a drifting value does not grow it forever)."""
+        if len(self._warned) >= KEPT_CAMERA_INFOS:
+            self._warned.clear()
+        self._warned.add(key)
+
+    def frame_intrinsics(self, stamp: Any, waited: bool = False) -> Intrinsics:
         """The intrinsics of the frame stamped ``stamp`` (module docstring).
+
+        Args:
+            stamp: the image's stamp.
+            waited: the image waited ``camera_info_wait_s`` for its CameraInfo in vain.
 
         Raises:
             FrameRejectedError: no CameraInfo of that stamp and ``camera_info_required``.
         """
         carm = self.carm_source.carm
-        intrinsics = self._infos.get(stamp_key(stamp))
-        if intrinsics is None:
-            self.camera_info_missing += 1
-            if self.param("camera_info_required"):
-                raise FrameRejectedError(
-                    f"no {self.camera_info_sub.topic_name} with the image's stamp "
-                    f"{stamp_to_seconds(stamp):.6f} (camera_info_required)"
-                )
-            return Intrinsics.of_carm(carm)
-        self.camera_info_used += 1
         name = f"C-arm {carm.name or carm.source}"
+        intrinsics = self._sync.info(stamp_key(stamp))
+        if intrinsics is None:
+            return self._without_camera_info(stamp, waited, name)
+        self.camera_info_used += 1
+        self._warned_timeout = False
         diffs = intrinsics_differences(
             carm, intrinsics, self.param("camera_info_tolerance_px"), name
         )
         self.camera_info_mismatch = "; ".join(diffs)
         if diffs and self.camera_info_mismatch not in self._warned:
-            self._warned.add(self.camera_info_mismatch)
+            self._remember_warned(self.camera_info_mismatch)
             self.warn(
                 f"camera_info differs from the configured C-arm, using camera_info: "
                 f"{self.camera_info_mismatch}",
@@ -250,8 +360,32 @@ class FluoroIngestNode(PipelineNode):
             )
         return intrinsics
 
-    def _process(self, msg: Image) -> bool:
-        intrinsics = self.frame_intrinsics(msg.header.stamp)
+    def _without_camera_info(self, stamp: Any, waited: bool, name: str) -> Intrinsics:
+        """The configured C-arm's intrinsics for a frame without CameraInfo, or a rejection."""
+        self.camera_info_missing += 1
+        topic = self.camera_info_sub.topic_name
+        within = ""
+        if waited:
+            self.camera_info_timeouts += 1
+            within = f" within camera_info_wait_s = {self.param('camera_info_wait_s'):g} s"
+        if self.param("camera_info_required"):
+            raise FrameRejectedError(
+                f"no {topic} with the image's stamp {stamp_to_seconds(stamp):.6f}{within} "
+                f"(camera_info_required)"
+            )
+        if waited and not self._warned_timeout:  # once until a CameraInfo matches again
+            self._warned_timeout = True
+            self.warn(
+                f"no {topic} with the image's stamp {stamp_to_seconds(stamp):.6f}{within}: "
+                f"using the intrinsics of the configured {name}",
+                stamp,
+            )
+        return Intrinsics.of_carm(self.carm_source.carm)
+
+    def _process(self, msg: Image, image_at: float, waited: bool) -> bool:
+        if self._sync.info(stamp_key(msg.header.stamp)) is None:  # a late info is recognised
+            self._sync.went_without(stamp_key(msg.header.stamp), image_at)
+        intrinsics = self.frame_intrinsics(msg.header.stamp, waited)
         normalized = ingest_image(
             msg,
             (intrinsics.width, intrinsics.height) if self.param("check_size") else None,

@@ -2,8 +2,9 @@
 
 ``tf2_msgs`` does not install here: a stand-in (test/nodes/standins/tf2_msgs, a plain
 ``TFMessage`` of ``geometry_msgs/TransformStamped``) is put on ``sys.path``; it has no
-ROS type support, so its messages are handed to the node's callback directly. DDS on
-loopback, domain 89.
+ROS type support, so its messages are handed to the node's callback directly. A
+``fluoro/carm`` view that disagrees with the pose from TF is a WARN (once per distinct
+disagreement). DDS on loopback, domain 93.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.context import Context
+from std_msgs.msg import String
 
 from msg_adapters.poses import quaternion_to_rotation
 from msg_adapters.transforms import (
@@ -89,7 +91,7 @@ def test_tf_message_class_is_none_without_tf2_msgs() -> None:
 def test_nodes_take_the_carm_pose_from_tf_static(tf2_standin) -> None:
     assert tf2_standin is not None and tf2_standin.__module__ == "tf2_msgs.msg"
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=89)
+    rclpy.init(context=ctx, domain_id=93)
     try:
         (pose,) = create_pipeline(ctx, names=["segment_pose"])
         source = pose.carm_source
@@ -103,14 +105,58 @@ def test_nodes_take_the_carm_pose_from_tf_static(tf2_standin) -> None:
         assert source.tf_updates == 1
         assert source.carm.primary_angle_deg == pytest.approx(25.0)
         assert source.carm.secondary_angle_deg == pytest.approx(-15.0)
-        # A later fluoro/carm message (the fallback) keeps the pose from TF.
-        from std_msgs.msg import String
-
+        # A later fluoro/carm message (the fallback) keeps the pose from TF, not silently.
+        warned: list[str] = []
+        pose.warn = lambda message, stamp=None: warned.append(message)
         doc = CARM.with_angles(-60.0, 0.0).to_dict()
         source._on_msg(String(data=json.dumps(doc)))
         assert source.updates == 1
         assert source.carm.primary_angle_deg == pytest.approx(25.0)
         assert carm_from_json(json.dumps(doc)).primary_angle_deg == -60.0
+        assert len(warned) == 1 and source.tf_overrides == 1
+        assert "fluoro/carm view (primary -60 deg, secondary 0 deg" in warned[0]
+        assert "pose from /tf_static (primary 25 deg, secondary -15 deg" in warned[0]
+        assert warned[0].endswith("using /tf_static")
+        source._on_msg(String(data=json.dumps(doc)))  # the same disagreement: counted only
+        assert len(warned) == 1 and source.tf_overrides == 2
+        doc = CARM.with_angles(-60.0, 5.0).to_dict()  # another one: warned
+        source._on_msg(String(data=json.dumps(doc)))
+        assert len(warned) == 2 and "secondary 5 deg" in warned[1]
+        agree = CARM.with_angles(25.0, -15.0).to_dict()  # agrees: nothing to say
+        source._on_msg(String(data=json.dumps(agree)))
+        assert len(warned) == 2 and source.tf_overrides == 3 and source.updates == 4
+        pose.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_tf_pose_that_replaces_another_fluoro_carm_view_is_a_warning(tf2_standin) -> None:
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=93)
+    try:
+        (pose,) = create_pipeline(ctx, names=["segment_pose"])
+        source = pose.carm_source
+        warned: list[str] = []
+        pose.warn = lambda message, stamp=None: warned.append(message)
+        doc = CARM.with_angles(10.0, 0.0).to_dict()
+        source._on_msg(String(data=json.dumps(doc)))
+        assert source.updates == 1 and warned == []
+        same = carm_to_transform(CARM.with_angles(10.0, 0.0), (0, 0))  # agrees: quiet
+        source._on_tf(tf2_standin(transforms=[same]))
+        assert source.tf_updates == 1 and warned == [] and source.tf_overrides == 0
+        other = carm_to_transform(CARM.with_angles(40.0, 0.0), (0, 0))  # TF to TF: quiet
+        source._on_tf(tf2_standin(transforms=[other]))
+        assert source.tf_updates == 2 and warned == []
+        assert source.carm.primary_angle_deg == pytest.approx(40.0)
+        pose.destroy_node()
+        (pose,) = create_pipeline(ctx, names=["segment_pose"])
+        source = pose.carm_source
+        pose.warn = lambda message, stamp=None: warned.append(message)
+        source._on_msg(String(data=json.dumps(doc)))
+        source._on_tf(tf2_standin(transforms=[other]))  # fluoro/carm 10 deg, TF 40 deg
+        assert len(warned) == 1 and source.tf_overrides == 1
+        assert "fluoro/carm view (primary 10 deg" in warned[0]
+        assert "(primary 40 deg" in warned[0]
         pose.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
