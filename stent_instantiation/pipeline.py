@@ -12,7 +12,9 @@ too far from any others to be markers are left out of the classification
 (:mod:`stent_instantiation.classify.isolated_detections`; labelled ``(-1, -1)``), and every
 segment that would be ``ok`` or ``ambiguous`` must have a pose that is physically
 possible for the C-arm (:mod:`stent_instantiation.pose.plausibility`), or it is
-``failed`` with the reason, before the shape stage and again on the shape stage's poses.
+``failed`` with the reason, before the shape stage and again on the shape stage's poses
+(:func:`plausible_shape`, which the ``graft_mesh`` node calls too: the graph publishes
+no paths for a frame ``solve`` refuses).
 
 Files are not read or written here: the ``solve`` command's marker input and result
 document (DESIGN.md, "Contracts") are :mod:`stent_instantiation.io.markers_json` and
@@ -22,6 +24,7 @@ document (DESIGN.md, "Contracts") are :mod:`stent_instantiation.io.markers_json`
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from itertools import pairwise
 
@@ -201,7 +204,18 @@ class Instantiator:
         watch.lap("refine_poses")
         statuses = refined.statuses(classification)
         reasons = list(refined.reasons(classification))
-        shape = self._plausible_shape(refined, statuses, reasons)
+        checked = plausible_shape(
+            self.shape_builder,
+            self.carm,
+            refined.R,
+            refined.t,
+            refined.radial_scale,
+            statuses,
+            reasons,
+            self.config,
+            self._markers_local,
+        )
+        shape, reasons = checked.shape, checked.reasons
         watch.lap("shape")
         results = []
         for s, sp in zip(classification.segments, shape.segments, strict=True):
@@ -231,49 +245,6 @@ class Instantiator:
             "total": elapsed_ms(start),
         }
         return Instantiation(tuple(results), shape, classification, timings)
-
-    def _plausible_shape(
-        self, refined: RefinedPoses, statuses: list[SegmentStatus], reasons: list[str]
-    ) -> Shape:
-        """The shape, every ``ok`` / ``ambiguous`` segment of it plausible as published.
-
-        The shape stage moves segments (continuity constraints, cheapest along the
-        viewing ray); a segment it moves out of plausibility -- out of the
-        source-detector range or the field of view, or onto another segment (two
-        segments explaining the same detections at different depths are pulled
-        together) -- is made ``failed`` (its reason appended to ``reasons``, in place)
-        and the shape built again, until none is. The neighbours' check here is
-        :attr:`PlausibilityConfig.neighbours_after_shape`.
-
-        Raises:
-            ShapeError: no segment has a usable, plausible pose.
-        """
-        centres = np.array([s.center_height_mm for s in self.design.segments])
-        while True:
-            require_enough_posed(statuses, reasons, self.config.plausibility.require_adjacent_pair)
-            shape = self.shape_builder.build(refined.R, refined.t, statuses, refined.radial_scale)
-            R = np.array([sp.R for sp in shape.segments])
-            t = np.array([sp.t for sp in shape.segments])
-            scale = np.array([sp.radial_scale for sp in shape.segments])
-            posed = np.array([sp.status in _POSED for sp in shape.segments])
-            check = segment_plausibility(
-                R,
-                t,
-                scale,
-                self._markers_local,
-                centres,
-                self.carm,
-                posed,
-                self.config.plausibility,
-                self.config.radial_scale,
-                neighbours=self.config.plausibility.neighbours_after_shape,
-            )
-            if check.plausible.all():
-                return shape
-            statuses = list(statuses)
-            for i in np.flatnonzero(~check.plausible):
-                statuses[i] = SegmentStatus.FAILED
-                reasons[i] = _join(reasons[i], f"after the shape stage: {check.reasons[i]}")
 
 
 def classify_frame(
@@ -445,6 +416,123 @@ def require_enough_posed(
         for i, (s, r) in enumerate(zip(statuses, reasons, strict=True))
     )
     raise ShapeError(f"no stent segment has a usable pose: cannot instantiate the graft ({why})")
+
+
+@dataclass(frozen=True)
+class PlausibleShape:
+    """The shape of :func:`plausible_shape`, every posed segment of it plausible.
+
+    Attributes:
+        shape: the whole graft (its segments' ``status``: ``failed`` ones interpolated).
+        statuses: per segment, the status the shape was built with: the given one, or
+            ``failed`` for a segment the shape stage moved out of plausibility.
+        reasons: per segment, why it is not ``ok`` (the given reason, then "after the
+            shape stage: ..." for those made ``failed``), "" when it is.
+        failed_after_shape: the segments made ``failed`` after the shape stage, in order.
+    """
+
+    shape: Shape
+    statuses: tuple[SegmentStatus, ...]
+    reasons: tuple[str, ...]
+    failed_after_shape: tuple[int, ...]
+
+
+#: Prefix of the reason of a segment the shape stage moved out of plausibility.
+AFTER_SHAPE = "after the shape stage"
+
+
+def plausible_shape(
+    builder: ShapeBuilder,
+    carm: CArm,
+    R: np.ndarray,
+    t: np.ndarray,
+    radial_scale: np.ndarray,
+    statuses: Sequence[SegmentStatus],
+    reasons: Sequence[str] | None = None,
+    config: InstantiatorConfig | None = None,
+    markers_local: np.ndarray | None = None,
+) -> PlausibleShape:
+    """Build the shape so that every ``ok`` / ``ambiguous`` segment of it is plausible.
+
+    The shape stage moves segments (continuity constraints, cheapest along the viewing
+    ray); a segment it moves out of plausibility
+    (:func:`~stent_instantiation.pose.plausibility.segment_plausibility` on the shape's
+    poses: out of the source-detector range or the field of view, or onto another
+    segment, as two segments explaining the same detections at different depths are
+    pulled together) is made ``failed`` with the reason and the shape built again, until
+    none is. Before every build :func:`require_enough_posed` must hold. The neighbours'
+    check here is :attr:`PlausibilityConfig.neighbours_after_shape`.
+    :meth:`Instantiator.solve` and the ``graft_mesh`` node both call this, so the graph
+    publishes no paths for a frame ``solve`` refuses.
+
+    Args:
+        builder: the design's shape builder (its ``design`` is the one checked).
+        carm: the view the poses were found in (depth range, intrinsics, image size).
+        R: ``(n, 3, 3)`` segment rotations (X-ray source frame).
+        t: ``(n, 3)`` segment centres (mm, X-ray source frame).
+        radial_scale: ``(n,)`` radial scales.
+        statuses: ``(n,)`` the segments' statuses before the shape stage.
+        reasons: ``(n,)`` why each is not ``ok`` ("" when it is); None: all "".
+        config: the options (:class:`InstantiatorConfig`: ``plausibility``,
+            ``radial_scale``); the builder's own ``ShapeConfig`` is used.
+        markers_local: ``(n, m, 3)`` the design's markers per segment (precomputed).
+
+    Returns:
+        :class:`PlausibleShape`.
+
+    Raises:
+        ShapeError: no segment has a usable, plausible pose, or (with
+            :attr:`PlausibilityConfig.require_adjacent_pair`) no two adjacent ones; the
+            message gives the reasons of the segments made ``failed`` here.
+    """
+    cfg = config or InstantiatorConfig()
+    design = builder.design
+    n = len(design.segments)
+    if markers_local is None:
+        markers_local = np.stack([design.segment_markers_local(i) for i in range(n)])
+    centres = np.array([s.center_height_mm for s in design.segments])
+    statuses = list(statuses)
+    reasons = list(reasons) if reasons is not None else [""] * len(statuses)
+    if len(statuses) != n or len(reasons) != n:
+        raise ShapeError(
+            f"plausible_shape: {len(statuses)} statuses and {len(reasons)} reasons for "
+            f"design {design.name!r} with {n} segments"
+        )
+    failed: list[int] = []
+    while True:
+        _require_posed_after(statuses, reasons, failed, cfg.plausibility.require_adjacent_pair)
+        shape = builder.build(R, t, statuses, radial_scale)
+        check = segment_plausibility(
+            np.array([sp.R for sp in shape.segments]),
+            np.array([sp.t for sp in shape.segments]),
+            np.array([sp.radial_scale for sp in shape.segments]),
+            markers_local,
+            centres,
+            carm,
+            np.array([sp.status in _POSED for sp in shape.segments]),
+            cfg.plausibility,
+            cfg.radial_scale,
+            neighbours=cfg.plausibility.neighbours_after_shape,
+        )
+        if check.plausible.all():
+            return PlausibleShape(shape, tuple(statuses), tuple(reasons), tuple(failed))
+        for i in np.flatnonzero(~check.plausible):
+            statuses[i] = SegmentStatus.FAILED
+            reasons[i] = _join(reasons[i], f"{AFTER_SHAPE}: {check.reasons[i]}")
+            failed.append(int(i))
+
+
+def _require_posed_after(
+    statuses: list[SegmentStatus], reasons: list[str], failed: list[int], adjacent_pair: bool
+) -> None:
+    """:func:`require_enough_posed`, its message naming the segments ``failed`` after the shape."""
+    try:
+        require_enough_posed(statuses, reasons, adjacent_pair)
+    except ShapeError as exc:
+        if not failed or AFTER_SHAPE in str(exc):
+            raise
+        why = "; ".join(f"segment {i}: {reasons[i]}" for i in failed)
+        raise ShapeError(f"{exc} ({why})") from None
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,18 @@ Namespaces: every topic but ``/diagnostics`` is relative, so ``bringup --namespa
 /cath1`` (or ``create_pipeline(..., namespace="/cath1")``, or ``--ros-args -r
 __ns:=/cath1``) runs a graph that reads ``/cath1/fluoro/image_raw`` and publishes
 ``/cath1/stent/...``; two C-arms (biplane) run two such graphs side by side.
+
+Errors at start-up: the scripts (``<node>_main``, :func:`bringup_main`) go through the
+node scripts' error boundary (:mod:`stent_instantiation.nodes.script_boundary`): a bad
+parameter file, parameter, design or C-arm file is exit status 2 with one line naming it;
+anything else is an internal error, exit status 1 ("internal error: ... please
+report"), the traceback with ``--debug`` or ``STENT_INSTANTIATION_DEBUG=1``.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 import threading
 from collections.abc import Sequence
@@ -28,6 +35,7 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
+from rclpy.exceptions import ParameterException
 from rclpy.executors import (
     ExternalShutdownException,
     MultiThreadedExecutor,
@@ -41,6 +49,14 @@ from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
 from stent_instantiation.nodes.graft_mesh import GraftMeshNode
 from stent_instantiation.nodes.marker_segmentation import MarkerSegmentationNode
 from stent_instantiation.nodes.pipeline_node import PipelineNode
+from stent_instantiation.nodes.script_boundary import (
+    ConfigureError,
+    ParameterError,
+    debug_requested,
+    init_ros,
+    is_bad_input,
+    run_script,
+)
 from stent_instantiation.nodes.segment_pose import SegmentPoseNode
 
 #: The graph's nodes, upstream first.
@@ -64,7 +80,7 @@ def ros_args(params_file: str | Path | None, extra: Sequence[str] = ()) -> list[
     if params_file is not None:
         path = Path(params_file)
         if not path.is_file():
-            raise FileNotFoundError(f"parameter file not found: {path}")
+            raise FileNotFoundError(errno.ENOENT, "parameter file not found", str(path))
         ros += ["--params-file", str(path)]
     ros += list(extra)
     return args + (["--ros-args", *ros] if ros else [])
@@ -89,6 +105,7 @@ def create_pipeline(
 
     Raises:
         ValueError: an unknown node name.
+        ParameterError: a node refused a parameter value (type, range), naming it.
     """
     if namespace:
         kwargs["namespace"] = namespace
@@ -101,9 +118,11 @@ def create_pipeline(
             if name not in NODE_CLASSES:
                 raise ValueError(f"unknown node {name!r}; known: {', '.join(NODE_CLASSES)}")
             nodes.append(NODE_CLASSES[name](context=context, **kwargs))
-    except Exception:
+    except Exception as exc:
         for node in nodes:
             node.destroy_node()
+        if isinstance(exc, ParameterException):  # bad input: the parameter file or -p
+            raise ParameterError(f"bad parameter of node {name!r}: {exc}") from exc
         raise
     return nodes
 
@@ -120,7 +139,9 @@ def drive_lifecycle(nodes: Sequence[PipelineNode], transitions: Sequence[str]) -
     first (a producer stops before its consumers).
 
     Raises:
-        RuntimeError: a transition failed (naming the node and the reason).
+        RuntimeError: a transition failed (naming the node and the reason); a
+            :class:`~stent_instantiation.nodes.script_boundary.ConfigureError` (bad
+            input) when ``configure`` refused the node's input (design, C-arm file).
         ValueError: an unknown transition.
     """
     known = {"configure", "activate", "deactivate", "cleanup", "shutdown"}
@@ -138,9 +159,10 @@ def drive_lifecycle(nodes: Sequence[PipelineNode], transitions: Sequence[str]) -
                 ) from exc
             if result != TransitionCallbackReturn.SUCCESS:
                 reason = node.configure_error if name == "configure" else None
-                raise RuntimeError(
-                    f"{node.get_name()}: {name} failed" + (f": {reason}" if reason else "")
-                )
+                message = f"{node.get_name()}: {name} failed" + (f": {reason}" if reason else "")
+                if reason is not None and is_bad_input(reason):
+                    raise ConfigureError(message) from reason
+                raise RuntimeError(message) from reason
 
 
 class PerNodeExecutors:
@@ -245,7 +267,7 @@ def spin(
 
 def run_bringup(args: argparse.Namespace) -> int:
     """``stent-instantiation bringup``: the whole graph in this process."""
-    rclpy.init(args=ros_args(args.params, args.ros_args or ()))
+    init_ros(ros_args(args.params, args.ros_args or ()))
     lifecycle = getattr(args, "lifecycle", "auto")
     nodes: list[PipelineNode] = []
     try:
@@ -314,33 +336,43 @@ def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _node_main(name: str, argv: Sequence[str] | None = None) -> int:
-    """One node alone (its console script); ROS arguments as usual after ``--ros-args``."""
-    rclpy.init(args=list(sys.argv if argv is None else argv))
-    try:
-        node = NODE_CLASSES[name]()
-    except Exception as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    return spin([node], threads=2)
+    """One node alone (its console script); ROS arguments as usual after ``--ros-args``.
+
+    ``--debug`` before ``--ros-args`` (or ``STENT_INSTANTIATION_DEBUG=1``) prints the
+    traceback of an internal error; exit statuses: module docstring.
+    """
+    debug, args = debug_requested(sys.argv if argv is None else argv)
+
+    def command() -> int:
+        init_ros(args)
+        try:
+            nodes = create_pipeline(names=[name])
+        except BaseException:
+            rclpy.try_shutdown()
+            raise
+        return spin(nodes, threads=2)
+
+    return run_script(name, command, debug)
 
 
 def bringup_main(argv: Sequence[str] | None = None) -> int:
     """Console script ``stent_instantiation_bringup``: ``stent-instantiation bringup``.
 
-    Takes the options of :func:`add_bringup_arguments`; ROS arguments after
-    ``--ros-args`` (as ``launch_ros`` passes them: ``-r __ns:=/cath1``, ``--params-file``).
+    Takes the options of :func:`add_bringup_arguments` and ``--debug``; ROS arguments
+    after ``--ros-args`` (as ``launch_ros`` passes them: ``-r __ns:=/cath1``,
+    ``--params-file``). Exit statuses: module docstring.
     """
-    parser = argparse.ArgumentParser(
-        prog="stent_instantiation_bringup", description="the whole graph in one process"
-    )
+    prog = "stent_instantiation_bringup"
+    parser = argparse.ArgumentParser(prog=prog, description="the whole graph in one process")
     add_bringup_arguments(parser)
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="print the traceback of an internal error (also: STENT_INSTANTIATION_DEBUG=1)",
+    )
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    try:
-        return run_bringup(args)
-    except Exception as exc:
-        print(f"stent_instantiation_bringup: error: {exc}", file=sys.stderr)
-        return 2
+    debug = args.debug or debug_requested([])[0]
+    return run_script(prog, lambda: run_bringup(args), debug)
 
 
 def fluoro_ingest_main() -> int:

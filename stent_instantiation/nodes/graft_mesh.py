@@ -7,7 +7,13 @@ which PoseArray entry is which segment), paired by stamp: poses wait for their s
 while a status publisher exists; without one, a PoseArray with one pose per segment
 (index = segment) counts every valid pose as ``ok`` with radial scale 1. It builds the
 shape (:class:`stent_instantiation.shape.builder.ShapeBuilder`: failed segments
-interpolated, continuity constraints, graft-gap interpolation) and publishes, stamped
+interpolated, continuity constraints, graft-gap interpolation) with the plausibility
+check of ``solve`` after the shape stage (:func:`stent_instantiation.pipeline.plausible_shape`,
+:class:`~stent_instantiation.pose.plausibility.PlausibilityConfig` defaults, the frame's
+C-arm with its intrinsics from ``stent/camera_info``): a segment the shape stage moves
+out of plausibility is made failed (interpolated) and named in a WARN on
+``/diagnostics``; a frame left without two adjacent posed segments publishes nothing
+(a rejected frame, the reasons on ``/diagnostics``). Otherwise it publishes, stamped
 with the image's stamp and in the poses' frame:
 
 1. ``stent/targets/<name>`` (nav_msgs/Path), one per fenestration / scallop, from the
@@ -70,6 +76,7 @@ from stent_instantiation.nodes.pipeline_node import (
     carm_file_param,
     design_file_param,
 )
+from stent_instantiation.pipeline import InstantiatorConfig, PlausibleShape, plausible_shape
 from stent_instantiation.pose.status import SegmentStatus
 from stent_instantiation.shape.builder import Shape, ShapeBuilder
 from stent_instantiation.shape.targets import Target
@@ -122,11 +129,14 @@ class GraftMeshNode(PipelineNode):
         self._statuses: OrderedDict[Stamp, list[SegmentReport]] = OrderedDict()
         self._pending: OrderedDict[Stamp, PoseArray] = OrderedDict()
         self._last_mesh_time = -np.inf
+        self._config = InstantiatorConfig()  # solve's plausibility margins
+        self._failed_after_shape = 0
         super().__init__("graft_mesh", PARAMS, **kwargs)
 
     def configure(self) -> None:
         """Load the design (its mesh, its target topics) and the C-arm; create the topics."""
-        self.carm_source = CArmSource(self, intrinsics_topic=None)  # extrinsics only
+        # The frame's intrinsics too: the plausibility check's field of view is the image's.
+        self.carm_source = CArmSource(self)
         self._pub_centerline = self.output(Path, "stent/centerline", LATCHED_QOS)
         self._pub_markers = self.output(MarkerArray, "stent/target_paths", LATCHED_QOS)
         self._pub_mesh = self.output(Marker, "stent/graft_mesh", LATCHED_QOS)
@@ -152,6 +162,9 @@ class GraftMeshNode(PipelineNode):
         mesh = build_mesh(design, get("mesh_height_step_mm"), get("mesh_angle_step_deg"), 4)
         self._design = design
         self._builder = ShapeBuilder(design, mesh)
+        self._markers_local = np.stack(
+            [design.segment_markers_local(i) for i in range(len(design.segments))]
+        )
         for pub in self._pub_targets.values():
             self.drop_output(pub)  # the previous design's holes
         self._pub_targets = {
@@ -167,10 +180,15 @@ class GraftMeshNode(PipelineNode):
             self.carm_source.set_file(values["carm_file"])
 
     def diagnostic_values(self) -> dict[str, Any]:
-        """The ``design`` name and its number of ``targets`` (fenestrations, scallops)."""
+        """The ``design``, its number of ``targets`` and the segments failed after the shape.
+
+        ``segments_failed_after_shape``: segments the shape stage moved out of
+        plausibility (made failed), counted over every frame.
+        """
+        failed = {"segments_failed_after_shape": self._failed_after_shape}
         if self._design is None:
-            return {"design": "", "targets": 0}
-        return {"design": self._design.name, "targets": len(self._design.holes)}
+            return {"design": "", "targets": 0, **failed}
+        return {"design": self._design.name, "targets": len(self._design.holes), **failed}
 
     # ------------------------------------------------------------------ callbacks
     def _on_status(self, msg: DiagnosticArray) -> None:
@@ -240,10 +258,11 @@ class GraftMeshNode(PipelineNode):
         frame = to_out.frame_id
         R, t = to_out.poses_to_source(poses.R, poses.t_mm)
         if reports is None:
-            given, scales = [SegmentStatus.OK] * n, [1.0] * n
+            given, scales, reasons = [SegmentStatus.OK] * n, [1.0] * n, [""] * n
         else:
             given = [r.status for r in reports]
             scales = [_usable_scale(r.radial_scale) for r in reports]
+            reasons = [r.reason for r in reports]
         status = [
             (s if s in (SegmentStatus.OK, SegmentStatus.AMBIGUOUS) else SegmentStatus.OK)
             if ok
@@ -251,8 +270,21 @@ class GraftMeshNode(PipelineNode):
             for s, ok in zip(given, poses.valid, strict=True)
         ]
         t0 = time.perf_counter()
-        shape = self._builder.build(R, t, status, np.asarray(scales, dtype=float))
+        # ShapeError (too few plausible segments) -> a rejected frame (run_frame)
+        checked = plausible_shape(
+            self._builder,
+            self.carm_source.carm_at(msg.header.stamp),
+            R,
+            t,
+            np.asarray(scales, dtype=float),
+            status,
+            reasons,
+            self._config,
+            self._markers_local,
+        )
         self.stats.add_latency("shape", elapsed_ms(t0))
+        self._report_failed_after_shape(checked, msg.header.stamp)
+        shape = checked.shape
         self._publish_paths(shape, to_out, msg.header.stamp, frame)
         now = time.monotonic()
         if now - self._last_mesh_time >= self.param("mesh_period_s"):
@@ -261,6 +293,14 @@ class GraftMeshNode(PipelineNode):
             self._publish_mesh(shape, to_out, msg.header.stamp, frame)
             self.stats.add_latency("mesh_msg", elapsed_ms(t1))
         return True
+
+    def _report_failed_after_shape(self, checked: PlausibleShape, stamp: Any) -> None:
+        """A WARN on ``/diagnostics`` naming the segments made failed after the shape stage."""
+        if not checked.failed_after_shape:
+            return
+        self._failed_after_shape += len(checked.failed_after_shape)
+        why = "; ".join(f"segment {i}: {checked.reasons[i]}" for i in checked.failed_after_shape)
+        self.warn(f"segments failed after the shape stage, interpolated: {why}", stamp)
 
     def _publish_paths(self, shape: Shape, to_out: FrameMap, stamp: Any, frame: str) -> None:
         targets = [
