@@ -16,7 +16,7 @@ PACKAGE = ROOT / "stent_instantiation"
 
 #: Top-level modules every package may use: errors, timing, progress bars, lazy exports.
 FOUNDATION = {"foundation"}
-FOUNDATION_MODULES = {"errors", "lazy_exports", "progress", "stopwatch"}
+FOUNDATION_MODULES = {"errors", "exit_status", "lazy_exports", "progress", "stopwatch"}
 #: ``io``'s bottom tier (files only; geometry and detect build on it): unit ``io.low``.
 IO_LOW_MODULES = {
     "resources",

@@ -23,14 +23,12 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from stent_instantiation.errors import UsageError
-from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 
-#: Exit status of a command given bad input (the reason is printed on stderr).
-EXIT_BAD_INPUT = 2
-#: Exit status of an internal error: a defect of the package (please report it).
-EXIT_INTERNAL_ERROR = 1
-#: Exit status of a command interrupted by the user (Ctrl-C, SIGINT).
-EXIT_INTERRUPTED = 130
+# Re-exported (``cli.EXIT_BAD_INPUT``): the statuses are the package's (exit_status).
+from stent_instantiation.exit_status import EXIT_BAD_INPUT as EXIT_BAD_INPUT
+from stent_instantiation.exit_status import EXIT_INTERNAL_ERROR as EXIT_INTERNAL_ERROR
+from stent_instantiation.exit_status import EXIT_INTERRUPTED as EXIT_INTERRUPTED
+from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 
 #: The exit statuses, as every ``--help`` ends (README, "Command line").
 EXIT_STATUS_HELP = """\

@@ -2,7 +2,7 @@
 
 :func:`run_guarded` runs a command and maps what it raises (:func:`classify`):
 
-- bad input, exit status 2 (:data:`~stent_instantiation.cli.arguments.EXIT_BAD_INPUT`):
+- bad input, exit status 2 (:data:`~stent_instantiation.exit_status.EXIT_BAD_INPUT`):
   a :class:`~stent_instantiation.errors.StentInstantiationError` (a wrong command line
   is its subclass :class:`~stent_instantiation.errors.UsageError`), and an ``OSError``
   about a named path that the user chose (missing, a folder, not a folder, not
@@ -13,7 +13,8 @@
   report; rerun with --debug for the traceback)``;
 - ``KeyboardInterrupt``: exit status 130; a closed pipe on stdout (``| head``): 0.
 
-Every message is one line of at most :data:`MESSAGE_CHARS` characters (newlines and
+Every message is one line of at most
+:data:`~stent_instantiation.exit_status.MESSAGE_CHARS` characters (newlines and
 other control characters escaped). Python warnings, libraries' log records and what
 native libraries write on stderr (:func:`native_stderr_captured`) go to the logger
 ``stent_instantiation.cli`` at debug level: they are printed only with ``--debug``,
@@ -23,7 +24,6 @@ which also prints the traceback of an internal error.
 from __future__ import annotations
 
 import contextlib
-import errno
 import logging
 import os
 import sys
@@ -31,102 +31,37 @@ import tempfile
 import traceback
 import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
-from stent_instantiation.cli.arguments import (
+from stent_instantiation.errors import StentInstantiationError, UsageError
+from stent_instantiation.exit_status import (
     EXIT_BAD_INPUT,
     EXIT_INTERNAL_ERROR,
     EXIT_INTERRUPTED,
+    MESSAGE_CHARS,
+    Failure,
+    internal_error,
+    one_line,
+    path_error,
 )
-from stent_instantiation.errors import StentInstantiationError, UsageError
+
+# Re-exported: the command line's users (tests, ``cli.detect``) take them from here.
+__all__ = [
+    "MESSAGE_CHARS",
+    "Failure",
+    "classify",
+    "errors_naming",
+    "native_stderr_captured",
+    "one_line",
+    "run_guarded",
+]
 
 PROG = "stent-instantiation"
-#: The longest message printed (characters; longer ones end in ``...``).
-MESSAGE_CHARS = 300
 #: How much of what native libraries wrote on stderr is kept for the debug log (bytes).
 NATIVE_OUTPUT_BYTES = 64 * 1024
-#: ``OSError`` numbers that are about a path the user gave (bad input, not a defect).
-PATH_ERRNOS = frozenset(
-    {
-        errno.ENOENT,
-        errno.EISDIR,
-        errno.ENOTDIR,
-        errno.EACCES,
-        errno.EPERM,
-        errno.EEXIST,
-        errno.ENAMETOOLONG,
-        errno.EROFS,
-        errno.ELOOP,
-        errno.ENOSPC,
-        errno.EDQUOT,
-    }
-)
 _INTERNAL_HINT = "(please report; rerun with --debug for the traceback)"
 
 log = logging.getLogger("stent_instantiation.cli")
-
-
-@dataclass(frozen=True)
-class Failure:
-    """How the command line reports one exception.
-
-    Attributes:
-        status: the exit status (1 internal error, 2 bad input).
-        message: the one line printed on stderr.
-    """
-
-    status: int
-    message: str
-
-
-def _escaped(text: str) -> str:
-    """``text`` with newlines, tabs and other control characters escaped."""
-    out = []
-    for ch in text:
-        if ch == "\n":
-            out.append("\\n")
-        elif ch == "\r":
-            out.append("\\r")
-        elif ch == "\t":
-            out.append(" ")
-        elif ch.isprintable():
-            out.append(ch)
-        else:
-            out.append(ascii(ch)[1:-1])
-    return "".join(out)
-
-
-def one_line(text: str, limit: int = MESSAGE_CHARS) -> str:
-    """``text`` on one line of at most ``limit`` characters, control characters escaped.
-
-    A longer text keeps its start (the file, the field) and its end (often the reason),
-    joined by `` ... ``. The work is bounded whatever the length of ``text``.
-    """
-    window = 4 * limit
-    head = _escaped(text[:window])
-    if len(text) <= window and len(head) <= limit:
-        return head
-    tail_chars = limit // 3
-    tail = _escaped(text[-window:])[-tail_chars:]
-    return head[: limit - tail_chars - 5] + " ... " + tail
-
-
-def _type_name(exc: BaseException) -> str:
-    """``exc``'s type, with its module unless it is a built-in (``numpy.linalg.LinAlgError``)."""
-    kind = type(exc)
-    module = kind.__module__
-    return kind.__qualname__ if module == "builtins" else f"{module}.{kind.__qualname__}"
-
-
-def _path_error(exc: OSError) -> str | None:
-    """The message of an ``OSError`` about a named path (None: not such an error)."""
-    if exc.errno not in PATH_ERRNOS or exc.filename is None:
-        return None
-    names = [os.fsdecode(exc.filename)]
-    if exc.filename2 is not None:
-        names.append(os.fsdecode(exc.filename2))
-    return f"{' -> '.join(names)}: {exc.strerror or exc}"
 
 
 def classify(exc: BaseException) -> Failure:
@@ -136,15 +71,10 @@ def classify(exc: BaseException) -> Failure:
     if isinstance(exc, StentInstantiationError):
         return Failure(EXIT_BAD_INPUT, one_line(f"{PROG}: error: {exc}"))
     if isinstance(exc, OSError):
-        message = _path_error(exc)
+        message = path_error(exc)
         if message is not None:
             return Failure(EXIT_BAD_INPUT, one_line(f"{PROG}: error: {message}"))
-    text = str(exc)
-    what = f"{_type_name(exc)}: {text}" if text else _type_name(exc)
-    return Failure(
-        EXIT_INTERNAL_ERROR,
-        f"{PROG}: internal error: {one_line(what, MESSAGE_CHARS - 80)} {_INTERNAL_HINT}",
-    )
+    return internal_error(PROG, exc, _INTERNAL_HINT)
 
 
 def _exit_status(exc: SystemExit) -> int:

@@ -18,7 +18,8 @@ package map):
   traceback)``;
 - ``KeyboardInterrupt``: exit status 130.
 
-Every message is one line of at most :data:`MESSAGE_CHARS` characters (control
+Every message is one line of at most
+:data:`~stent_instantiation.exit_status.MESSAGE_CHARS` characters (control
 characters escaped). ``--debug`` on the script's command line (before ``--ros-args``)
 or :data:`DEBUG_ENV` set (not ``0``) also prints the traceback of an internal error.
 What ROS itself logs (rcl's "Failed to parse global arguments", a node's "configure
@@ -28,33 +29,28 @@ failed" record) still goes to the ROS log as usual.
 from __future__ import annotations
 
 import contextlib
-import errno
 import os
 import sys
 import traceback
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import rclpy
 from rclpy.exceptions import ParameterException
 
 from stent_instantiation.errors import StentInstantiationError
+from stent_instantiation.exit_status import (
+    EXIT_BAD_INPUT,
+    EXIT_INTERNAL_ERROR,
+    EXIT_INTERRUPTED,
+    PATH_ERRNOS,
+    Failure,
+    internal_error,
+    one_line,
+)
 
-#: Exit status of a node script given bad input (as the command line's).
-EXIT_BAD_INPUT = 2
-#: Exit status of an internal error: a defect of the package (please report it).
-EXIT_INTERNAL_ERROR = 1
-#: Exit status of a node script interrupted (Ctrl-C).
-EXIT_INTERRUPTED = 130
 #: Environment variable that asks for the traceback of an internal error (as ``--debug``).
 DEBUG_ENV = "STENT_INSTANTIATION_DEBUG"
-#: The longest message printed (characters; longer ones end in ``...``).
-MESSAGE_CHARS = 300
-#: ``OSError`` numbers about a path the user gave (bad input, not a defect).
-PATH_ERRNOS = frozenset(
-    {errno.ENOENT, errno.EISDIR, errno.ENOTDIR, errno.EACCES, errno.EPERM, errno.ENAMETOOLONG}
-)
 _INTERNAL_HINT = f"(please report; rerun with --debug or {DEBUG_ENV}=1 for the traceback)"
 
 
@@ -74,17 +70,8 @@ class ConfigureError(StentInstantiationError, RuntimeError):
     """
 
 
-@dataclass(frozen=True)
-class ScriptFailure:
-    """How a node script reports one exception.
-
-    Attributes:
-        status: the exit status (1 internal error, 2 bad input).
-        message: the one line printed on stderr.
-    """
-
-    status: int
-    message: str
+#: How a node script reports one exception (the command line's :class:`Failure`).
+ScriptFailure = Failure
 
 
 def is_bad_input(exc: BaseException) -> bool:
@@ -106,16 +93,6 @@ def init_ros(args: Sequence[str], **kwargs: Any) -> None:
         raise RosArgumentsError(f"bad ROS arguments: {exc}") from exc
 
 
-def one_line(text: str, limit: int = MESSAGE_CHARS) -> str:
-    """``text`` on one line of at most ``limit`` characters, control characters escaped."""
-    head = text[: 4 * limit]
-    out = "".join(
-        "\\n" if ch == "\n" else " " if ch == "\t" else ch if ch.isprintable() else ascii(ch)[1:-1]
-        for ch in head
-    )
-    return out if len(out) <= limit and len(head) == len(text) else out[: limit - 3] + "..."
-
-
 def classify(prog: str, exc: BaseException) -> ScriptFailure:
     """The exit status and the one-line message for an exception (module docstring)."""
     if is_bad_input(exc):
@@ -126,17 +103,7 @@ def classify(prog: str, exc: BaseException) -> ScriptFailure:
         else:
             what = str(exc)
         return ScriptFailure(EXIT_BAD_INPUT, one_line(f"{prog}: error: {what}"))
-    kind = type(exc)
-    name = (
-        kind.__qualname__
-        if kind.__module__ == "builtins"
-        else f"{kind.__module__}.{kind.__qualname__}"
-    )
-    what = f"{name}: {exc}" if str(exc) else name
-    return ScriptFailure(
-        EXIT_INTERNAL_ERROR,
-        f"{prog}: internal error: {one_line(what, MESSAGE_CHARS - 100)} {_INTERNAL_HINT}",
-    )
+    return internal_error(prog, exc, _INTERNAL_HINT)
 
 
 def debug_requested(
