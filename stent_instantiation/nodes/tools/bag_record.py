@@ -416,7 +416,7 @@ def _bag_directory(out: Path, overwrite: bool) -> Iterator[Path]:
     """The directory ``rosbags`` writes the bag ``out`` into, inside a ``with`` block.
 
     The bag is written into a fresh private folder beside ``out``
-    (:func:`tempfile.mkdtemp`, ``.NAME.XXXXXXXX.tmp``), ``NAME/NAME.mcap`` for a single
+    (:func:`tempfile.mkdtemp`, ``.NAME.<random>.tmp``), ``NAME/NAME.mcap`` for a single
     ``.mcap`` file (the file keeps its name), ``NAME/`` for a directory bag. When the block
     ends without error the result replaces ``out`` (a file atomically; an existing bag
     folder is removed first). That private folder, and nothing else, is removed in any
