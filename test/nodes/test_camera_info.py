@@ -114,7 +114,12 @@ def test_camera_info_with_other_intrinsics_changes_the_poses_accordingly() -> No
     base = Intrinsics.of_carm(carm)
     other = Intrinsics(base.fx * 1.1, base.fy * 1.1, base.cx + 15.0, base.cy - 10.0, 512, 512)
     other_carm = carm_with_intrinsics(carm, other, "test")
-    args = ("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true", "-p", "warm_start:=false")
+    # A generous wait: this test is about which intrinsics are used, not about timing
+    # (on 2 loaded cores an executor can be late by more than the default 0.1 s).
+    args = (
+        *("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true"),
+        *("-p", "warm_start:=false", "-p", "camera_info_wait_s:=2.0"),
+    )
     with GraphHarness(94, ros_arguments=args) as g:
         info_pub = g.sink.create_publisher(CameraInfo, "fluoro/camera_info", RELIABLE_QOS)
         image_pub = g.sink.create_publisher(Image, "fluoro/image_raw", RELIABLE_QOS)
