@@ -15,10 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
-from stent_instantiation.errors import DesignError
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.geometry.mesh import EXPORT_FORMATS, build_mesh, export_mesh
-from stent_instantiation.io.fields import name
 from stent_instantiation.io.resources import shipped_designs
 from stent_instantiation.stopwatch import elapsed_ms
 
@@ -43,9 +41,7 @@ def run_demo(
     paths = [Path(p) for p in designs] if designs else shipped_designs()
     rows = []
     for i, path in enumerate(paths, 1):
-        design = load_design(path)
-        # the name is a file stem: checked again for designs built in code, not loaded
-        name(design.name, f"{path}: name", DesignError)
+        design = load_design(path)  # its name is a checked file stem (design-format.md)
         t0 = time.perf_counter()
         mesh = build_mesh(design)
         build_ms = elapsed_ms(t0)
