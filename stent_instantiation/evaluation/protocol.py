@@ -72,7 +72,8 @@ class EvaluationPreset:
         name: preset name.
         designs: shipped design names (or paths).
         setups: deployments per design (the paper's set-ups).
-        deployment_preset: ``"rigid"``, ``"mild"`` or ``"paper"`` deformation.
+        deployment_preset: ``"rigid"``, ``"mild"``, ``"paper"`` or ``"harsh_drift"``
+            deformation (:meth:`~stent_instantiation.sim.deployment.DeploymentParams.random`).
         motion_frames: extra frames per set-up with motion (more centre noise).
         centre_noise_px: automatic mode's centre noise (std, px).
         motion_noise_px: centre noise in motion frames (std, px).
@@ -121,6 +122,9 @@ PRESETS: dict[str, EvaluationPreset] = {
         mesh_stride=1,
     ),
     "quick": EvaluationPreset("quick", setups=1, motion_frames=1),
+    # The stress preset: the paper's deformation with the isotropic 0.5-1.5 mm marker
+    # drift of earlier versions (docs/evaluation.md, "Marker drift").
+    "harsh_drift": EvaluationPreset("harsh_drift", deployment_preset="harsh_drift"),
     # Half the paper's deformation and no marker drift: what the method does when the
     # markers sit where the design says (docs/pose.md#radial-scale).
     "mild": EvaluationPreset("mild", deployment_preset="mild", motion_frames=0),

@@ -18,8 +18,14 @@ Construction, in a *deployment frame* D (then placed in the patient/isocenter fr
    (linear from 0 to ``twist``) plus a small random per-segment tilt and twist.
 3. In its own frame, each segment is scaled radially (``radial_scale``) and ovalised
    (``x' = (1 + e) x``, ``y' = (1 - e) y`` along a random axis); its markers drift from the
-   design by ``marker_drift_mm`` (standard deviation, along the surface in each of the
-   circumferential and axial directions).
+   design: along the graft axis by ``marker_drift_axial_mm`` (standard deviation, mm) and
+   around it by ``marker_drift_circ_deg`` (standard deviation of the marker's angle, deg),
+   plus an isotropic surface drift ``marker_drift_mm`` (standard deviation in each of the
+   circumferential and axial directions, mm; the ``"harsh_drift"`` stress preset).
+   A sewn marker is held by the fabric's weave: it can slide a little along the axis, but
+   moving it around the circumference by the same arc on a 3 mm iliac radius would be a
+   15-30 degree turn of the pattern, which the paper's measured angle errors rule out
+   (docs/evaluation.md, "Marker drift").
 4. A graft gap joins the proximal circle of one segment to the distal circle of the next:
    its circle centres follow a cubic Hermite curve with the two segments' axes as end
    tangents, its circle orientation is the spherical interpolation (slerp) of the two
@@ -49,6 +55,16 @@ from stent_instantiation.shape.graft_gap import rotation_between
 
 #: Largest total bending accepted (deg): "up to about 60 degrees in total" plus margin.
 MAX_BEND_DEG = 90.0
+#: The ``"paper"`` preset's marker drift: per deployment, the axial standard deviation
+#: (mm) and the circumferential one (deg) are drawn uniformly from these ranges.
+#: Calibrated so that the true-pose angle floor of every shipped graft is below the
+#: paper's measured manual angle errors (docs/evaluation.md, "Marker drift").
+PAPER_DRIFT_AXIAL_MM = (0.25, 0.75)
+PAPER_DRIFT_CIRC_DEG = (1.5, 3.5)
+#: The ``"harsh_drift"`` stress preset: isotropic surface drift sigma range (mm).
+HARSH_DRIFT_MM = (0.5, 1.5)
+#: Names accepted by :meth:`DeploymentParams.random`.
+DEPLOYMENT_PRESETS = ("rigid", "paper", "harsh_drift", "mild")
 #: Centreline samples per mm of deployed length.
 _CURVE_SAMPLES_PER_MM = 2.0
 
@@ -67,7 +83,11 @@ class DeploymentParams:
         radial_scale: segment radius scale in the vessel (< 1: compressed by the wall).
         radial_scale_jitter: per-segment random variation of ``radial_scale`` (std).
         ovalisation: largest ovalisation ``e`` per segment (drawn uniformly in [-e, e]).
-        marker_drift_mm: marker drift standard deviation per surface direction (mm).
+        marker_drift_mm: isotropic marker drift, standard deviation per surface direction
+            (mm; the stress preset's model).
+        marker_drift_axial_mm: marker drift along the segment axis, standard deviation (mm).
+        marker_drift_circ_deg: marker drift around the segment axis, standard deviation of
+            the marker's angle (deg).
         segment_tilt_jitter_deg: std of a random extra tilt of each segment (deg).
         segment_twist_jitter_deg: std of a random extra twist of each segment (deg).
         position_iso_mm: where the graft's middle goes in the isocenter frame (mm).
@@ -85,6 +105,8 @@ class DeploymentParams:
     radial_scale_jitter: float = 0.0
     ovalisation: float = 0.0
     marker_drift_mm: float = 0.0
+    marker_drift_axial_mm: float = 0.0
+    marker_drift_circ_deg: float = 0.0
     segment_tilt_jitter_deg: float = 0.0
     segment_twist_jitter_deg: float = 0.0
     position_iso_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -100,6 +122,8 @@ class DeploymentParams:
             "radial_scale_jitter": 0.0 <= self.radial_scale_jitter <= 0.2,
             "ovalisation": 0.0 <= self.ovalisation <= 0.3,
             "marker_drift_mm": 0.0 <= self.marker_drift_mm <= 5.0,
+            "marker_drift_axial_mm": 0.0 <= self.marker_drift_axial_mm <= 5.0,
+            "marker_drift_circ_deg": 0.0 <= self.marker_drift_circ_deg <= 45.0,
             "segment_tilt_jitter_deg": 0.0 <= self.segment_tilt_jitter_deg <= 20.0,
             "segment_twist_jitter_deg": 0.0 <= self.segment_twist_jitter_deg <= 45.0,
             "tilt_deg": 0.0 <= self.tilt_deg <= 90.0,
@@ -111,6 +135,8 @@ class DeploymentParams:
             "radial_scale_jitter": "[0, 0.2]",
             "ovalisation": "[0, 0.3]",
             "marker_drift_mm": "[0, 5]",
+            "marker_drift_axial_mm": "[0, 5]",
+            "marker_drift_circ_deg": "[0, 45]",
             "segment_tilt_jitter_deg": "[0, 20]",
             "segment_twist_jitter_deg": "[0, 45]",
             "tilt_deg": "[0, 90]",
@@ -138,7 +164,12 @@ class DeploymentParams:
         Presets:
             ``"rigid"``: straight and undeformed, random placement only;
             ``"paper"``: the paper's conditions: bending up to 60 degrees, twist, gap
-            compression, marker drift sigma 0.5-1.5 mm, ovalisation and compression;
+            compression, ovalisation and compression, and marker drift calibrated
+            against the paper's measured angle errors (:data:`PAPER_DRIFT_AXIAL_MM`,
+            :data:`PAPER_DRIFT_CIRC_DEG`; docs/evaluation.md, "Marker drift");
+            ``"harsh_drift"``: the paper's deformation with an isotropic marker drift of
+            sigma 0.5-1.5 mm per surface direction (the model of earlier versions, kept
+            as a stress preset: 15-30 degrees of pattern turn on the iliac graft);
             ``"mild"``: half the paper's deformation, no marker drift.
         """
         placement = {
@@ -149,19 +180,34 @@ class DeploymentParams:
         }
         if preset == "rigid":
             return cls(**placement)
-        if preset not in ("paper", "mild"):
-            raise ValueError(f"preset must be 'rigid', 'paper' or 'mild', got {preset!r}")
-        k = 1.0 if preset == "paper" else 0.5
+        if preset not in DEPLOYMENT_PRESETS:
+            raise ValueError(
+                f"preset must be one of {', '.join(map(repr, DEPLOYMENT_PRESETS))}, got {preset!r}"
+            )
+        k = 0.5 if preset == "mild" else 1.0
+        # The draws keep the order of earlier versions: "harsh_drift" reproduces the
+        # deployments that the "paper" preset drew before the drift was calibrated.
+        shape = {
+            "bend_deg": float(rng.uniform(0.0, 60.0 * k)),
+            "bend_azimuth_deg": float(rng.uniform(0.0, 360.0)),
+            "bend_plane_turn_deg": float(rng.uniform(-60.0, 60.0) * k),
+            "twist_deg": float(rng.uniform(-20.0, 20.0) * k),
+            "gap_compression": float(rng.uniform(1.0 - 0.3 * k, 1.0)),
+            "radial_scale": float(rng.uniform(1.0 - 0.12 * k, 1.0)),
+        }
+        drift: dict[str, float] = {}
+        if preset == "paper":
+            drift = {
+                "marker_drift_axial_mm": float(rng.uniform(*PAPER_DRIFT_AXIAL_MM)),
+                "marker_drift_circ_deg": float(rng.uniform(*PAPER_DRIFT_CIRC_DEG)),
+            }
+        elif preset == "harsh_drift":
+            drift = {"marker_drift_mm": float(rng.uniform(*HARSH_DRIFT_MM))}
         return cls(
-            bend_deg=float(rng.uniform(0.0, 60.0 * k)),
-            bend_azimuth_deg=float(rng.uniform(0.0, 360.0)),
-            bend_plane_turn_deg=float(rng.uniform(-60.0, 60.0) * k),
-            twist_deg=float(rng.uniform(-20.0, 20.0) * k),
-            gap_compression=float(rng.uniform(1.0 - 0.3 * k, 1.0)),
-            radial_scale=float(rng.uniform(1.0 - 0.12 * k, 1.0)),
+            **shape,
             radial_scale_jitter=0.02 * k,
             ovalisation=0.08 * k,
-            marker_drift_mm=float(rng.uniform(0.5, 1.5)) if preset == "paper" else 0.0,
+            **drift,
             segment_tilt_jitter_deg=2.0 * k,
             segment_twist_jitter_deg=3.0 * k,
             **placement,
@@ -408,6 +454,8 @@ def deploy(
             "radial_scale_jitter",
             "ovalisation",
             "marker_drift_mm",
+            "marker_drift_axial_mm",
+            "marker_drift_circ_deg",
             "segment_tilt_jitter_deg",
             "segment_twist_jitter_deg",
         )
@@ -463,15 +511,25 @@ def deploy(
 
     # Markers: design positions, drifted along the surface, then deformed in-plane.
     m = len(design.markers)
-    drift = (
-        rng.normal(0.0, params.marker_drift_mm, size=(n, m, 2))
-        if params.marker_drift_mm
-        else (np.zeros((n, m, 2)))
+    drift = np.zeros((n, m, 2))  # (circumferential arc, axial), mm
+    iso = rng.normal(0.0, params.marker_drift_mm, size=(n, m, 2)) if params.marker_drift_mm else 0.0
+    circ = (
+        rng.normal(0.0, np.radians(params.marker_drift_circ_deg), size=(n, m))
+        if params.marker_drift_circ_deg
+        else np.zeros((n, m))
+    )
+    axial = (
+        rng.normal(0.0, params.marker_drift_axial_mm, size=(n, m))
+        if params.marker_drift_axial_mm
+        else np.zeros((n, m))
     )
     local = np.empty((n, m, 3))
     for i, seg in enumerate(segs):
         ref = design.segment_markers_local(i)
         r = np.hypot(ref[:, 0], ref[:, 1])
+        drift[i, :, 0] = circ[i] * r
+        drift[i, :, 1] = axial[i]
+        drift[i] += iso[i] if params.marker_drift_mm else 0.0
         theta = np.arctan2(ref[:, 1], ref[:, 0]) + drift[i, :, 0] / r
         h = ref[:, 2] + drift[i, :, 1]
         r_new = design.graft_radius(seg.center_height_mm + h)
@@ -495,6 +553,10 @@ def deploy(
 
 
 __all__ = [
+    "DEPLOYMENT_PRESETS",
+    "HARSH_DRIFT_MM",
+    "PAPER_DRIFT_AXIAL_MM",
+    "PAPER_DRIFT_CIRC_DEG",
     "Deployment",
     "DeploymentParams",
     "SegmentDeformation",

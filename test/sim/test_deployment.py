@@ -7,7 +7,12 @@ import pytest
 
 from stent_instantiation.geometry.mesh import build_mesh
 from stent_instantiation.io.resources import config_dir
-from stent_instantiation.sim.deployment import DeploymentParams, deploy
+from stent_instantiation.sim.deployment import (
+    PAPER_DRIFT_AXIAL_MM,
+    PAPER_DRIFT_CIRC_DEG,
+    DeploymentParams,
+    deploy,
+)
 
 DESIGNS = config_dir() / "designs"
 
@@ -100,27 +105,44 @@ def test_gaps_join_neighbouring_segments_continuously(design, mesh) -> None:
             np.testing.assert_allclose(below, above, atol=1e-5)
 
 
-def test_paper_preset_bounds_and_drift_statistics(design) -> None:
+@pytest.mark.parametrize("preset", ["paper", "harsh_drift"])
+def test_paper_preset_bounds_and_drift_statistics(design, preset) -> None:
+    """Drift statistics: per-axis standardised drift ~ N(0, 1) for both drift models."""
     rng = np.random.default_rng(11)
-    drifts, bends = [], []
+    circ, axial, bends = [], [], []
+    r_design = np.hypot(*design.all_markers()[..., :2].transpose(2, 0, 1))
     for _ in range(40):
-        params = DeploymentParams.random(rng, "paper")
+        params = DeploymentParams.random(rng, preset)
         assert params.bend_deg <= 60.0
-        assert 0.5 <= params.marker_drift_mm <= 1.5
         assert 0.7 <= params.gap_compression <= 1.0
         dep = deploy(design, params, rng)
-        drifts.append(dep.marker_drift_mm.reshape(-1, 2) / params.marker_drift_mm)
+        d = dep.marker_drift_mm
+        if preset == "paper":
+            assert params.marker_drift_mm == 0.0
+            assert (
+                PAPER_DRIFT_AXIAL_MM[0] <= params.marker_drift_axial_mm <= PAPER_DRIFT_AXIAL_MM[1]
+            )
+            assert (
+                PAPER_DRIFT_CIRC_DEG[0] <= params.marker_drift_circ_deg <= PAPER_DRIFT_CIRC_DEG[1]
+            )
+            # Circumferential drift is an angle: the arc (mm) over the radius.
+            circ.append(d[..., 0] / r_design / np.radians(params.marker_drift_circ_deg))
+            axial.append(d[..., 1] / params.marker_drift_axial_mm)
+        else:
+            assert 0.5 <= params.marker_drift_mm <= 1.5
+            assert params.marker_drift_axial_mm == params.marker_drift_circ_deg == 0.0
+            circ.append(d[..., 0] / params.marker_drift_mm)
+            axial.append(d[..., 1] / params.marker_drift_mm)
         axes = dep.segment_axes
         bends.append(_angle_deg(axes[0], axes[-1]))
         # Markers stay on their (deformed) segment surface: radius within the scale bounds.
         local = dep.marker_local_mm
         r = np.hypot(local[..., 0], local[..., 1])
-        r_design = np.hypot(*design.all_markers()[..., :2].transpose(2, 0, 1))
         ratio = r / r_design
         assert np.all((ratio > 0.75) & (ratio < 1.2))
-    z = np.concatenate(drifts)
-    assert np.std(z) == pytest.approx(1.0, abs=0.05)
-    assert abs(np.mean(z)) < 0.05
+    for z in (np.concatenate(circ).ravel(), np.concatenate(axial).ravel()):
+        assert np.std(z) == pytest.approx(1.0, abs=0.06)
+        assert abs(np.mean(z)) < 0.06
     # Bending up to ~60 degrees in total, plus the small per-segment tilt jitter.
     assert max(bends) < 60.0 + 4 * 2.0 * 2
 
