@@ -11,6 +11,13 @@ them) exported to ONNX and run in the same process through the same ``MarkerDete
 code with the same session options, and prints the ratio. The classical detector is
 timed too. The standard U-Net needs torch and onnx (the ``train`` extra); without them
 its row is skipped.
+
+Then, when the shapes network is shipped (``models/marker_unet_shapes.onnx``, or
+``--shapes-model``), both the shipped model and the shapes network are timed on one
+frame of the shape-coded fenestrated graft in the same run, interleaved call by call so
+that a changing load on the machine hits both alike (the shapes network's ``detect()``
+includes the per-detection shape probabilities), and the ratio printed;
+``--shapes-only`` runs just that comparison.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from stent_instantiation.detect import (
+    SHAPES_MODEL_PATH,
     ClassicalDetector,
     MarkerDetector,
     make_session,
@@ -50,6 +58,20 @@ def timeit(fn: Callable[[], object], repeats: int) -> np.ndarray:
     return np.asarray(out)
 
 
+def interleaved(fns: list[Callable[[], object]], repeats: int) -> list[np.ndarray]:
+    """Wall times (ms) of ``repeats`` rounds calling every ``fn`` once, after 5 warm-ups."""
+    for _ in range(5):
+        for fn in fns:
+            fn()
+    out: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            out[k].append((time.perf_counter() - t0) * 1e3)
+    return [np.asarray(o) for o in out]
+
+
 def standard_unet_onnx(folder: Path, in_channels: int) -> Path | None:
     """Export the standard U-Net (random weights) to ``folder``; None without torch/onnx."""
     try:
@@ -69,8 +91,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=50, help="timed runs (>= 50)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--shapes-model", type=Path, default=SHAPES_MODEL_PATH, help="the shapes network"
+    )
+    parser.add_argument(
+        "--shapes-only", action="store_true", help="only the shapes network vs the shipped one"
+    )
     args = parser.parse_args()
     carm = load_carm(resolve_carm(DEFAULT_CARM))
+    if args.shapes_only:
+        shipped = MarkerDetector.load(intra_op_threads=args.threads, fallback=False)
+        shapes_vs_plain(args, carm, shipped)
+        return
     sim = Simulator(
         load_design(resolve_design("fenestrated")),
         carm,
@@ -115,6 +147,48 @@ def main() -> None:
         )
     else:
         print("\n(standard U-Net skipped: torch and onnx are not installed)")
+    if args.shapes_model.is_file():
+        shapes_vs_plain(args, carm, shipped)
+    else:
+        print(f"\n(shapes network skipped: {args.shapes_model} not found)")
+
+
+def shapes_vs_plain(args: argparse.Namespace, carm: object, shipped: MarkerDetector) -> None:
+    """Time the shipped model and the shapes network on a shape-coded frame; the ratio."""
+    sim = Simulator(
+        load_design(resolve_design("fenestrated_coded")),
+        carm,
+        SceneOptions("paper", distractors=True),
+        RenderOptions(),
+    )
+    rng = np.random.default_rng(args.seed)
+    image = sim.render(sim.scene(rng), carm.with_angles(30.0, 0.0), rng).image
+    x = normalize_image(image)
+    shapes = MarkerDetector(
+        make_session(args.shapes_model, args.threads), model_path=args.shapes_model
+    )
+    print("\nshape-coded fenestrated frame:\n")
+    print("| detector | detect() p50 (ms) | p90 (ms) | network alone p50 (ms) |")
+    print("|---|---|---|---|")
+    dets = {"shipped (plain)": shipped, "shapes network": shapes}
+    inputs = network_input(x, shipped.channels)[0]
+    calls = {}
+    for name, det in dets.items():
+        calls[name] = (
+            lambda det=det: det.detect(image, carm),
+            lambda det=det: det.predict_maps(inputs),
+        )
+    totals = interleaved([c[0] for c in calls.values()], args.repeats)
+    nets = interleaved([c[1] for c in calls.values()], args.repeats)
+    med = {}
+    for name, total, net in zip(dets, totals, nets, strict=True):
+        med[name] = (float(np.median(total)), float(np.median(net)))
+        print(
+            f"| {name} | {np.median(total):.1f} | {np.percentile(total, 90):.1f} "
+            f"| {np.median(net):.1f} |"
+        )
+    (pt, pn), (st, sn) = med.values()
+    print(f"\nshapes network / shipped: detect() {st / pt:.2f}x, network alone {sn / pn:.2f}x")
 
 
 if __name__ == "__main__":

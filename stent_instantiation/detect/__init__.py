@@ -28,7 +28,13 @@ from stent_instantiation.detect.components import (
     extract_markers,
 )
 from stent_instantiation.detect.loading import detect_file, load_detector
-from stent_instantiation.detect.onnx_backend import MarkerDetector, make_session
+from stent_instantiation.detect.onnx_backend import (
+    SHAPES_MODEL_PATH,
+    MarkerDetector,
+    component_shape_probs,
+    make_session,
+    pixel_shape_logits,
+)
 from stent_instantiation.detect.preprocessing import (
     NORMALIZATION_ID,
     POLARITIES,
@@ -48,12 +54,14 @@ __all__ = [
     "DEFAULT_MODEL_PATH",
     "NORMALIZATION_ID",
     "POLARITIES",
+    "SHAPES_MODEL_PATH",
     "ClassicalDetector",
     "DetectionError",
     "Detections",
     "ExtractOptions",
     "MarkerDetector",
     "check_polarity",
+    "component_shape_probs",
     "component_weights",
     "detect_file",
     "extract_markers",
@@ -63,5 +71,6 @@ __all__ = [
     "mm_per_px_at_isocenter",
     "network_input",
     "normalize_image",
+    "pixel_shape_logits",
     "validate_image",
 ]

@@ -11,6 +11,14 @@ Pipeline of :meth:`MarkerDetector.detect` (numpy, OpenCV and onnxruntime only; n
    the markers come from the components of ``probability > detection_threshold`` (both
    thresholds and the counting rule are in the model's metadata, chosen on validation
    frames), by :func:`~stent_instantiation.detect.components.extract_markers`.
+4. For the **shapes network** (a model with the output ``shape_logits_s2d``
+   ``(1, 4 K, H / 2, W / 2)``, the shape logits before the network's pixel shuffle, and the
+   metadata ``shape_names``), each marker's shape probabilities: the mean of the
+   per-pixel shape softmax over the marker's pixels (:func:`pixel_shape_logits` reads the
+   logits of those pixels only, :func:`component_shape_probs` takes the softmax there).
+   ``MarkerDetector.load(shapes=True)`` loads the shipped one
+   (:data:`SHAPES_MODEL_PATH`), :meth:`MarkerDetector.for_design` picks it for a
+   shape-coded design.
 
 The model's settings are read from the session's own metadata
 (``session.get_modelmeta()``): the detector is built from a session, which need not come
@@ -21,6 +29,7 @@ when a session is made.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 import warnings
@@ -54,6 +63,9 @@ from stent_instantiation.errors import DetectionError
 from stent_instantiation.io.onnx_model import inference_session
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
 from stent_instantiation.stopwatch import Stopwatch, elapsed_ms
+
+#: The shipped shapes network (a shape head beside the marker and density heads).
+SHAPES_MODEL_PATH = DEFAULT_MODEL_PATH.with_name("marker_unet_shapes.onnx")
 
 
 def make_session(path: str | Path, intra_op_threads: int = 2, allow_spinning: bool = True) -> Any:
@@ -94,6 +106,93 @@ def _model_pixel_size(meta: dict[str, str], model_path: str | Path | None) -> fl
             f"model {model_path} metadata mm_per_px_at_isocenter must be a number > 0, got {raw!r}"
         )
     return mm_per_px
+
+
+def _shape_names(meta: dict[str, str], model_path: str | Path | None) -> tuple[str, ...]:
+    """The metadata's ``shape_names`` (a JSON list of names), ``()`` when absent.
+
+    Raises:
+        DetectionError: not a JSON list of strings.
+    """
+    raw = meta.get("shape_names")
+    if raw is None:
+        return ()
+    try:
+        names = json.loads(raw)
+    except ValueError:
+        names = None
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise DetectionError(
+            f"model {model_path} metadata shape_names must be a JSON list of names, got {raw!r}"
+        )
+    return tuple(names)
+
+
+def pixel_shape_logits(s2d: np.ndarray, pixels: np.ndarray, width: int) -> np.ndarray:
+    """``(K, n)`` shape logits of the flat pixel indices ``pixels`` of a ``width``-wide map.
+
+    Args:
+        s2d: ``(4 K, H2, W2)`` logits before the pixel shuffle: channel ``4 k + 2 i + j``
+            at ``(h, w)`` is shape ``k`` at pixel ``(2 h + i, 2 w + j)``.
+        pixels: ``(n,)`` flat indices ``row * width + col``.
+        width: the full-resolution map's width (px).
+    """
+    k = s2d.shape[0] // 4
+    rows, cols = np.divmod(pixels, width)
+    sub = 2 * (rows % 2) + (cols % 2)
+    chan = 4 * np.arange(k)[:, None] + sub[None, :]
+    return s2d[chan, (rows // 2)[None, :], (cols // 2)[None, :]]
+
+
+def component_shape_probs(
+    labels: np.ndarray,
+    shape_maps: np.ndarray | None,
+    n: int,
+    logits: bool = False,
+    pixel_maps: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(n, K)`` mean shape probabilities over each marker's pixels.
+
+    Args:
+        labels: ``(H, W)`` int marker labels (0 background, ``k + 1`` marker ``k``) from
+            :func:`extract_markers`; labels left without pixels are dropped, as there.
+        shape_maps: ``(K, H, W)`` float32 per-pixel shape probabilities, or with
+            ``logits`` their logits (the softmax over the shapes is then taken on the
+            labelled pixels).
+        n: the number of markers ``extract_markers`` returned.
+        logits: ``shape_maps`` are logits.
+        pixel_maps: instead of ``shape_maps`` (pass None there), the ``(K, n_pixels)``
+            values of the labelled pixels in flat order (:func:`pixel_shape_logits` of
+            ``np.flatnonzero(labels)``).
+
+    Returns:
+        float64 rows renormalised to sum to 1 (uniform for a marker without pixels).
+    """
+    flat = labels.ravel()
+    idx = np.flatnonzero(flat)
+    lab = flat[idx]
+    m = int(lab.max()) if lab.size else 0
+    count = np.bincount(lab, minlength=m + 1)[1:]
+    present = count > 0
+    if pixel_maps is not None:
+        k = pixel_maps.shape[0]
+        maps = np.asarray(pixel_maps, dtype=np.float64)
+    elif shape_maps is not None:
+        k = shape_maps.shape[0]
+        maps = shape_maps.reshape(k, -1)[:, idx].astype(np.float64)
+    else:
+        raise ValueError("component_shape_probs needs shape_maps or pixel_maps")
+    if logits and maps.size:
+        maps = np.exp(maps - maps.max(axis=0, keepdims=True))
+        maps /= maps.sum(axis=0, keepdims=True)
+    sums = np.stack([np.bincount(lab, weights=maps[c], minlength=m + 1)[1:] for c in range(k)], 1)
+    sums = sums[present]
+    if len(sums) != n:
+        raise DetectionError(
+            f"shape probabilities: {len(sums)} labelled markers for {n} detections"
+        )
+    total = sums.sum(axis=1, keepdims=True)
+    return np.where(total > 0, sums / np.where(total > 0, total, 1.0), 1.0 / k)
 
 
 class MarkerDetector:
@@ -163,6 +262,10 @@ class MarkerDetector:
         self.channels = int(meta.get("input_channels", "1"))
         names = [o.name for o in session.get_outputs()]
         self._outputs = [n for n in ("probability", "density") if n in names] or names[:1]
+        has_shapes = "shape_logits_s2d" in names
+        self.shape_names = _shape_names(meta, model_path) if has_shapes else ()
+        if self.shape_names:
+            self._outputs.append("shape_logits_s2d")
 
     @classmethod
     def load(
@@ -173,17 +276,23 @@ class MarkerDetector:
         fallback: bool = True,
         allow_spinning: bool = True,
         resample: bool = True,
+        shapes: bool = False,
     ) -> MarkerDetector | ClassicalDetector:
         """The detector of ``model_path`` (default: the shipped ``models/marker_unet.onnx``).
 
         ``intra_op_threads`` and ``allow_spinning`` go to :func:`make_session`;
-        ``resample``: see the class.
+        ``resample``: see the class. ``shapes`` (with no ``model_path``): the shipped
+        shapes network ``models/marker_unet_shapes.onnx`` (:data:`SHAPES_MODEL_PATH`),
+        whose detections carry ``shape_probs``.
 
         If the model file is missing (or onnxruntime is not installed) and ``fallback``
         is true, warns (``RuntimeWarning``) and returns a :class:`ClassicalDetector`;
         with ``fallback=False`` raises ``FileNotFoundError`` / ``ImportError``.
         """
-        path = DEFAULT_MODEL_PATH if model_path is None else Path(model_path)
+        if model_path is not None:
+            path = Path(model_path)
+        else:
+            path = SHAPES_MODEL_PATH if shapes else DEFAULT_MODEL_PATH
         problem: Exception | None = None
         if not path.is_file():
             problem = FileNotFoundError(f"marker model not found: {path}")
@@ -205,12 +314,38 @@ class MarkerDetector:
         session = make_session(path, intra_op_threads, allow_spinning)
         return cls(session, threshold=threshold, model_path=path, resample=resample)
 
+    @classmethod
+    def for_design(cls, design: Any, **kwargs: Any) -> MarkerDetector | ClassicalDetector:
+        """The shipped detector for ``design``: the shapes network when it is shape-coded.
+
+        ``design.shape_coded`` (:class:`~stent_instantiation.geometry.design.Design`)
+        picks :data:`SHAPES_MODEL_PATH`, else the plain model; ``kwargs`` go to
+        :meth:`load` (not ``model_path`` / ``shapes``).
+        """
+        return cls.load(shapes=bool(getattr(design, "shape_coded", False)), **kwargs)
+
+    @property
+    def has_shapes(self) -> bool:
+        """Whether the model has a shape head (its detections carry ``shape_probs``)."""
+        return bool(self.shape_names)
+
     def predict(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Network outputs for its input ``(C, H, W)`` (:func:`network_input`).
 
         Returns ``probability (H, W)`` float32 and, when the model has the second head,
         ``density (H, W)`` float32 (markers per pixel), else None. Pads (edge
         replication) to a multiple of the stride.
+        """
+        prob, density, _ = self.predict_maps(inputs)
+        return prob, density
+
+    def predict_maps(
+        self, inputs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """:meth:`predict` and, for the shapes network, ``shape_logits_s2d``.
+
+        ``(4 K, ceil(H / 2), ceil(W / 2))`` float32 (:func:`pixel_shape_logits`), None for
+        a model without a shape head.
         """
         _, h, w = inputs.shape
         s = self.stride
@@ -223,7 +358,10 @@ class MarkerDetector:
         density = None
         if len(outs) > 1:
             density = np.ascontiguousarray(outs[1][0, 0, :h, :w], dtype=np.float32)
-        return prob, density
+        shapes = None
+        if self.shape_names:
+            shapes = np.asarray(outs[2][0, :, : (h + 1) // 2, : (w + 1) // 2], dtype=np.float32)
+        return prob, density, shapes
 
     def detection_size(self, shape: tuple[int, int], carm: Any | None) -> tuple[int, int]:
         """``(H, W)`` the network runs at for a frame of ``shape`` seen by ``carm``.
@@ -262,13 +400,20 @@ class MarkerDetector:
             size = self.detection_size(x.shape, carm)
             x, mm_per_px = resample(x, size, carm, self.mm_per_px, watch)
             inputs, background = network_input(x, self.channels)
-        prob, density = self.predict(inputs)
+        prob, density, shape_maps = self.predict_maps(inputs)
         watch.lap("network")
         seeds = prob > self.detection_threshold
         weights = component_weights(x, background, prob)
         opts = self.options.scaled(DEFAULT_MM_PER_PX / mm_per_px)
         dens = density if self.count_by == "density" else None
-        uv, score, area, _ = extract_markers(seeds, weights, prob, dens, opts)
+        uv, score, area, labels = extract_markers(seeds, weights, prob, dens, opts)
+        shape_probs = None
+        if shape_maps is not None:
+            pixels = np.flatnonzero(labels)
+            logit = pixel_shape_logits(shape_maps, pixels, labels.shape[1])
+            shape_probs = component_shape_probs(
+                labels, None, len(uv), logits=True, pixel_maps=logit
+            )
         uv, area = to_frame(uv, area, size, arr.shape)
         if size == arr.shape and self.threshold == self.detection_threshold:
             mask = seeds  # the same threshold on the same map: no second pass
@@ -277,4 +422,14 @@ class MarkerDetector:
             mask = prob > self.threshold
         watch.lap("extract")
         watch.ms["total"] = elapsed_ms(start)
-        return Detections(uv, score, area, prob, mask, watch.ms, detector=self.kind)
+        return Detections(
+            uv,
+            score,
+            area,
+            prob,
+            mask,
+            watch.ms,
+            detector=self.kind,
+            shape_probs=shape_probs,
+            shape_names=self.shape_names,
+        )

@@ -30,6 +30,13 @@ class Detections:
             ``extract``, ``total``; ``resample``, inside ``normalize``, when the frame was
             resampled; the maps' way back is in ``extract``), ms.
         detector: ``"onnx"`` or ``"classical"``.
+        shape_probs: ``(N, K)`` float64 per-detection shape probabilities (rows sum to
+            1): the mean of the shapes network's per-pixel shape softmax over each
+            marker's pixels, columns in ``shape_names`` order; None for a model without
+            a shape head (and the classical detector).
+        shape_names: the shape classes of ``shape_probs``' columns
+            (:data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`); ``()``
+            when there is no shape head.
     """
 
     uv: np.ndarray
@@ -39,6 +46,8 @@ class Detections:
     mask: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
     detector: str = "onnx"
+    shape_probs: np.ndarray | None = None
+    shape_names: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.uv)
@@ -47,14 +56,24 @@ class Detections:
         """The ``detect --json`` document: ``{"markers": [{"u", "v", "score", "area"}], ...}``.
 
         Also ``detector``, ``image_size_px`` ``[width, height]`` and ``timings_ms``
-        (rounded to µs).
+        (rounded to µs). With a shape head, every marker also has ``"shape_probs"``
+        (``{shape name: probability}``) and the document ``"shape_names"``.
         """
-        return {
+        markers = [
+            {"u": float(u), "v": float(v), "score": float(s), "area": int(a)}
+            for (u, v), s, a in zip(self.uv, self.score, self.area, strict=True)
+        ]
+        if self.shape_probs is not None:
+            for m, row in zip(markers, self.shape_probs, strict=True):
+                m["shape_probs"] = {
+                    n: round(float(p), 6) for n, p in zip(self.shape_names, row, strict=True)
+                }
+        doc: dict[str, Any] = {
             "detector": self.detector,
-            "markers": [
-                {"u": float(u), "v": float(v), "score": float(s), "area": int(a)}
-                for (u, v), s, a in zip(self.uv, self.score, self.area, strict=True)
-            ],
+            "markers": markers,
             "image_size_px": [int(self.mask.shape[1]), int(self.mask.shape[0])],
             "timings_ms": {k: round(float(t), 3) for k, t in self.timings_ms.items()},
         }
+        if self.shape_probs is not None:
+            doc["shape_names"] = list(self.shape_names)
+        return doc

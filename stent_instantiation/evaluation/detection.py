@@ -3,7 +3,10 @@
 The test set follows the paper's §III-A: every deployment is seen from 13 views, primary
 angle -90° .. +90° in 15° steps (:func:`stent_instantiation.geometry.carm.paper_views`). Here:
 the three shipped experimental grafts (iliac, fenestrated, thoracic) x ``n_scenes``
-"paper" deployments x 13 views, commercial distractor markers on the fenestrated graft
+deployments x 13 views (the paper's deformations with the isotropic 0.5-1.5 mm marker
+drift, ``"harsh_drift"``: the set keeps the frames of its published figures, drawn before
+the drift was calibrated; the shape-coded set, made after, uses the calibrated ``"paper"``
+preset; :func:`heldout_deployment`), commercial distractor markers on the fenestrated graft
 (as on the paper's S2), the real-anatomy background, a low-dose frame (400 quanta per
 pixel behind the patient); plus ``n_motion`` frames with table motion blur (as the
 paper's three motion images). Its random streams are seeded with
@@ -21,6 +24,16 @@ Command: ``.venv/bin/python -m stent_instantiation.evaluation.detection --out ru
 motion blur per mm (at the isocentre) unless ``--quanta`` says otherwise;
 ``--no-resample`` runs the detectors at the frame's own pixel size instead of resampling
 it to theirs (:class:`~stent_instantiation.detect.MarkerDetector`).
+
+**Shape-coded designs** (``--coded``: the ``*_coded`` variants of the three grafts, or
+``--designs NAME ...``): the same protocol on those designs; the detector ``shapes`` (the
+shipped shapes network, :data:`~stent_instantiation.detect.SHAPES_MODEL_PATH`) adds the
+shape measures of :mod:`~stent_instantiation.evaluation.detection_metrics` (the ``K x K``
+shape confusion, shape accuracy, recall / centre error / local IoU per shape). The
+numbers in ``docs/detection.md`` come from::
+
+    .venv/bin/python -m stent_instantiation.evaluation.detection --coded \
+        --detectors shapes onnx --out runs/eval_coded --seed 0
 """
 
 from __future__ import annotations
@@ -39,6 +52,7 @@ import numpy as np
 
 from stent_instantiation.detect import (
     DEFAULT_MODEL_PATH,
+    SHAPES_MODEL_PATH,
     ClassicalDetector,
     MarkerDetector,
     mm_per_px_at_isocenter,
@@ -57,10 +71,14 @@ from stent_instantiation.stopwatch import elapsed_ms
 EVAL_SEED_TAG = 60_613
 #: The weighted-loss (Weighted U-Net) baseline shipped beside the focal model.
 WEIGHTED_MODEL_PATH = DEFAULT_MODEL_PATH.with_name("marker_unet_weighted.onnx")
-#: Detector kinds :func:`evaluate_detector` knows.
-DETECTOR_KINDS = ("onnx", "weighted", "classical")
+#: Detector kinds :func:`evaluate_detector` knows (``shapes``: the shapes network).
+DETECTOR_KINDS = ("onnx", "weighted", "classical", "shapes")
+#: The detectors evaluated by default (plain designs).
+DEFAULT_DETECTORS = ("onnx", "weighted", "classical")
 #: The grafts of the test set and whether they carry distractors.
 TEST_GRAFTS = (("iliac", False), ("fenestrated", True), ("thoracic", False))
+#: The shape-coded test set: the same grafts with shape-coded markers (``--coded``).
+CODED_TEST_GRAFTS = (("iliac_coded", False), ("fenestrated_coded", True), ("thoracic_coded", False))
 
 
 @dataclass(frozen=True)
@@ -73,6 +91,8 @@ class HeldOutFrame:
         distractors: whether the scene has distractor markers.
         motion_px: motion blur length (px), 0 for none.
         quanta: quanta per pixel behind the patient it was rendered with.
+        shape_ids: the design's shape class of each marker type when it is shape-coded
+            (``Design.marker_shape_ids``), else ``()``.
     """
 
     frame: Frame
@@ -80,6 +100,17 @@ class HeldOutFrame:
     distractors: bool
     motion_px: float
     quanta: float = 400.0
+    shape_ids: tuple[int, ...] = ()
+    deployment: str = "harsh_drift"
+
+
+def heldout_deployment(grafts: Sequence[tuple[str, bool]]) -> str:
+    """The deployment preset of a held-out set (module docstring).
+
+    ``"harsh_drift"`` for the plain test set :data:`TEST_GRAFTS` (the frames of the
+    published figures), ``"paper"`` (calibrated drift) for any other set.
+    """
+    return "harsh_drift" if tuple(grafts) == TEST_GRAFTS else "paper"
 
 
 def heldout_frames(
@@ -90,26 +121,36 @@ def heldout_frames(
     bank: BackgroundBank | None = None,
     quanta: float = 400.0,
     motion_px: float = 5.0,
+    grafts: Sequence[tuple[str, bool]] = TEST_GRAFTS,
+    deployment: str | None = None,
 ) -> Iterator[HeldOutFrame]:
-    """The held-out test set (module docstring): ``3 * n_scenes * 13 + n_motion`` frames."""
+    """The held-out test set (module docstring): ``3 * n_scenes * 13 + n_motion`` frames.
+
+    ``grafts``: ``(design name, distractors)`` pairs (default :data:`TEST_GRAFTS`;
+    :data:`CODED_TEST_GRAFTS` for the shape-coded set); ``deployment``: the deployment
+    preset (None: :func:`heldout_deployment`).
+    """
+    deployment = deployment or heldout_deployment(grafts)
     carm = carm or load_carm(resolve_carm(DEFAULT_CARM))
     bank = bank or load_bank()
     views = paper_views(carm)
     rng = np.random.default_rng([EVAL_SEED_TAG, int(seed)])
     sims = {}
-    for name, distractors in TEST_GRAFTS:
+    shape_ids = {}
+    for name, distractors in grafts:
         design = load_design(resolve_design(name))
+        shape_ids[name] = design.marker_shape_ids if design.shape_coded else ()
         sims[name] = Simulator(
             design,
             carm,
-            SceneOptions("paper", distractors=distractors),
+            SceneOptions(deployment, distractors=distractors),
             RenderOptions(quanta_behind_patient=quanta, background="bank"),
             bank=bank,
         )
         for _, frame in sims[name].frames(rng, n_scenes, views):
-            yield HeldOutFrame(frame, name, distractors, 0.0, quanta)
+            yield HeldOutFrame(frame, name, distractors, 0.0, quanta, shape_ids[name], deployment)
     for k in range(n_motion):
-        name, distractors = TEST_GRAFTS[k % len(TEST_GRAFTS)]
+        name, distractors = grafts[k % len(grafts)]
         base = sims[name]
         sim = Simulator(
             base.design,
@@ -121,7 +162,13 @@ def heldout_frames(
         scene = sim.scene(rng)
         view = views[int(rng.integers(len(views)))]
         yield HeldOutFrame(
-            sim.render(scene, view, rng, scene_index=k), name, distractors, motion_px, quanta
+            sim.render(scene, view, rng, scene_index=k),
+            name,
+            distractors,
+            motion_px,
+            quanta,
+            shape_ids[name],
+            deployment,
         )
 
 
@@ -134,8 +181,8 @@ def make_detector(
     """The detector of ``kind``.
 
     Args:
-        kind: ``"onnx"`` (the focal model), ``"weighted"`` (the weighted baseline model)
-            or ``"classical"``.
+        kind: ``"onnx"`` (the focal model), ``"weighted"`` (the weighted baseline model),
+            ``"shapes"`` (the shapes network) or ``"classical"``.
         model_path: another model file (the networks only).
         intra_op_threads: onnxruntime threads.
         resample: :class:`~stent_instantiation.detect.MarkerDetector`'s.
@@ -145,9 +192,10 @@ def make_detector(
     """
     if kind == "classical":
         return ClassicalDetector(resample=resample)
-    if kind not in ("onnx", "weighted"):
+    if kind not in ("onnx", "weighted", "shapes"):
         raise ValueError(f"detector must be one of {DETECTOR_KINDS}, got {kind!r}")
-    path = model_path or (DEFAULT_MODEL_PATH if kind == "onnx" else WEIGHTED_MODEL_PATH)
+    default = {"onnx": DEFAULT_MODEL_PATH, "weighted": WEIGHTED_MODEL_PATH}
+    path = model_path or default.get(kind, SHAPES_MODEL_PATH)
     return MarkerDetector.load(
         path, intra_op_threads=intra_op_threads, fallback=False, resample=resample
     )
@@ -194,7 +242,7 @@ def evaluate_detector(
     rows = []
     for tf in progress(frames, desc=f"evaluate {kind}", file=log, unit="frame"):
         det = detector.detect(tf.frame.image, tf.frame.carm)
-        row = frame_metrics(det, tf.frame, mm_px)
+        row = frame_metrics(det, tf.frame, mm_px, marker_shape_ids=tf.shape_ids or None)
         row.update(
             design=tf.design,
             distractors=tf.distractors,
@@ -224,14 +272,15 @@ def _detection_document(
     """:func:`evaluate_detector`'s result from its per-frame ``rows``."""
     carm = frames[0].frame.carm
     still = [r for r in rows if r["motion_px"] == 0]
+    grafts = list(dict.fromkeys((f.design, f.distractors) for f in frames if f.motion_px == 0))
     return {
         "detector": kind,
         "model": str(getattr(detector, "model_path", None) or ""),
         "threshold": getattr(detector, "threshold", None),
         "seed": seed,
         "protocol": {
-            "grafts": [g for g, _ in TEST_GRAFTS],
-            "distractors_on": [g for g, d in TEST_GRAFTS if d],
+            "grafts": [g for g, _ in grafts],
+            "distractors_on": [g for g, d in grafts if d],
             "scenes_per_graft": n_scenes,
             "views_deg": [float(v) for v in sorted({r["primary_angle_deg"] for r in still})],
             "motion_frames": sum(1 for r in rows if r["motion_px"] > 0),
@@ -241,13 +290,13 @@ def _detection_document(
             "image_size_px": [int(v) for v in carm.image_size_px],
             "resample": bool(getattr(detector, "resample", False)),
             "background": "bank",
-            "deployment": "paper",
+            "deployment": frames[0].deployment,
         },
         "mm_per_px": mm_px,
         "overall": summarize(rows, mm_px),
         "still": summarize(still, mm_px),
         "by_graft": {
-            g: summarize([r for r in still if r["design"] == g], mm_px) for g, _ in TEST_GRAFTS
+            g: summarize([r for r in still if r["design"] == g], mm_px) for g, _ in grafts
         },
         "motion": summarize([r for r in rows if r["motion_px"] > 0], mm_px),
         "frames": rows,
@@ -294,7 +343,7 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
         "Per graft (still frames) and the motion frames, mean IoU / recall / FP per frame:",
         "",
     ]
-    groups = [g for g, _ in TEST_GRAFTS] + ["motion"]
+    groups = (list(results[0]["protocol"]["grafts"]) if results else []) + ["motion"]
     lines += ["| detector | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
     for r in results:
         cells = []
@@ -307,6 +356,7 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
                 else "-"
             )
         lines.append(f"| {r['detector']} | " + " | ".join(cells) + " |")
+    lines += _shape_markdown(results)
     extra = [r for r in results if "iou_at_0.5_mean" in r["overall"]]
     if extra:
         lines += ["", "Network mask at the model's threshold vs at p > 0.5 (mean IoU):", ""]
@@ -318,13 +368,68 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _shape_markdown(results: Sequence[dict]) -> list[str]:
+    """The shape section of the report: per shape, and the confusion (shapes detectors)."""
+    from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
+
+    lines: list[str] = []
+    for r in results:
+        s = r["overall"]
+        if "shape_confusion" not in s:
+            continue
+        lines += [
+            "",
+            f"Shapes ({r['detector']}): shape accuracy {100 * s['shape_accuracy']:.2f} % of the "
+            f"matched markers; mean probability of the true shape {s['shape_prob_true_mean']:.3f}, "
+            f"of the top shape {s['shape_prob_top_mean']:.3f} (false positives: "
+            f"{s['fp_shape_prob_top_mean']:.3f}). Per true shape:",
+            "",
+            "| shape | markers | recall ≤1 mm | centre err. median px (mm) | local IoU | "
+            "shape accuracy | read precision |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, b in s["by_shape"].items():
+            lines.append(
+                f"| {name} | {b['markers']} | {100 * b['recall_1mm']:.2f} % | "
+                f"{b['center_error_px_median']:.3f} ({b['center_error_mm_median']:.3f}) | "
+                f"{b['iou_mean']:.3f} | {100 * b['shape_accuracy']:.2f} % | "
+                f"{100 * b['read_precision']:.2f} % |"
+            )
+        names = list(MARKER_SHAPES)
+        lines += [
+            "",
+            "Shape confusion (matched markers; rows: true shape, columns: read shape):",
+            "",
+            "| true \\ read | " + " | ".join(names) + " |",
+            "|---" * (len(names) + 1) + "|",
+        ]
+        for name, row in zip(names, s["shape_confusion"], strict=True):
+            lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    return lines
+
+
 def _parser() -> argparse.ArgumentParser:
     """The options of ``python -m stent_instantiation.evaluation.detection``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--detectors", nargs="+", default=list(DETECTOR_KINDS), choices=DETECTOR_KINDS
+        "--detectors",
+        nargs="+",
+        default=None,
+        choices=DETECTOR_KINDS,
+        help=f"default: {' '.join(DEFAULT_DETECTORS)} (with --coded / --designs: shapes onnx)",
+    )
+    parser.add_argument(
+        "--coded",
+        action="store_true",
+        help="the shape-coded grafts (" + ", ".join(g for g, _ in CODED_TEST_GRAFTS) + ")",
+    )
+    parser.add_argument(
+        "--designs",
+        nargs="+",
+        default=None,
+        help="the test set's designs (names or files; distractors on those with holes)",
     )
     parser.add_argument("--scenes", type=int, default=2, help="deployments per graft")
     parser.add_argument("--motion", type=int, default=3, help="motion-blurred frames")
@@ -332,6 +437,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--carm", default=DEFAULT_CARM, help="C-arm file or name")
     parser.add_argument(
         "--model", default=None, help="another ONNX model for the onnx detector (default: shipped)"
+    )
+    parser.add_argument(
+        "--shapes-model",
+        default=None,
+        help="another ONNX shapes model for the shapes detector (default: shipped)",
     )
     parser.add_argument(
         "--quanta",
@@ -365,12 +475,31 @@ def _dose_and_blur(carm: CArm, quanta: float | None) -> tuple[float, float]:
     return quanta, motion_px
 
 
+def _test_grafts(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple:
+    """The ``(design, distractors)`` pairs of ``--coded`` / ``--designs`` (default: plain)."""
+    if args.coded and args.designs:
+        parser.error("give --coded or --designs, not both")
+    if args.coded:
+        return CODED_TEST_GRAFTS
+    if not args.designs:
+        return TEST_GRAFTS
+    out = []
+    for name in args.designs:
+        try:
+            design = load_design(resolve_design(name))
+        except (OSError, ValueError) as exc:
+            parser.error(f"--designs {name!r}: {exc}")
+        out.append((name, bool(design.holes)))
+    return tuple(out)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Evaluate detectors on the held-out set and write the reports (module docstring)."""
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.model is not None and not Path(args.model).is_file():
-        parser.error(f"--model {args.model!r}: no such file")
+    for opt, value in (("--model", args.model), ("--shapes-model", args.shapes_model)):
+        if value is not None and not Path(value).is_file():
+            parser.error(f"{opt} {value!r}: no such file")
     try:
         carm = load_carm(resolve_carm(args.carm))
     except (OSError, ValueError) as exc:
@@ -379,10 +508,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not (math.isfinite(quanta) and quanta > 0):
         parser.error(f"--quanta must be > 0, got {quanta}")
     log = None if args.quiet else sys.stderr
+    grafts = _test_grafts(parser, args)
+    detectors = args.detectors or (
+        ["shapes", "onnx"] if grafts != TEST_GRAFTS else list(DEFAULT_DETECTORS)
+    )
     t0 = time.perf_counter()
     frames = list(
         heldout_frames(
-            args.seed, args.scenes, args.motion, carm=carm, quanta=quanta, motion_px=motion_px
+            args.seed,
+            args.scenes,
+            args.motion,
+            carm=carm,
+            quanta=quanta,
+            motion_px=motion_px,
+            grafts=grafts,
         )
     )
     if log is not None:
@@ -392,7 +531,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             k,
             args.out,
             args.seed,
-            args.model if k == "onnx" else None,
+            {"onnx": args.model, "shapes": args.shapes_model}.get(k),
             args.scenes,
             args.motion,
             args.threads,
@@ -400,7 +539,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             log=log,
             resample=not args.no_resample,
         )
-        for k in args.detectors
+        for k in detectors
     ]
     command = "python -m stent_instantiation.evaluation.detection " + " ".join(
         sys.argv[1:] if argv is None else argv

@@ -7,7 +7,13 @@
   ``1 / (pixel_spacing_mm * SOD / SID)`` px (1.96 px on the default C-arm);
 - **centre error** of the matched pairs, px and mm at the isocentre;
 - **false positives per frame** (unmatched detections) and **latency** (the detector's
-  own ``timings_ms["total"]``, wall time).
+  own ``timings_ms["total"]``, wall time);
+- for the **shapes network** on a shape-coded design (``marker_shape`` given and the
+  detections carrying ``shape_probs``): per matched pair the true and the read shape (the
+  column of the highest mean probability), giving the ``K x K`` **shape confusion**
+  (rows: true shape), the **shape accuracy**, and per true shape the recall, centre error
+  and a local IoU (the predicted mask within 2 px of that shape's marker pixels vs those
+  pixels).
 
 The held-out set and the run over it are :mod:`stent_instantiation.evaluation.detection`.
 """
@@ -37,6 +43,63 @@ def mask_iou(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.count_nonzero(pred & truth)) / union
 
 
+def shape_label_map(label_mask: np.ndarray, marker_shape_ids: Sequence[int]) -> np.ndarray:
+    """``(H, W)`` int64: the shape class of each stent-marker pixel, -1 elsewhere.
+
+    Args:
+        label_mask: simulator labels (``1 + segment * n_types + type``; distractors and
+            background are -1 here).
+        marker_shape_ids: shape class of each marker type (``Design.marker_shape_ids``).
+    """
+    ids = np.asarray(marker_shape_ids, dtype=np.int64)
+    lm = np.asarray(label_mask).astype(np.int64)
+    marker = (lm > 0) & (lm < DISTRACTOR_LABEL_BASE)
+    out = np.full(lm.shape, -1, dtype=np.int64)
+    out[marker] = ids[(lm[marker] - 1) % len(ids)]
+    return out
+
+
+def _dilate(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """``mask`` grown by ``radius_px`` (a square neighbourhood)."""
+    import cv2
+
+    kernel = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
+    return cv2.dilate(mask.astype(np.uint8), kernel) > 0
+
+
+def _shape_measures(
+    det: Detections,
+    frame: Frame,
+    marker_shape_ids: Sequence[int],
+    inside: np.ndarray,
+    pi: np.ndarray,
+    ti: np.ndarray,
+) -> dict:
+    """The per-frame shape measures (module docstring) of matched pairs ``pi``, ``ti``."""
+    ids = np.asarray(marker_shape_ids, dtype=np.int64)
+    true_shape = ids[np.asarray(frame.marker_type, dtype=np.int64)][inside]
+    out: dict = {"true_shapes": true_shape.tolist(), "matched_true_index": ti.tolist()}
+    if det.shape_probs is None:
+        return out
+    probs = np.asarray(det.shape_probs, dtype=float)
+    k = probs.shape[1]
+    out["shape_true"] = true_shape[ti].tolist()
+    out["shape_pred"] = probs[pi].argmax(axis=1).tolist() if len(pi) else []
+    out["shape_prob_true"] = probs[pi, true_shape[ti]].round(4).tolist() if len(pi) else []
+    out["shape_prob_top"] = probs[pi].max(axis=1).round(4).tolist() if len(pi) else []
+    fp = np.setdiff1d(np.arange(len(probs)), pi)
+    out["fp_shape_prob_top"] = probs[fp].max(axis=1).round(4).tolist() if len(fp) else []
+    smap = shape_label_map(frame.label_mask, ids)
+    iou = {}
+    for c in range(k):
+        truth_c = smap == c
+        if truth_c.any():
+            near = (_dilate(truth_c, 2) & (smap < 0)) | truth_c
+            iou[c] = mask_iou(det.mask & near, truth_c)
+    out["iou_by_shape"] = {str(c): v for c, v in iou.items()}
+    return out
+
+
 def match_markers(
     pred_uv: np.ndarray, true_uv: np.ndarray, max_distance_px: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -58,8 +121,18 @@ def match_markers(
     return rows[ok].astype(np.int64), cols[ok].astype(np.int64), d[rows[ok], cols[ok]]
 
 
-def frame_metrics(det: Detections, frame: Frame, mm_per_px: float, gate_mm: float = 1.0) -> dict:
-    """Per-frame measures (module docstring) of detections ``det`` on ``frame``."""
+def frame_metrics(
+    det: Detections,
+    frame: Frame,
+    mm_per_px: float,
+    gate_mm: float = 1.0,
+    marker_shape_ids: Sequence[int] | None = None,
+) -> dict:
+    """Per-frame measures (module docstring) of detections ``det`` on ``frame``.
+
+    ``marker_shape_ids``: the shape class of each marker type of the frame's design
+    (``Design.marker_shape_ids``, a shape-coded design): adds the shape measures.
+    """
     truth = stent_marker_mask(frame.label_mask)
     h, w = truth.shape
     uv = frame.marker_uv
@@ -88,6 +161,8 @@ def frame_metrics(det: Detections, frame: Frame, mm_per_px: float, gate_mm: floa
     }
     if det.detector == "onnx":
         out["iou_at_0.5"] = mask_iou(det.probability > 0.5, truth)
+    if marker_shape_ids is not None:
+        out.update(_shape_measures(det, frame, marker_shape_ids, inside, pi, ti))
     return out
 
 
@@ -136,4 +211,61 @@ def summarize(rows: Sequence[dict], mm_per_px: float) -> dict:
     }
     if all("iou_at_0.5" in r for r in rows):
         out["iou_at_0.5_mean"] = float(np.mean([r["iou_at_0.5"] for r in rows]))
+    if rows and all("shape_true" in r for r in rows):
+        out.update(summarize_shapes(rows, mm_per_px))
     return out
+
+
+def summarize_shapes(rows: Sequence[dict], mm_per_px: float, n_shapes: int | None = None) -> dict:
+    """The shape measures of rows with ``shape_true`` (module docstring).
+
+    Returns:
+        ``{"shape_confusion" (K x K counts, rows true shape, columns read shape),
+        "shape_accuracy", "shape_prob_true_mean", "shape_prob_top_mean",
+        "fp_shape_prob_top_mean", "by_shape": {class: {"markers", "recall_1mm",
+        "center_error_px_median", "center_error_mm_median", "shape_accuracy",
+        "read_precision", "iou_mean"}}}``: ``shape_accuracy`` is the share of that
+        shape's matched markers read as it, ``read_precision`` the share of the matched
+        detections read as it that are it, ``iou_mean`` the local IoU.
+    """
+    from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
+
+    k = n_shapes or len(MARKER_SHAPES)
+    conf = np.zeros((k, k), dtype=np.int64)
+    per_true = np.zeros(k, dtype=np.int64)
+    per_match = np.zeros(k, dtype=np.int64)
+    errs: list[list[float]] = [[] for _ in range(k)]
+    ious: list[list[float]] = [[] for _ in range(k)]
+    for r in rows:
+        np.add.at(conf, (np.asarray(r["shape_true"], int), np.asarray(r["shape_pred"], int)), 1)
+        per_true += np.bincount(np.asarray(r["true_shapes"], int), minlength=k)[:k]
+        for s_true, e in zip(r["shape_true"], r["errors_px"], strict=True):
+            per_match[s_true] += 1
+            errs[s_true].append(e)
+        for c, v in r.get("iou_by_shape", {}).items():
+            ious[int(c)].append(v)
+    total = int(conf.sum())
+    read_as = conf.sum(axis=0)
+    by_shape = {}
+    for c in range(k):
+        e = np.asarray(errs[c])
+        by_shape[MARKER_SHAPES[c] if c < len(MARKER_SHAPES) else str(c)] = {
+            "markers": int(per_true[c]),
+            "recall_1mm": float(per_match[c] / per_true[c]) if per_true[c] else math.nan,
+            "center_error_px_median": float(np.median(e)) if len(e) else math.nan,
+            "center_error_mm_median": float(np.median(e)) * mm_per_px if len(e) else math.nan,
+            "shape_accuracy": float(conf[c, c] / conf[c].sum()) if conf[c].sum() else math.nan,
+            "read_precision": float(conf[c, c] / read_as[c]) if read_as[c] else math.nan,
+            "iou_mean": float(np.mean(ious[c])) if ious[c] else math.nan,
+        }
+    top = [p for r in rows for p in r["shape_prob_top"]]
+    tru = [p for r in rows for p in r["shape_prob_true"]]
+    fpt = [p for r in rows for p in r.get("fp_shape_prob_top", [])]
+    return {
+        "shape_confusion": conf.tolist(),
+        "shape_accuracy": float(np.trace(conf) / total) if total else math.nan,
+        "shape_prob_true_mean": float(np.mean(tru)) if tru else math.nan,
+        "shape_prob_top_mean": float(np.mean(top)) if top else math.nan,
+        "fp_shape_prob_top_mean": float(np.mean(fpt)) if fpt else math.nan,
+        "by_shape": by_shape,
+    }

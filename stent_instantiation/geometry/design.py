@@ -3,8 +3,10 @@
 A design is what the manufacturer knows about a (fenestrated) stent graft before it is
 deployed (reference paper §II-A, Fig. 3): sine-wave stent segments from distal to
 proximal, the graft gaps between them, the graft radius along the height, fenestrations,
-scallops and the marker pattern sewn onto every stent segment. The file format is
-documented in ``docs/design-format.md``.
+scallops and the marker pattern sewn onto every stent segment, each marker with an
+optional shape (:mod:`stent_instantiation.geometry.marker_shapes`; ``Design.shape_coded``
+when the types' shapes are pairwise distinct). The file format is documented in
+``docs/design-format.md``.
 
 Frames and units (DESIGN.md): lengths in mm, angles in radians in code (degrees in YAML);
 graft frame z along the axis from the distal end (z = 0) upward, a circle vertex is
@@ -33,6 +35,11 @@ import numpy as np
 
 from stent_instantiation.errors import DesignError
 from stent_instantiation.geometry.holes import EllipticHole
+from stent_instantiation.geometry.marker_shapes import (
+    MARKER_SHAPES,
+    default_shape_size,
+    shape_boxes,
+)
 from stent_instantiation.io import fields
 from stent_instantiation.io.limits import LIMITS, limit_error
 from stent_instantiation.io.messages import quote, source_name
@@ -98,11 +105,18 @@ class MarkerSpec:
         type: marker type, 0 .. n-1 (the classes of the paper's Fig. 3d).
         angle_rad: angle theta around the graft axis (rad).
         height_mm: height relative to the segment centre (mm), within +-h'/2.
+        shape: the marker's shape, one of
+            :data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES` (default
+            ``"bar"``: the box of the design's ``marker_size_mm``).
+        size_mm: the shape's bounding size (axial, circumferential, radial) in mm, or
+            None for the shape's default (:meth:`Design.marker_shape_size`).
     """
 
     type: int
     angle_rad: float
     height_mm: float
+    shape: str = "bar"
+    size_mm: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -156,6 +170,55 @@ class Design:
         """Graft radius (mm) at heights ``z_mm`` (graft frame), piecewise linear."""
         knots = self.radius_knots_mm
         return np.interp(np.asarray(z_mm, float), knots[:, 0], knots[:, 1])
+
+    @property
+    def marker_shapes(self) -> tuple[str, ...]:
+        """The shape of each marker type, by type (``("bar",) * n`` for a plain design)."""
+        return tuple(m.shape for m in self.markers)
+
+    @property
+    def marker_shape_ids(self) -> tuple[int, ...]:
+        """The shape class id (index in ``MARKER_SHAPES``) of each marker type, by type."""
+        return tuple(MARKER_SHAPES.index(m.shape) for m in self.markers)
+
+    @property
+    def shape_coded(self) -> bool:
+        """True iff the marker types' shapes are pairwise distinct.
+
+        Then a marker's shape alone names its type, and a detector with a shape head can
+        say which type each detection is. A design with >= 4 marker types whose shapes
+        are pairwise distinct has at most one ``bar``, so a plain design (every type a
+        ``bar``, the default) is never shape-coded; a design that shares one shape among
+        two types is not shape-coded either.
+        """
+        shapes = self.marker_shapes
+        return len(set(shapes)) == len(shapes)
+
+    @property
+    def plain_markers(self) -> bool:
+        """True iff every marker is the default ``bar`` of ``marker_size_mm``."""
+        return all(m.shape == "bar" and m.size_mm is None for m in self.markers)
+
+    def marker_shape_size(self, marker_type: int) -> tuple[float, float, float]:
+        """Bounding size (axial, circumferential, radial) of a marker type's shape, mm.
+
+        The marker's ``size_mm`` when given, else the shape's default
+        (:func:`~stent_instantiation.geometry.marker_shapes.default_shape_size`; a
+        ``bar`` is ``marker_size_mm``).
+        """
+        m = self.markers[marker_type]
+        if m.size_mm is not None:
+            return m.size_mm
+        return default_shape_size(m.shape, self.marker_size_mm)
+
+    def marker_local_boxes(self, marker_type: int) -> np.ndarray:
+        """``(k, 8, 3)`` box corners of a marker type's shape, mm, local frame.
+
+        Columns (axial, circumferential, radial), centred on the marker centre
+        (:func:`~stent_instantiation.geometry.marker_shapes.shape_boxes`).
+        """
+        m = self.markers[marker_type]
+        return shape_boxes(m.shape, self.marker_shape_size(marker_type))
 
     def segment_markers_local(self, segment: int) -> np.ndarray:
         """``(n_markers, 3)`` reference marker positions (mm) in the segment frame.
@@ -221,13 +284,22 @@ class Design:
                     "radius_distal_mm": seg.radius_distal_mm,
                     "radius_proximal_mm": seg.radius_proximal_mm,
                     "markers": [
-                        {"type": m.type, "position_mm": markers[seg.index, j].tolist()}
+                        {
+                            "type": m.type,
+                            "shape": m.shape,
+                            "position_mm": markers[seg.index, j].tolist(),
+                        }
                         for j, m in enumerate(self.markers)
                     ],
                 }
                 for seg in self.segments
             ],
             "gaps_mm": list(self.gaps_mm),
+            "marker_shapes": [
+                {"type": m.type, "shape": m.shape, "size_mm": list(self.marker_shape_size(j))}
+                for j, m in enumerate(self.markers)
+            ],
+            "shape_coded": self.shape_coded,
             "fenestrations": [_hole_summary(h) for h in self.fenestrations],
             "scallops": [_hole_summary(h) for h in self.scallops],
         }
@@ -490,14 +562,39 @@ def _parse_markers(top: _Node) -> list[MarkerSpec]:
         mtype = node.integer("type", "design.marker_type")
         angle = math.radians(node.number("angle_deg", "design.angle_deg"))
         h = node.number("height_mm", "design.marker_height_mm")
+        shape = _parse_shape(node)
+        size = _parse_shape_size(node) if node.raw("size_mm", None) is not None else None
         node.finish()
-        markers.append(MarkerSpec(mtype, angle, h))
+        markers.append(MarkerSpec(mtype, angle, h, shape, size))
     types = [m.type for m in markers]
     if sorted(types) != list(range(len(markers))):
         raise top.error(
             f"marker types must be 0 .. {len(markers) - 1}, each once, got {types}", "markers"
         )
     return sorted(markers, key=lambda m: m.type)
+
+
+def _parse_shape(node: _Node) -> str:
+    """A marker's ``shape``: one of ``MARKER_SHAPES`` (default ``"bar"``)."""
+    value = node.raw("shape", "bar")
+    if not isinstance(value, str) or value not in MARKER_SHAPES:
+        raise node.error(
+            f"unknown marker shape {quote(value)} (allowed: {', '.join(MARKER_SHAPES)})",
+            "shape",
+        )
+    return value
+
+
+def _parse_shape_size(node: _Node) -> tuple[float, float, float]:
+    """A marker's ``size_mm``: ``[axial, circumferential, radial]``, mm, each > 0."""
+    raw = node.raw("size_mm")
+    if not isinstance(raw, list) or len(raw) != 3:
+        raise node.error(
+            f"must be [axial, circumferential, radial] in mm, got {quote(raw)}", "size_mm"
+        )
+    return tuple(  # type: ignore[return-value]
+        _check_number(node, f"size_mm[{i}]", v, "design.marker_size_mm") for i, v in enumerate(raw)
+    )
 
 
 def _parse_gaps(top: _Node, n: int) -> list[float]:

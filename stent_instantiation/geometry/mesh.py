@@ -10,8 +10,10 @@ The mesh has three kinds of labelled parts (reference paper §II-A, Fig. 3):
   ``[r cos(2 pi i/N_v), r sin(2 pi i/N_v), h' sin(2 pi i N_s/N_v)/2]`` with
   ``r = r_n + (r_x - r_n)(z + h'/2)/h'``, wires that would cross a fenestration or scallop
   moved onto its nearest edge, swept into a tube of the wire diameter;
-- one small box **marker** solid per marker, centred on the graft surface at its designed
-  angle and height (axial length x circumferential width x radial thickness).
+- one **marker** solid per marker, centred on the graft surface at its designed angle and
+  height: a box (axial length x circumferential width x radial thickness) for the default
+  ``bar`` shape, a union of ``k`` boxes for the other shapes
+  (:mod:`stent_instantiation.geometry.marker_shapes`).
 
 All coordinates are in the graft frame (mm). Every part keeps what later stages need to
 deform it: the design height and angle of every graft vertex, each stent's wire path and
@@ -85,14 +87,14 @@ class StentWire:
 
 @dataclass(frozen=True)
 class MarkerSolid:
-    """One marker's box solid.
+    """One marker's solid: the ``k`` boxes of its shape (``k = 1`` for a bar).
 
     Attributes:
         segment: segment index.
         type: marker type.
         center: ``(3,)`` centre (mm, graft frame), on the graft surface.
-        vertices: ``(8, 3)`` box corners (mm).
-        faces: ``(12, 3)`` faces, counter-clockwise seen from outside.
+        vertices: ``(8 k, 3)`` box corners (mm), 8 per box.
+        faces: ``(12 k, 3)`` faces, counter-clockwise seen from outside.
     """
 
     segment: int
@@ -366,6 +368,59 @@ def marker_boxes(centers: np.ndarray, size_mm: tuple[float, float, float]) -> np
     return centers[:, None, :] + np.einsum("vk,mkd->mvd", _BOX_VERTICES, basis)
 
 
+def box_faces(k: int) -> np.ndarray:
+    """``(12 k, 3)`` faces of ``k`` boxes whose corners are stacked 8 per box."""
+    return (_BOX_FACES[None, :, :] + 8 * np.arange(k)[:, None, None]).reshape(-1, 3)
+
+
+def local_marker_corners(design: Design) -> list[np.ndarray]:
+    """Per marker type, ``(8 k, 3)`` corners of its shape's boxes (mm) in marker axes.
+
+    Columns are the marker's (radial, circumferential, axial) axes, the order of the box
+    axes of :func:`marker_boxes` and of ``Deployment.marker_axes``, so a solid is
+    ``center + corners @ axes`` with ``axes (3, 3)`` rows radial, circumferential, axial.
+    """
+    return [
+        design.marker_local_boxes(j)[:, :, ::-1].reshape(-1, 3) for j in range(len(design.markers))
+    ]
+
+
+def place_marker_solids(
+    design: Design,
+    centers: np.ndarray,
+    axes: np.ndarray,
+    segments: np.ndarray,
+    types: np.ndarray,
+) -> tuple[MarkerSolid, ...]:
+    """Marker solids of the design's shapes at given centres and orientations.
+
+    Args:
+        design: the design (its marker shapes and sizes).
+        centers: ``(M, 3)`` marker centres (mm).
+        axes: ``(M, 3, 3)`` marker axes, rows radial, circumferential, axial (unit).
+        segments: ``(M,)`` segment of each marker.
+        types: ``(M,)`` marker type of each marker.
+    """
+    local = local_marker_corners(design)
+    out = []
+    for k in range(len(centers)):
+        t = int(types[k])
+        corners = centers[k][None, :] + np.einsum("vk,kd->vd", local[t], axes[k])
+        out.append(
+            MarkerSolid(int(segments[k]), t, centers[k], corners, box_faces(len(local[t]) // 8))
+        )
+    return tuple(out)
+
+
+def surface_axes(points_graft: np.ndarray) -> np.ndarray:
+    """``(k, 3, 3)`` marker axes (rows radial, circumferential, axial) of surface points."""
+    theta = np.arctan2(points_graft[:, 1], points_graft[:, 0])
+    e_r = np.column_stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)])
+    e_t = np.column_stack([-np.sin(theta), np.cos(theta), np.zeros_like(theta)])
+    e_z = np.tile([0.0, 0.0, 1.0], (len(theta), 1))
+    return np.stack([e_r, e_t, e_z], axis=1)
+
+
 # --------------------------------------------------------------------------- all
 def build_mesh(
     design: Design,
@@ -381,8 +436,20 @@ def build_mesh(
         v, f = tube_mesh(path, design.stent_wire_diameter_mm / 2.0, tube_sides)
         stents.append(StentWire(seg.index, path, moved, v, f))
     centers = design.all_markers().reshape(-1, 3)
-    boxes = marker_boxes(centers, design.marker_size_mm)
     n_types = len(design.markers)
+    if not design.plain_markers:
+        idx = np.arange(len(centers))
+        markers = place_marker_solids(
+            design,
+            centers,
+            surface_axes(centers),
+            idx // n_types,
+            np.array([design.markers[i % n_types].type for i in idx]),
+        )
+        return StentGraftMesh(
+            design.name, graft, tuple(stents), markers, (height_step_mm, angle_step_deg)
+        )
+    boxes = marker_boxes(centers, design.marker_size_mm)
     markers = tuple(
         MarkerSolid(
             segment=idx // n_types,

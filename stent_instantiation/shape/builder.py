@@ -156,10 +156,25 @@ class ShapeBuilder:
             )
             for s in self.reference_mesh.stents
         ]
-        self._marker_local = np.array(
-            [m.vertices - [0, 0, self._centers_z[m.segment]] for m in self.reference_mesh.markers]
+        # Marker solids may have different vertex counts (shape-coded designs: a union of
+        # boxes per shape), so their vertices are kept flat with the segment of each.
+        markers = self.reference_mesh.markers
+        local = [m.vertices - [0, 0, self._centers_z[m.segment]] for m in markers]
+        self._marker_splits = np.cumsum([len(v) for v in local])[:-1]
+        self._marker_local = np.concatenate(local) if local else np.zeros((0, 3))
+        self._marker_vseg = np.repeat([m.segment for m in markers], [len(v) for v in local]).astype(
+            int
         )
-        self._marker_seg = np.array([m.segment for m in self.reference_mesh.markers])
+        # Each vertex's marker centre (the mean of its solid's corners), for the scale shift.
+        self._marker_centre = np.array(
+            [m.center - [0, 0, self._centers_z[m.segment]] for m in markers]
+        ).reshape(-1, 3)
+        self._marker_seg = np.array([m.segment for m in markers], dtype=int)
+        self._marker_vcentre = np.repeat(
+            np.array([v.mean(axis=0) for v in local]).reshape(-1, 3),
+            [len(v) for v in local],
+            axis=0,
+        )
         self._markers_design_local = np.stack(
             [design.segment_markers_local(i) for i in range(len(segs))]
         )
@@ -270,16 +285,17 @@ class ShapeBuilder:
                 self.reference_mesh.stents, self._stent_local, strict=True
             )
         )
-        # Marker boxes keep their shape; their centres move with the radial scale.
-        Rm, tm = R[self._marker_seg], t[self._marker_seg]
-        sm = scale[self._marker_seg]
-        centre = self._marker_local.mean(axis=1)
-        shift = centre * np.column_stack([sm - 1.0, sm - 1.0, np.zeros_like(sm)])
-        boxes = (
-            np.einsum("mvj,mij->mvi", self._marker_local + shift[:, None, :], Rm) + tm[:, None, :]
-        )
+        # Marker solids keep their shape; their centres move with the radial scale.
+        seg = self._marker_vseg
+        sm = scale[seg]
+        shift = self._marker_vcentre * np.column_stack([sm - 1.0, sm - 1.0, np.zeros_like(sm)])
+        flat = np.einsum("vj,vij->vi", self._marker_local + shift, R[seg]) + t[seg]
+        solids = np.split(flat, self._marker_splits)
+        ms = scale[self._marker_seg]
+        c = self._marker_centre * np.column_stack([ms, ms, np.ones_like(ms)])
+        centres = np.einsum("mj,mij->mi", c, R[self._marker_seg]) + t[self._marker_seg]
         markers = tuple(
-            MarkerSolid(m.segment, m.type, boxes[k].mean(axis=0), boxes[k], m.faces)
+            MarkerSolid(m.segment, m.type, centres[k], solids[k], m.faces)
             for k, m in enumerate(self.reference_mesh.markers)
         )
         mesh = StentGraftMesh(

@@ -16,7 +16,9 @@ Owns, in the order a simulated frame is made:
   chords, noise, scatter, blur, motion);
 - :mod:`.simulator`: frames with ground truth, files, previews; :mod:`.stream`: moving
   fluoroscopy streams; :mod:`.detections`: synthetic detections for the classifier and
-  the evaluation; :mod:`.figures`: the documentation figures.
+  the evaluation; :mod:`.shape_evidence`: their synthetic shape probabilities (what the
+  shapes network says about a detection of a shape-coded design); :mod:`.figures`: the
+  documentation figures.
 
 May import: ``geometry``, ``shape.graft_gap``, ``io.resources``, ``errors``,
 ``progress``, ``stopwatch``, numpy, scipy, OpenCV, trimesh. Never imports ``detect``,
@@ -68,11 +70,14 @@ _EXPORTS = {
     "match_detections": "stent_instantiation.sim.detections",
     "segments_correct": "stent_instantiation.sim.detections",
     "synthetic_detections": "stent_instantiation.sim.detections",
+    "DEFAULT_SHAPE_CONFUSION": "stent_instantiation.sim.shape_evidence",
+    "synthetic_shape_probs": "stent_instantiation.sim.shape_evidence",
 }
 
 __all__ = [
     "DEFAULT_BANK_PATH",
     "DEFAULT_FPS",
+    "DEFAULT_SHAPE_CONFUSION",
     "DISTRACTOR_LABEL_BASE",
     "MATERIALS",
     "PROCEDURAL_KINDS",
@@ -103,6 +108,7 @@ __all__ = [
     "rescale_carm",
     "segments_correct",
     "synthetic_detections",
+    "synthetic_shape_probs",
     "write_dataset",
     "write_frame",
 ]
@@ -130,6 +136,10 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from stent_instantiation.sim.materials import MATERIALS, Spectrum, get_material, mu_per_mm
     from stent_instantiation.sim.procedural import PROCEDURAL_KINDS, procedural_background
     from stent_instantiation.sim.scene import Scene, SceneOptions, make_scene
+    from stent_instantiation.sim.shape_evidence import (
+        DEFAULT_SHAPE_CONFUSION,
+        synthetic_shape_probs,
+    )
     from stent_instantiation.sim.simulator import (
         DISTRACTOR_LABEL_BASE,
         Frame,

@@ -50,7 +50,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from stent_instantiation.geometry.design import Design
-from stent_instantiation.geometry.mesh import MarkerSolid, StentGraftMesh, StentWire, marker_boxes
+from stent_instantiation.geometry.mesh import (
+    MarkerSolid,
+    StentGraftMesh,
+    StentWire,
+    local_marker_corners,
+    marker_boxes,
+)
 from stent_instantiation.shape.graft_gap import rotation_between
 
 #: Largest total bending accepted (deg): "up to about 60 degrees in total" plus margin.
@@ -316,8 +322,9 @@ class Deployment:
     def deformed_mesh(self, mesh: StentGraftMesh) -> StentGraftMesh:
         """The mesh (same topology) in its deployed state, isocenter frame (mm).
 
-        Graft and stent vertices follow :meth:`deform_design_points`; each marker box is
-        rebuilt around its drifted, deployed centre with the segment's orientation.
+        Graft and stent vertices follow :meth:`deform_design_points`; each marker solid
+        (one box, or its shape's boxes on a shape-coded design) is rebuilt around its
+        drifted, deployed centre with the segment's orientation.
         """
         g = mesh.graft
         graft = replace(g, vertices=self.deform_design_points(g.vertices))
@@ -338,7 +345,11 @@ class Deployment:
         unit = marker_boxes(np.zeros((1, 3)), size)[0]  # box at the origin, x radial
         # unit corners are expressed along (radial, tangential, axial) = world x, y, z at
         # theta = 0; re-express them in each marker's axes.
-        corners = centers[:, None, :] + np.einsum("vk,mkd->mvd", unit, axes)
+        if self.design.plain_markers:
+            corners = list(centers[:, None, :] + np.einsum("vk,mkd->mvd", unit, axes))
+        else:  # shape-coded: each type's union of boxes (geometry/marker_shapes.py)
+            local = local_marker_corners(self.design)
+            corners = [centers[k] + local[m.type] @ axes[k] for k, m in enumerate(mesh.markers)]
         markers = tuple(
             MarkerSolid(m.segment, m.type, centers[k], corners[k], m.faces)
             for k, m in enumerate(mesh.markers)

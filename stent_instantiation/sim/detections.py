@@ -5,13 +5,16 @@ three build the same cases and judge a classification the same way. A case is ma
 projecting the 3D markers into a view, adding Gaussian centre noise, dropping one marker
 of some segments (hidden or lost), adding projected distractor markers, merging
 detections closer than ``merge_px`` into their mean (as two overlapping blobs in an image
-give one centre), and shuffling.
+give one centre), and shuffling. Every detection also has its true marker shape
+(``shape_index``, the shape class of
+:data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`), the evidence a shapes
+network gives (:mod:`stent_instantiation.sim.shape_evidence`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,12 +34,17 @@ class SyntheticDetections:
         merged: ``(N,)`` True where a detection explains two or more markers.
         labels: ``(N, 2)`` (segment, type) of the first marker each detection explains,
             (-1, -1) for distractors.
+        shape_index: ``(N,)`` int64 true shape class of each detection: that of the
+            marker type it explains (a merged detection: the lowest type's), the
+            distractor shape for distractors (default -1: not a stent marker), -1 for
+            false positives. Empty when not given.
     """
 
     uv: np.ndarray
     gt: np.ndarray
     merged: np.ndarray
     labels: np.ndarray
+    shape_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def synthetic_detections(
@@ -48,6 +56,8 @@ def synthetic_detections(
     drop_segments: Sequence[int] = (),
     merge_px: float = DEFAULT_MERGE_PX,
     drop_share: float | None = None,
+    marker_shapes: Sequence[int] | None = None,
+    distractor_shape: int = -1,
 ) -> SyntheticDetections:
     """Detections of markers ``(n, m, 3)`` (isocenter frame, mm) in ``view``.
 
@@ -61,6 +71,14 @@ def synthetic_detections(
         merge_px: merge detections closer than this (px); 0 for none.
         drop_share: instead of ``drop_segments``, each segment loses one marker with this
             probability.
+        marker_shapes: ``(m,)`` shape class of each marker type
+            (``Design.marker_shape_ids``); None: every type a ``bar`` (class 0, a plain
+            design).
+        distractor_shape: the shape class given to distractor detections (-1: not a
+            stent marker; the simulator draws them as ``dot``s, ``sim.scene``).
+
+    ``shape_index`` takes no random numbers: the detections are the same with and without
+    shapes.
     """
     R_ci, t_ci = view.camera_from_isocenter()
     n, m, _ = markers_iso.shape
@@ -99,7 +117,23 @@ def synthetic_detections(
             gt[i, k] = det
     labels = np.array([o[0] if o else (-1, -1) for o in owner], dtype=np.int64).reshape(-1, 2)
     merged = np.array([len(o) > 1 for o in owner], dtype=bool)
-    return SyntheticDetections(uv, gt, merged, labels)
+    shapes = _type_shapes(marker_shapes, m)
+    shape_index = np.array(
+        [shapes[min(k for _, k in o)] if o else distractor_shape for o in owner], dtype=np.int64
+    )
+    return SyntheticDetections(uv, gt, merged, labels, shape_index)
+
+
+def _type_shapes(marker_shapes: Sequence[int] | None, m: int) -> np.ndarray:
+    """``(m,)`` shape class of each marker type (None: all ``bar``, class 0)."""
+    if marker_shapes is None:
+        return np.zeros(m, dtype=np.int64)
+    shapes = np.asarray(marker_shapes, dtype=np.int64).reshape(-1)
+    if len(shapes) != m:
+        raise ValueError(
+            f"marker_shapes must have one shape per marker type ({m}), got {len(shapes)}"
+        )
+    return shapes
 
 
 def segments_correct(
@@ -128,7 +162,12 @@ def segments_correct(
     return np.array(out, dtype=bool)
 
 
-def match_detections(uv: np.ndarray, markers_uv: np.ndarray, gate_px: float) -> SyntheticDetections:
+def match_detections(
+    uv: np.ndarray,
+    markers_uv: np.ndarray,
+    gate_px: float,
+    marker_shapes: Sequence[int] | None = None,
+) -> SyntheticDetections:
     """The ground truth of real detector output, as :class:`SyntheticDetections`.
 
     Each marker ``(segment, type)`` is explained by the nearest detection within
@@ -141,6 +180,9 @@ def match_detections(uv: np.ndarray, markers_uv: np.ndarray, gate_px: float) -> 
         uv: ``(N, 2)`` detected centres (pixels).
         markers_uv: ``(n, m, 2)`` projected ground-truth marker centres (pixels).
         gate_px: largest centre distance (pixels) at which a detection explains a marker.
+        marker_shapes: ``(m,)`` shape class of each type (None: all ``bar``); a
+            detection's ``shape_index`` is that of the lowest type it explains, -1 for one
+            that explains none.
     """
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     markers_uv = np.asarray(markers_uv, dtype=np.float64)
@@ -152,6 +194,9 @@ def match_detections(uv: np.ndarray, markers_uv: np.ndarray, gate_px: float) -> 
     gt = np.full((n, m), -1, dtype=np.int64)
     owners = np.zeros(len(uv), dtype=np.int64)
     labels = np.full((len(uv), 2), -1, dtype=np.int64)
+    shapes = _type_shapes(marker_shapes, m)
+    shape_index = np.full(len(uv), -1, dtype=np.int64)
+    lowest = np.full(len(uv), m, dtype=np.int64)
     if len(uv):
         d = np.linalg.norm(markers_uv.reshape(-1, 1, 2) - uv[None], axis=-1)  # (n*m, N)
         nearest = np.argmin(d, axis=1)
@@ -162,4 +207,7 @@ def match_detections(uv: np.ndarray, markers_uv: np.ndarray, gate_px: float) -> 
             if owners[det] == 0:
                 labels[det] = divmod(int(flat), m)
             owners[det] += 1
-    return SyntheticDetections(uv.copy(), gt, owners > 1, labels)
+            lowest[det] = min(lowest[det], int(flat) % m)
+    hit_any = lowest < m
+    shape_index[hit_any] = shapes[lowest[hit_any]]
+    return SyntheticDetections(uv.copy(), gt, owners > 1, labels, shape_index)

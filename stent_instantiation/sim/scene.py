@@ -18,6 +18,11 @@ from stent_instantiation.sim.deployment import Deployment, DeploymentParams, dep
 
 #: Size of a commercial distractor marker (axial, circumferential, radial), mm.
 DISTRACTOR_SIZE_MM = (1.5, 1.5, 0.3)
+#: Shape of a commercial distractor marker: a flat square "dot" (one box of
+#: :data:`DISTRACTOR_SIZE_MM`, the gold marker sewn at a fenestration's rim). Its shape
+#: class is that of ``"dot"``; it is thinner (0.3 mm) than a design's dot (0.5 mm), so
+#: fainter in the image.
+DISTRACTOR_SHAPE = "dot"
 #: Catheter radius (6 Fr = 2 mm outer diameter), mm.
 CATHETER_RADIUS_MM = 1.0
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from stent_instantiation.geometry.carm import CArm, project_points
 from stent_instantiation.geometry.design import Design
+from stent_instantiation.geometry.marker_shapes import shape_parts
 from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh, export_mesh
 from stent_instantiation.progress import progress
 from stent_instantiation.sim import xray
@@ -195,6 +196,43 @@ class Frame:
         return int(self.marker_type.max()) + 1 if len(self.marker_type) else 0
 
 
+def _shaped_boxes(
+    design: Design,
+    centers: np.ndarray,
+    axes: np.ndarray,
+    labels: np.ndarray,
+    material: str,
+) -> xray.Boxes:
+    """The boxes of shaped markers, every box of a marker carrying that marker's label.
+
+    Args:
+        design: the design (marker shapes and sizes by type).
+        centers: ``(N, 3)`` marker centres (mm), markers in (segment, type) order.
+        axes: ``(N, 3, 3)`` marker axes, rows radial, circumferential, axial.
+        labels: ``(N,)`` label of each marker.
+        material: marker material.
+    """
+    n_types = len(design.markers)
+    parts = [
+        shape_parts(m.shape, design.marker_shape_size(j)) for j, m in enumerate(design.markers)
+    ]
+    c_all, a_all, h_all, l_all = [], [], [], []
+    for k in range(len(centers)):
+        offsets, halves = parts[k % n_types]
+        # local (axial, circ, radial) -> marker axes rows (radial, circ, axial)
+        c_all.append(centers[k] + offsets[:, ::-1] @ axes[k])
+        a_all.append(np.repeat(axes[k][None], len(offsets), axis=0))
+        h_all.append(halves[:, ::-1])
+        l_all.append(np.full(len(offsets), labels[k]))
+    return xray.Boxes(
+        np.concatenate(c_all),
+        np.concatenate(a_all),
+        np.ascontiguousarray(np.concatenate(h_all)),
+        material,
+        np.concatenate(l_all),
+    )
+
+
 class Simulator:
     """Simulated fluoroscopy of one design on one C-arm.
 
@@ -265,13 +303,14 @@ class Simulator:
         dep = scene.deployment
         markers_cam = dep.marker_positions.reshape(-1, 3) @ R_ci.T + t_ci
         marker_axes = np.einsum("ij,mkj->mki", R_ci, dep.marker_axes().reshape(-1, 3, 3))
-        length, width, thickness = self.design.marker_size_mm
-        half = np.tile([thickness / 2, width / 2, length / 2], (len(markers_cam), 1))
         labels = 1 + np.arange(len(markers_cam))
         material = self.render_options.marker_material
-        boxes = [
-            xray.Boxes(markers_cam, marker_axes, half, material, labels),
-        ]
+        if self.design.plain_markers:
+            length, width, thickness = self.design.marker_size_mm
+            half = np.tile([thickness / 2, width / 2, length / 2], (len(markers_cam), 1))
+            boxes = [xray.Boxes(markers_cam, marker_axes, half, material, labels)]
+        else:
+            boxes = [_shaped_boxes(self.design, markers_cam, marker_axes, labels, material)]
         dist_cam = scene.distractor_positions @ R_ci.T + t_ci
         if len(dist_cam):
             d_axes = np.einsum("ij,mkj->mki", R_ci, scene.distractor_axes)

@@ -39,6 +39,7 @@ from stent_instantiation.train.data import (
     VAL_SEED_TAG,
     FrameConditions,
     FrameSource,
+    conditions_from_metadata,
     render_frames,
 )
 from stent_instantiation.train.onnx_metadata import set_metadata
@@ -64,8 +65,7 @@ def model_conditions(metadata: dict[str, str]) -> FrameConditions:
     raw = metadata.get("conditions")
     if raw is None:
         return FrameConditions()
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(raw).items()}
-    return FrameConditions(**fields)
+    return conditions_from_metadata(json.loads(raw))
 
 
 def calibrate(

@@ -27,6 +27,11 @@ Targets per crop:
   transformed centres (exact under every augmentation). Summed over a marker component
   it counts the markers in it (:func:`stent_instantiation.detect.extract_markers`).
 
+- ``shapes (C, C)`` uint8, for the shapes network (``train_unet --shapes``): ``1 + k`` on
+  the pixels of a stent marker whose shape class is ``k``
+  (:data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`), 0 elsewhere
+  (distractor pixels included); it follows the labels through every augmentation.
+
 The network input is computed on the full frame with
 :func:`stent_instantiation.detect.normalize_image` and
 :func:`stent_instantiation.detect.network_input` before cropping, exactly as at
@@ -39,7 +44,7 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TextIO
+from typing import Any, TextIO
 
 import cv2
 import numpy as np
@@ -61,6 +66,8 @@ VAL_SEED_TAG = 7_002
 DENSITY_SIGMA_PX = 1.0
 #: The grafts trained on.
 TRAIN_GRAFTS = ("iliac", "fenestrated", "thoracic")
+#: The shape-coded grafts the shapes network is trained on.
+CODED_GRAFTS = ("iliac_coded", "fenestrated_coded", "thoracic_coded")
 
 
 @dataclass(frozen=True)
@@ -72,7 +79,11 @@ class FrameConditions:
         graft_weights: their probabilities (None: uniform).
         primary_deg: primary (LAO/RAO) angle range, degrees.
         secondary_deg: secondary (CRAN/CAUD) angle range, degrees.
-        presets: deployment presets, drawn uniformly.
+        presets: deployment presets, drawn uniformly. The default draws the isotropic
+            0.5-1.5 mm marker drift (``"harsh_drift"``): what every shipped model was
+            trained with (it was the ``"paper"`` preset before the drift was calibrated,
+            docs/evaluation.md "Marker drift"), and for a detector a wider variety of
+            marker placements than the calibrated preset.
         quanta: dose range (quanta per pixel behind the patient), drawn log-uniformly.
         p_distractors: scenes with distractor markers (they exist where the graft has
             holes: the fenestrated graft).
@@ -81,13 +92,17 @@ class FrameConditions:
         p_procedural: procedural instead of real-anatomy background.
         p_contrast: contrast-filled aorta.
         p_catheter: a delivery catheter in the scene.
+        drift_calibrated: ``"paper"`` in ``presets`` means the calibrated drift (always
+            true for conditions made by this version; model metadata written before the
+            calibration lacks the key, and :func:`conditions_from_metadata` reads its
+            ``"paper"`` as ``"harsh_drift"``).
     """
 
     grafts: tuple[str, ...] = TRAIN_GRAFTS
     graft_weights: tuple[float, ...] | None = None
     primary_deg: tuple[float, float] = (-90.0, 90.0)
     secondary_deg: tuple[float, float] = (-25.0, 25.0)
-    presets: tuple[str, ...] = ("paper", "mild")
+    presets: tuple[str, ...] = ("harsh_drift", "mild")
     quanta: tuple[float, float] = (150.0, 800.0)
     p_distractors: float = 0.5
     p_motion: float = 0.15
@@ -95,6 +110,21 @@ class FrameConditions:
     p_procedural: float = 0.35
     p_contrast: float = 0.2
     p_catheter: float = 0.3
+    drift_calibrated: bool = True
+
+
+def conditions_from_metadata(fields: dict[str, Any]) -> FrameConditions:
+    """:class:`FrameConditions` from a model's ``conditions`` metadata (decoded JSON).
+
+    Lists become tuples. Metadata written before the marker drift was calibrated has no
+    ``drift_calibrated`` key; its ``"paper"`` preset drew what is now ``"harsh_drift"``.
+    """
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    if "drift_calibrated" not in values:
+        presets = values.get("presets", FrameConditions.presets)
+        values["presets"] = tuple("harsh_drift" if p == "paper" else p for p in presets)
+    values["drift_calibrated"] = True
+    return FrameConditions(**values)
 
 
 @dataclass
@@ -108,6 +138,8 @@ class SampleFrame:
         labels: ``(H, W)`` uint8: 0 background, 1 stent marker, 2 distractor.
         marker_uv: ``(N, 2)`` exact stent-marker centres, px.
         design: graft name.
+        shapes: ``(H, W)`` uint8: ``1 + shape class`` on stent-marker pixels, 0 elsewhere.
+        marker_shape: ``(N,)`` shape class of each stent marker (in ``marker_uv`` order).
     """
 
     image: np.ndarray
@@ -115,6 +147,8 @@ class SampleFrame:
     labels: np.ndarray
     marker_uv: np.ndarray
     design: str
+    shapes: np.ndarray | None = None
+    marker_shape: np.ndarray | None = None
 
 
 class FrameSource:
@@ -182,7 +216,33 @@ class FrameSource:
         inputs = np.ascontiguousarray(
             network_input(image, self.input_channels)[0].transpose(1, 2, 0)
         )
-        return SampleFrame(image, inputs, labels, frame.marker_uv.copy(), graft)
+        shapes, marker_shape = marker_shape_maps(self.designs[graft], lm, frame.marker_type)
+        return SampleFrame(
+            image, inputs, labels, frame.marker_uv.copy(), graft, shapes, marker_shape
+        )
+
+
+def marker_shape_maps(
+    design: Design, label_mask: np.ndarray, marker_type: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The shape targets of a frame of ``design``.
+
+    Args:
+        design: the frame's design.
+        label_mask: ``(H, W)`` simulator labels (``1 + segment * n_types + type``).
+        marker_type: ``(N,)`` type of each stent marker of the frame.
+
+    Returns:
+        ``shapes (H, W)`` uint8 (``1 + shape class`` on stent-marker pixels, else 0) and
+        ``marker_shape (N,)`` int64, the shape class of each marker.
+    """
+    ids = np.asarray(design.marker_shape_ids, dtype=np.int64)
+    lut = np.zeros(DISTRACTOR_LABEL_BASE, dtype=np.uint8)
+    n_types = len(ids)
+    lut[1:] = 1 + ids[(np.arange(1, DISTRACTOR_LABEL_BASE) - 1) % n_types]
+    lm = np.asarray(label_mask)
+    shapes = np.where(lm < DISTRACTOR_LABEL_BASE, lut[np.minimum(lm, DISTRACTOR_LABEL_BASE - 1)], 0)
+    return shapes.astype(np.uint8), ids[np.asarray(marker_type, dtype=np.int64)]
 
 
 def render_frames(
@@ -248,6 +308,17 @@ def sample_crop(
         ``(inputs (K, S, S) float32, labels (S, S) uint8 (0/1/2), density (S, S)
         float32)``: the network input, the labels and the density target.
     """
+    inputs, labels, density, _ = sample_crop_with_shapes(frame, rng, opts)
+    return inputs, labels, density
+
+
+def sample_crop_with_shapes(
+    frame: SampleFrame, rng: np.random.Generator, opts: AugmentOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`sample_crop` and the crop's shape target ``(S, S)`` uint8 (zeros without one).
+
+    Draws the same random numbers as :func:`sample_crop`, so both give the same crops.
+    """
     h, w = frame.image.shape
     c = opts.crop_px
     if len(frame.marker_uv) and rng.random() < opts.p_near_marker:
@@ -278,12 +349,23 @@ def sample_crop(
     labels = cv2.warpAffine(
         frame.labels, M, (c, c), flags=flags | cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT_101
     )
+    if frame.shapes is not None:
+        shapes = cv2.warpAffine(
+            frame.shapes,
+            M,
+            (c, c),
+            flags=flags | cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_REFLECT_101,
+        )
+    else:
+        shapes = np.zeros((c, c), dtype=np.uint8)
     # Marker centres into the crop: dst = rot^T (src - centre) + c_dst.
     uv = (frame.marker_uv - centre) @ rot + c_dst
     near = np.all((uv > -5) & (uv < c + 4), axis=1)
     if image.ndim == 2:
         image = image[:, :, None]
-    return np.ascontiguousarray(image.transpose(2, 0, 1)), labels, density_map(uv[near], (c, c))
+    inputs = np.ascontiguousarray(image.transpose(2, 0, 1))
+    return inputs, labels, density_map(uv[near], (c, c)), shapes
 
 
 class FrameCache:
@@ -312,3 +394,17 @@ class FrameCache:
             labs.append(lab)
             dens.append(d)
         return np.stack(imgs), np.stack(labs), np.stack(dens)
+
+    def batch_with_shapes(
+        self, rng: np.random.Generator, size: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`batch` (the same crops for the same ``rng``) and ``shapes (B, S, S)`` uint8."""
+        imgs, labs, dens, shps = [], [], [], []
+        for _ in range(size):
+            f = self.frames[int(rng.integers(len(self.frames)))]
+            i, lab, d, sh = sample_crop_with_shapes(f, rng, self.augment)
+            imgs.append(i)
+            labs.append(lab)
+            dens.append(d)
+            shps.append(sh)
+        return np.stack(imgs), np.stack(labs), np.stack(dens), np.stack(shps)

@@ -39,21 +39,51 @@ class ProbabilityHead(nn.Module):
 
     A sigmoid on channel 0 (marker probability) and, when ``density`` is true, channel 1
     rectified and divided by :data:`~stent_instantiation.train.losses.DENSITY_SCALE`
-    (markers per pixel).
+    (markers per pixel); with ``shapes = K > 0`` (the shapes network, a
+    :class:`~stent_instantiation.train.models.FastMarkerUNet` without ``refine``), the
+    shape logits as the head gives them before its pixel shuffle, ``shape_logits_s2d``
+    ``(B, 4 K, H / 2, W / 2)`` (channel ``4 k + 2 i + j`` at ``(h, w)``: shape ``k`` at
+    pixel ``(2 h + i, 2 w + j)``). The detector reads them on the marker pixels only and
+    takes the softmax there: a full-resolution shape map, and above all a full-frame
+    softmax over the channel axis, cost onnxruntime a large part of the whole network's
+    time (``docs/detection.md``).
     """
 
-    def __init__(self, net: nn.Module, density: bool) -> None:
+    def __init__(self, net: nn.Module, density: bool, shapes: int = 0) -> None:
         super().__init__()
         self.net = net
         self.density = density
+        self.shapes = int(shapes)
+        if self.shapes:
+            # The head split into the plain model's head (marker, density) and the shape
+            # head: the same weights, no slicing of a 4 (2 + K)-channel map.
+            head = net.head
+            self.main_head = nn.Conv2d(head.in_channels, 8, 1)
+            self.shape_head = nn.Conv2d(head.in_channels, 4 * self.shapes, 1)
+            with torch.no_grad():
+                self.main_head.weight.copy_(head.weight[:8])
+                self.main_head.bias.copy_(head.bias[:8])
+                self.shape_head.weight.copy_(head.weight[8 : 8 + 4 * self.shapes])
+                self.shape_head.bias.copy_(head.bias[8 : 8 + 4 * self.shapes])
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-        """``(B, 1, H, W)`` -> probability ``(B, 1, H, W)`` [, density ``(B, 1, H, W)``]."""
+    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
+        """``(B, 1, H, W)`` -> probability [, density [, shape_logits_s2d]].
+
+        Probability and density are ``(B, 1, H, W)``; shape_logits_s2d
+        ``(B, 4 K, H / 2, W / 2)``.
+        """
+        if self.shapes:
+            f = self.net.features(x)
+            main = self.net.shuffle(self.main_head(f))
+            prob = torch.sigmoid(main[:, :1])
+            density = torch.relu(main[:, 1:2]) * (1.0 / DENSITY_SCALE)
+            return prob, density, self.shape_head(f)
         y = self.net(x)
         prob = torch.sigmoid(y[:, :1])
         if not self.density:
             return prob
-        return prob, torch.relu(y[:, 1:2]) * (1.0 / DENSITY_SCALE)
+        density = torch.relu(y[:, 1:2]) * (1.0 / DENSITY_SCALE)
+        return prob, density
 
 
 def export_onnx(
@@ -63,6 +93,7 @@ def export_onnx(
     threshold: float = 0.5,
     metadata: Mapping[str, Any] | None = None,
     example_size: int = 256,
+    shape_names: tuple[str, ...] = (),
 ) -> Path:
     """Write ``net`` (in eval mode, on the CPU) as an ONNX model with dynamic H and W.
 
@@ -74,6 +105,9 @@ def export_onnx(
         threshold: probability threshold for the marker mask, stored in the metadata.
         metadata: further string-able metadata (JSON-encoded when not a string).
         example_size: side of the example input used for tracing (px, multiple of stride).
+        shape_names: the shape classes of a shapes network (its channels ``2 ..``), in
+            class order; adds the output ``shape_logits_s2d`` ``(1, 4 K, H / 2, W / 2)``
+            and the metadata ``shape_names`` (JSON list). Empty: a plain network.
 
     Returns:
         The path written.
@@ -87,10 +121,22 @@ def export_onnx(
     with torch.no_grad():
         out_channels = int(net(torch.zeros(1, in_channels, example_size, example_size)).shape[1])
     density = out_channels >= 2
-    model = ProbabilityHead(net, density).eval().cpu()
+    k = len(shape_names)
+    if k and out_channels != 2 + k:
+        raise ValueError(
+            f"shape_names has {k} shapes, so the network needs 2 + {k} output channels, "
+            f"got {out_channels}"
+        )
+    if k and (not hasattr(net, "pre_shuffle") or getattr(net, "refine", None) is not None):
+        raise ValueError("a shapes network must be a FastMarkerUNet without refine")
+    model = ProbabilityHead(net, density, k).eval().cpu()
     x = torch.zeros(1, in_channels, example_size, example_size)
     outputs = ["probability", "density"] if density else ["probability"]
+    if k:
+        outputs.append("shape_logits_s2d")
     axes = {name: {2: "height", 3: "width"} for name in ["image", *outputs]}
+    if k:
+        axes["shape_logits_s2d"] = {2: "half_height", 3: "half_width"}
     buf = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -113,6 +159,8 @@ def export_onnx(
         "normalization": NORMALIZATION_ID,
         "input_channels": str(in_channels),
     }
+    if k:
+        meta["shape_names"] = json.dumps(list(shape_names))
     for key, value in (metadata or {}).items():
         meta[str(key)] = value if isinstance(value, str) else json.dumps(value)
     set_metadata(proto, meta, keep=False)

@@ -9,7 +9,10 @@ background), ``p_t = p`` where ``y = 1`` and ``1 - p`` elsewhere:
 with ``w_y`` = 30 for markers and 1 for background and ``γ`` = 2, as in the paper. Both
 are averaged over all pixels. A single logit with a sigmoid is the two-class softmax of
 the paper (``softmax([0, z]) = sigmoid(z)``). The density head's loss is a mean squared
-error on the density scaled to a unit peak (:data:`DENSITY_SCALE`).
+error on the density scaled to a unit peak (:data:`DENSITY_SCALE`). The shapes network's
+shape head (``K`` logits per pixel, one per marker shape) is trained with the mean
+cross-entropy of the per-pixel softmax over the shapes on the stent-marker pixels only
+(:func:`shape_loss`).
 """
 
 from __future__ import annotations
@@ -84,3 +87,20 @@ def density_loss(pred: torch.Tensor, density: torch.Tensor) -> torch.Tensor:
     ``density`` the target in markers per pixel.
     """
     return functional.mse_loss(pred, density * DENSITY_SCALE)
+
+
+def shape_loss(logits: torch.Tensor, shapes: torch.Tensor) -> torch.Tensor:
+    """Mean cross-entropy of the per-pixel shape softmax over the stent-marker pixels.
+
+    Args:
+        logits: ``(B, K, H, W)`` shape logits.
+        shapes: ``(B, H, W)`` integer targets: ``1 + shape class`` on stent-marker pixels,
+            0 elsewhere (ignored).
+
+    Returns:
+        The mean over the marker pixels (0 when the batch has none).
+    """
+    target = shapes.long() - 1
+    if not bool((target >= 0).any()):
+        return logits.sum() * 0.0
+    return functional.cross_entropy(logits, target, ignore_index=-1)

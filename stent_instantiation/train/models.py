@@ -178,7 +178,22 @@ class FastMarkerUNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, 1, H, W)`` -> ``(B, out_channels, H, W)`` logits."""
-        image = x
+        y = self.shuffle(self.pre_shuffle(x))
+        if self.refine is not None:
+            y = self.refine(torch.cat([y, x], dim=1))
+        return y
+
+    def pre_shuffle(self, x: torch.Tensor) -> torch.Tensor:
+        """The head's output before the pixel shuffle: ``(B, 4 C, H / 2, W / 2)``.
+
+        Channel ``4 c + 2 i + j`` at ``(h, w)`` is output channel ``c`` at pixel
+        ``(2 h + i, 2 w + j)`` (``C`` = ``out_channels``, or 4 feature channels with
+        ``refine``). The shapes network's export keeps its shape channels in this layout.
+        """
+        return self.head(self.features(x))
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The decoder's last features ``(B, widths[0], H / 2, W / 2)``, the head's input."""
         skips = [self.enc0(self.stem(x))]
         for down in self.down:
             skips.append(down(skips[-1]))
@@ -191,9 +206,6 @@ class FastMarkerUNet(nn.Module):
             else:
                 y = reduce(y) + skip
             y = up(y)
-        y = self.shuffle(self.head(y))
-        if self.refine is not None:
-            y = self.refine(torch.cat([y, image], dim=1))
         return y
 
 

@@ -3,7 +3,9 @@
 :func:`ship` copies the exported ONNX models into ``stent_instantiation/models/``,
 evaluates them (and the classical detector) on the held-out test set
 (:func:`stent_instantiation.evaluation.detection.evaluate_detector`) and writes the model
-card ``marker_unet.md`` (:func:`model_card`). ``python -m
+card ``marker_unet.md`` (:func:`model_card`); :func:`ship_shapes` does the same for the
+shapes network (``marker_unet_shapes.onnx``, card ``marker_unet_shapes.md``) on the
+shape-coded held-out set. ``python -m
 stent_instantiation.train.train_unet --ship`` runs it after training.
 """
 
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from stent_instantiation.detect import DEFAULT_MM_PER_PX, DEFAULT_MODEL_PATH
+from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
 
 #: The package folder the shipped models go to.
 SHIP_DIR = DEFAULT_MODEL_PATH.parent
@@ -179,3 +182,175 @@ def _card_limits(evals: dict[str, dict]) -> list[str]:
         "the hard-negative variant trades that for recall (docs/detection.md).",
         f"- Motion blur (5 px): recall {100 * motion_recall:.1f} % on those frames.",
     ]
+
+
+#: The shipped shapes network and its model card.
+SHAPES_MODEL_NAME = "marker_unet_shapes.onnx"
+SHAPES_CARD_NAME = "marker_unet_shapes.md"
+#: The command that reproduces the card's held-out evaluation.
+SHAPES_EVAL_COMMAND = (
+    ".venv/bin/python -m stent_instantiation.evaluation.detection --coded "
+    "--detectors shapes onnx --out runs/eval_coded --seed 0"
+)
+
+
+def ship_shapes(
+    result: dict[str, Any], command: str, dest: Path = SHIP_DIR, eval_seed: int = 0
+) -> dict:
+    """Ship the shapes network: copy it, evaluate it, write its model card.
+
+    ``marker_unet_shapes.onnx`` goes into the package; it and the plain model are
+    evaluated on the held-out set of the shape-coded grafts
+    (:data:`~stent_instantiation.evaluation.detection.CODED_TEST_GRAFTS`); the card is
+    ``marker_unet_shapes.md`` (:func:`shapes_model_card`). Returns the evaluations
+    (``shapes``, ``onnx``).
+    """
+    from stent_instantiation.evaluation.detection import (
+        CODED_TEST_GRAFTS,
+        evaluate_detector,
+        heldout_frames,
+    )
+
+    dest.mkdir(parents=True, exist_ok=True)
+    out = Path(result["config"]["out"])
+    shutil.copyfile(result["focal"]["onnx"], dest / SHAPES_MODEL_NAME)
+    frames = list(heldout_frames(eval_seed, grafts=CODED_TEST_GRAFTS))
+    evals = {
+        "shapes": evaluate_detector(
+            "shapes",
+            out / "eval_coded",
+            eval_seed,
+            model_path=dest / SHAPES_MODEL_NAME,
+            frames=frames,
+        ),
+        "onnx": evaluate_detector("onnx", out / "eval_coded", eval_seed, frames=frames),
+    }
+    card = shapes_model_card(result, command, evals)
+    (dest / SHAPES_CARD_NAME).write_text(card, "utf-8")
+    (out / SHAPES_CARD_NAME).write_text(card, "utf-8")
+    return evals
+
+
+def shapes_model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> str:
+    """The Markdown model card of the shapes network (:func:`ship_shapes`)."""
+    from stent_instantiation.evaluation.detection import report_markdown
+
+    f = result["focal"]
+    cfg = result["config"]
+    cond = cfg["conditions"]
+    stride = 2 ** len(result["network"]["widths"])
+    names = ", ".join(MARKER_SHAPES)
+    lines = [
+        "# marker_unet_shapes.onnx — Focal U-Net marker segmentation with a shape head",
+        "",
+        "Model card (written by `stent_instantiation.train.train_unet --shapes --ship`; "
+        'details in `docs/detection.md`, "Shape-coded markers").',
+        "",
+        "## What it is",
+        "",
+        f"- File: `{SHAPES_MODEL_NAME}`, {f['size_bytes'] / 1e3:.0f} kB, "
+        f"{result['parameters']:,} parameters, ONNX opset 17, onnxruntime CPU.",
+        f"- Architecture: `FastMarkerUNet` {json.dumps(result['network'])} — the shipped "
+        f"model's backbone (1/2..1/{stride} resolution) with {len(MARKER_SHAPES)} more "
+        "output channels: marker logit, marker density and one logit per marker shape.",
+        "- Input as `marker_unet.onnx` (`detect.network_input`). Outputs `probability` and "
+        "`density` (1, 1, H, W) as the plain model, and `shape_logits_s2d` "
+        "(1, 4 K, H/2, W/2): the shape logits before the pixel shuffle (channel 4k + 2i + j "
+        f"at (h, w) is shape k at pixel (2h + i, 2w + j); {names}; metadata `shape_names`).",
+        "- The detector (`MarkerDetector.load(shapes=True)`, or `MarkerDetector.for_design` "
+        "for a shape-coded design) gives every detection `shape_probs`: the mean over the "
+        "marker's pixels of the per-pixel softmax over the shapes.",
+        f"- Detection threshold {f['detection_threshold']:.2f}, merged markers counted by "
+        f"`{f['count_by']}`; mask threshold {f['threshold']:.2f} (both chosen on the "
+        "validation frames, as for the plain model).",
+        "",
+        "## Training",
+        "",
+        f"- Command: `{command}`",
+        f"- Seed {cfg['seed']}; wall time {result['wall_s'] / 60:.1f} min on this project's "
+        "2-core CPU machine (no GPU, other jobs running).",
+        (
+            f"- Initialised from `{cfg['init_from']}` (`train.warm_start`: its folded "
+            "weights loaded by position, batch norms frozen at identity, new shape logits "
+            "random)."
+            if cfg.get("init_from")
+            else "- Random initialisation."
+        ),
+        f"- Step 1: weighted cross-entropy, {cfg['epochs_weighted']} epochs x "
+        f"{cfg['steps_per_epoch']} steps (peak lr {cfg['lr_weighted']:g}); step 2: focal "
+        f"loss, {cfg['epochs_focal']} epochs (peak lr {cfg['lr_focal']:g}); no "
+        "weighted baseline. Both steps add the shape loss: the mean cross-entropy of the "
+        "per-pixel shape softmax over the stent-marker pixels only, weight "
+        f"{cfg.get('shape_weight', 1.0):g}; density head as the plain model.",
+        f"- Batches of {cfg['batch']} crops of {cfg['augment']['crop_px']} px; "
+        f"{cfg['frames_per_epoch']} new simulated frames per epoch "
+        f"({(cfg['epochs_weighted'] + cfg['epochs_focal']) * cfg['frames_per_epoch']} in "
+        f"all) of the shape-coded grafts {', '.join(cond['grafts'])} (uniformly), "
+        f"{cond['quanta'][0]:g}-{cond['quanta'][1]:g} quanta/px, distractors on "
+        f"{100 * cond['p_distractors']:.0f} % of the scenes, motion on "
+        f"{100 * cond['p_motion']:.0f} %, otherwise the plain model's conditions.",
+        "",
+        "## Validation (simulated, separate stream, during training)",
+        "",
+    ]
+    v = f["validation"]
+    b = v["best"]
+    acc = v.get("shapes", {}).get("pixel_accuracy", math.nan)
+    lines += [
+        f"IoU {b['iou']:.3f} at {f['threshold']:.2f}, recall ≤1 mm {100 * b['recall']:.2f} %, "
+        f"FP / frame {b['fp_per_frame']:.2f}, shape accuracy per marker pixel "
+        f"{100 * acc:.1f} %.",
+        "",
+        "## Held-out test set of the shape-coded grafts (the paper's 13-view protocol)",
+        "",
+    ]
+    ordered = [evals[k] for k in ("shapes", "onnx") if k in evals]
+    lines += report_markdown(ordered, SHAPES_EVAL_COMMAND).splitlines()[2:]
+    lines += [
+        "",
+        "`onnx` is the plain model on the same frames (it has no shape head).",
+        "",
+        "## Limits",
+        "",
+        "- Simulated frames only; the shapes and their sizes are this project's choice "
+        "(`geometry/marker_shapes.py`), not a manufacturer's.",
+        "- A shape seen edge-on (a marker on the graft's side in the view) is foreshortened "
+        "to a bar and cannot be told apart; the classifier must treat the probabilities "
+        "as evidence, not as labels.",
+        "- Distractor markers are not given a shape target (they are background).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+#: The training command of the shipped shapes network (its card's "Command").
+SHAPES_TRAIN_COMMAND = (
+    "nice -n 10 .venv/bin/python -m stent_instantiation.train.train_unet --shapes "
+    "--init-from stent_instantiation/models/marker_unet.onnx --out runs/shapes_warm --seed 0 "
+    "--widths 16,24,32,48,64 --p-motion 0.3 --quanta 50,800 --epochs-weighted 0 "
+    "--epochs-focal 12 --shape-weight 0.2 --steps-per-epoch 200 --frames-per-epoch 120"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m stent_instantiation.train.ship --shapes OUT/result.json``: ship a run."""
+    import argparse
+
+    p = argparse.ArgumentParser(description="ship a trained shapes network from its result.json")
+    p.add_argument("result", type=Path, help="the training run's result.json")
+    p.add_argument("--shapes", action="store_true", required=True, help="the shapes network")
+    p.add_argument("--command", default=SHAPES_TRAIN_COMMAND, help="its training command")
+    p.add_argument("--seed", type=int, default=0, help="held-out test-set seed")
+    a = p.parse_args(argv)
+    result = json.loads(a.result.read_text("utf-8"))
+    evals = ship_shapes(result, a.command, eval_seed=a.seed)
+    for k, e in evals.items():
+        s = e["overall"]
+        print(
+            f"{k}: IoU {s['iou_mean']:.3f}, recall {s['recall_1mm']:.4f}, "
+            f"shape accuracy {s.get('shape_accuracy', math.nan):.4f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

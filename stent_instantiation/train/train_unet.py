@@ -27,6 +27,29 @@ exported ONNX models ``OUT/marker_unet.onnx`` and ``OUT/marker_unet_weighted.onn
 with ``--ship`` they are copied into ``stent_instantiation/models/`` with the model
 card, after an evaluation on the held-out test set
 (:func:`stent_instantiation.evaluation.detection.evaluate_detector`).
+
+**Shapes network** (``--shapes``): the same backbone with ``K`` more output channels, the
+logits of the marker shapes (:data:`~stent_instantiation.geometry.marker_shapes.
+MARKER_SHAPES`), trained on frames of the shape-coded grafts
+(:data:`~stent_instantiation.train.data.CODED_GRAFTS`) with the per-pixel shape
+cross-entropy on the stent-marker pixels (:func:`~stent_instantiation.train.losses.
+shape_loss`, weight ``--shape-weight``) added to both steps; no weighted baseline. The
+shipped one starts from the shipped plain model (``--init-from``,
+:mod:`~stent_instantiation.train.warm_start`: its backbone, marker and density weights,
+batch norms frozen) and is trained with the focal step only. It is
+exported as ``OUT/marker_unet_shapes.onnx`` (output ``shape_probs``, metadata
+``shape_names``) and shipped with ``--ship`` as ``models/marker_unet_shapes.onnx`` with
+its card ``marker_unet_shapes.md`` (:func:`stent_instantiation.train.ship.ship_shapes`).
+The shipped one::
+
+    nice -n 10 .venv/bin/python -m stent_instantiation.train.train_unet --shapes \
+        --init-from stent_instantiation/models/marker_unet.onnx --out runs/shapes_warm \
+        --seed 0 --widths 16,24,32,48,64 --p-motion 0.3 --quanta 50,800 \
+        --epochs-weighted 0 --epochs-focal 12 --shape-weight 0.2 --steps-per-epoch 200 \
+        --frames-per-epoch 120
+
+(then shipped from its ``result.json``, :func:`~stent_instantiation.train.ship.ship_shapes`;
+``--ship`` does both in one run).
 """
 
 from __future__ import annotations
@@ -48,8 +71,10 @@ import torch
 from torch import nn
 
 from stent_instantiation.detect import mm_per_px_at_isocenter
+from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
 from stent_instantiation.progress import progress
 from stent_instantiation.train.data import (
+    CODED_GRAFTS,
     TRAIN_SEED_TAG,
     VAL_SEED_TAG,
     AugmentOptions,
@@ -65,6 +90,7 @@ from stent_instantiation.train.losses import (
     density_loss,
     focal_loss,
     pixel_weights,
+    shape_loss,
     weighted_ce,
 )
 from stent_instantiation.train.models import (
@@ -79,6 +105,7 @@ from stent_instantiation.train.thresholds import (
     THRESHOLDS,
     select_thresholds,
 )
+from stent_instantiation.train.warm_start import keep_frozen_batch_norm, warm_start
 
 
 @dataclass
@@ -107,6 +134,12 @@ class TrainConfig:
         network: :class:`FastUNetConfig` of the network.
         conditions: how frames are drawn.
         augment: crops and augmentation.
+        shapes: train the shapes network (a shape head of ``len(MARKER_SHAPES)`` logits;
+            needs the density head; no baseline).
+        shape_weight: weight of the shape loss.
+        init_from: an exported ONNX model of the same backbone to start from
+            (:func:`~stent_instantiation.train.warm_start.warm_start`; its batch norms
+            then stay frozen), or None for a random initialisation.
     """
 
     out: str = "runs/marker_unet"
@@ -128,6 +161,9 @@ class TrainConfig:
     network: FastUNetConfig = field(default_factory=lambda: FastUNetConfig(in_channels=2))
     conditions: FrameConditions = field(default_factory=FrameConditions)
     augment: AugmentOptions = field(default_factory=AugmentOptions)
+    shapes: bool = False
+    shape_weight: float = 1.0
+    init_from: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
@@ -148,16 +184,21 @@ def lr_at(step: int, total: int, peak: float, warmup: int) -> float:
 
 
 def _tensors(
-    batch: tuple[np.ndarray, np.ndarray, np.ndarray], distractor_weight: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Input, 0/1 target, density and per-pixel loss weights of a batch."""
-    img, lab, dens = batch
+    batch: tuple[np.ndarray, ...], distractor_weight: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Input, 0/1 target, density, per-pixel loss weights and shape targets of a batch.
+
+    The shape targets are None for a batch without them (3 arrays).
+    """
+    img, lab, dens = batch[:3]
     labels = torch.from_numpy(lab)
+    shapes = torch.from_numpy(batch[3].astype(np.int64)) if len(batch) > 3 else None
     return (
         torch.from_numpy(img),
         (labels == 1).float(),
         torch.from_numpy(dens),
         pixel_weights(labels, w_distractor=distractor_weight),
+        shapes,
     )
 
 
@@ -173,20 +214,31 @@ def train_step(
     seg_loss: LossFn,
     density_weight: float,
     weight: torch.Tensor | None = None,
-) -> tuple[float, float]:
-    """One optimiser step; returns (segmentation loss, density loss).
+    shapes: torch.Tensor | None = None,
+    shape_weight: float = 1.0,
+) -> tuple[float, ...]:
+    """One optimiser step; returns (segmentation loss, density loss[, shape loss]).
 
-    ``weight``: per-pixel ``w_y`` (None: the paper's 30 / 1 from the target).
+    ``weight``: per-pixel ``w_y`` (None: the paper's 30 / 1 from the target);
+    ``shapes``: ``(B, H, W)`` shape targets of a shapes network (channels ``2 ..``),
+    trained with :func:`shape_loss` times ``shape_weight``.
     """
     net.train()
+    keep_frozen_batch_norm(net)
     y = net(x)
     ls = seg_loss(y[:, 0], target, weight)
     ld = density_loss(y[:, 1], density) if y.shape[1] > 1 else torch.zeros(())
     loss = ls + density_weight * ld
+    lsh = None
+    if shapes is not None and y.shape[1] > 2:
+        lsh = shape_loss(y[:, 2:], shapes)
+        loss = loss + shape_weight * lsh
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
-    return float(ls.detach()), float(ld.detach())
+    if lsh is None:
+        return float(ls.detach()), float(ld.detach())
+    return float(ls.detach()), float(ld.detach()), float(lsh.detach())
 
 
 @torch.no_grad()
@@ -215,6 +267,30 @@ def validate(
     return select_thresholds(lambda x: predict(net, x), frames, thresholds)
 
 
+@torch.no_grad()
+def validate_shapes(net: nn.Module, frames: Sequence[SampleFrame]) -> dict[str, Any]:
+    """Per-pixel shape accuracy of a shapes network over the stent-marker pixels.
+
+    Returns ``{"pixel_accuracy", "confusion"}``: the share of marker pixels whose most
+    probable shape is the true one, and the ``(K, K)`` pixel counts (rows: true shape).
+    """
+    net.eval()
+    k = len(MARKER_SHAPES)
+    conf = np.zeros((k, k), dtype=np.int64)
+    for f in frames:
+        if f.shapes is None:
+            continue
+        y = net(torch.from_numpy(np.ascontiguousarray(f.inputs.transpose(2, 0, 1)))[None])[0]
+        if y.shape[0] < 2 + k:
+            break
+        pred = y[2 : 2 + k].argmax(dim=0).numpy()
+        sel = f.shapes > 0
+        np.add.at(conf, (f.shapes[sel].astype(np.int64) - 1, pred[sel]), 1)
+    total = int(conf.sum())
+    acc = float(np.trace(conf) / total) if total else float("nan")
+    return {"pixel_accuracy": acc, "confusion": conf.tolist()}
+
+
 CSV_FIELDS = [
     "stage",
     "epoch",
@@ -231,6 +307,8 @@ CSV_FIELDS = [
     "val_precision_1mm",
     "val_fp_per_frame",
     "val_center_err_px_median",
+    "shape_loss",
+    "val_shape_pixel_accuracy",
 ]
 
 
@@ -288,6 +366,7 @@ class StageState:
     loss: LossFn
     seg: list[float] = field(default_factory=list)
     dens: list[float] = field(default_factory=list)
+    shape: list[float] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -338,10 +417,12 @@ def _run_stage(
         for s in states:
             s.seg.clear()
             s.dens.clear()
+            s.shape.clear()
         lr = peak_lr
         for _ in range(cfg.steps_per_epoch):
             lr = lr_at(step, total, peak_lr, warmup)
-            _step_all(states, cfg, cache.batch(brng, cfg.batch), lr)
+            batch = (cache.batch_with_shapes if cfg.shapes else cache.batch)(brng, cfg.batch)
+            _step_all(states, cfg, batch, lr)
             step += 1
             running = {s.name: f"{float(np.mean(s.seg[-50:])):.4f}" for s in states}
             bar.set_postfix(running, refresh=False)
@@ -354,23 +435,38 @@ def _run_stage(
 def _step_all(
     states: Sequence[StageState],
     cfg: TrainConfig,
-    batch: tuple[np.ndarray, np.ndarray, np.ndarray],
+    batch: tuple[np.ndarray, ...],
     lr: float,
 ) -> None:
     """One optimiser step of every network of ``states`` on ``batch``, at ``lr``."""
-    x, target, density, weight = _tensors(batch, cfg.distractor_weight)
+    x, target, density, weight, shapes = _tensors(batch, cfg.distractor_weight)
     for s in states:
         for g in s.opt.param_groups:
             g["lr"] = lr
-        ls, ld = train_step(s.net, s.opt, x, target, density, s.loss, cfg.density_weight, weight)
-        s.seg.append(ls)
-        s.dens.append(ld)
+        losses = train_step(
+            s.net,
+            s.opt,
+            x,
+            target,
+            density,
+            s.loss,
+            cfg.density_weight,
+            weight,
+            shapes,
+            cfg.shape_weight,
+        )
+        s.seg.append(losses[0])
+        s.dens.append(losses[1])
+        if len(losses) > 2:
+            s.shape.append(losses[2])
 
 
 def _end_of_epoch(run: _Run, s: StageState, e: int, step: int, lr: float) -> None:
     """Validate ``s`` after epoch ``e``, log the row, save the checkpoints, report."""
     cfg = run.cfg
     v = validate(s.net, run.val)
+    if cfg.shapes:
+        v["shapes"] = validate_shapes(s.net, run.val)
     s.history.append(v)
     b = v["best"]
     run.csv_log.row(
@@ -389,6 +485,8 @@ def _end_of_epoch(run: _Run, s: StageState, e: int, step: int, lr: float) -> Non
         val_precision_1mm=b["precision"],
         val_fp_per_frame=b["fp_per_frame"],
         val_center_err_px_median=b["center_err_px_median"],
+        shape_loss=float(np.mean(s.shape)) if s.shape else "",
+        val_shape_pixel_accuracy=v["shapes"]["pixel_accuracy"] if "shapes" in v else "",
     )
     extra = {"stage": s.name, "epoch": e + 1, "validation": v}
     ck = Path(cfg.out) / "checkpoints"
@@ -400,7 +498,8 @@ def _end_of_epoch(run: _Run, s: StageState, e: int, step: int, lr: float) -> Non
             f"(@0.5 {v['iou_by_threshold'][0.5]:.3f}), recall {b['recall']:.4f} "
             f"@ {v['detection_threshold']:.1f}/{v['count_by']}, "
             f"FP/frame {b['fp_per_frame']:.2f}, "
-            f"centre err {b['center_err_px_median']:.3f} px",
+            f"centre err {b['center_err_px_median']:.3f} px"
+            + (f", shape pixel acc. {v['shapes']['pixel_accuracy']:.3f}" if "shapes" in v else ""),
             file=run.log,
             flush=True,
         )
@@ -423,10 +522,13 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
     val = render_frames(
         source, np.random.default_rng([VAL_SEED_TAG, cfg.seed]), cfg.val_frames, log, "validation"
     )
-    net_cfg = FastUNetConfig.from_dict(
-        {**cfg.network.to_dict(), "out_channels": 2 if cfg.density_head else 1}
-    )
+    if cfg.shapes and not cfg.density_head:
+        raise ValueError("TrainConfig.shapes needs the density head (density_head=True)")
+    out_channels = (2 + len(MARKER_SHAPES)) if cfg.shapes else (2 if cfg.density_head else 1)
+    net_cfg = FastUNetConfig.from_dict({**cfg.network.to_dict(), "out_channels": out_channels})
     net = FastMarkerUNet(net_cfg)
+    if cfg.init_from:
+        warm_start(net, cfg.init_from)
     if log is not None:
         print(f"network: {count_parameters(net):,} parameters, {net_cfg}", file=log)
     run = _Run(cfg, source, val, CsvLog(out / "log.csv"), t_start, log)
@@ -439,7 +541,7 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
     _run_stage(run, [step1], 0, cfg.epochs_weighted, cfg.lr_weighted, warm)
     focal_net = copy.deepcopy(net)
     states = [StageState("focal", focal_net, adamw(focal_net), focal_loss)]
-    if cfg.baseline:
+    if cfg.baseline and not cfg.shapes:
         base_net = copy.deepcopy(net)
         states.append(StageState("weighted", base_net, adamw(base_net), weighted_ce))
     if cfg.epochs_focal > 0:
@@ -459,6 +561,8 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
 
 #: The exported model file of each stage that is shipped.
 ONNX_NAMES = {"focal": "marker_unet.onnx", "weighted": "marker_unet_weighted.onnx"}
+#: The exported file of the shapes network (its focal stage).
+SHAPES_ONNX_NAME = "marker_unet_shapes.onnx"
 
 
 def _export(run: _Run, s: StageState, net_cfg: FastUNetConfig) -> dict[str, Any]:
@@ -469,21 +573,25 @@ def _export(run: _Run, s: StageState, net_cfg: FastUNetConfig) -> dict[str, Any]
     cfg = run.cfg
     v = s.history[-1] if s.history else validate(s.net, run.val)
     thr = float(v["mask_threshold"])
+    name = SHAPES_ONNX_NAME if cfg.shapes else ONNX_NAMES[s.name]
     path = export_onnx(
         s.net,
-        Path(cfg.out) / ONNX_NAMES[s.name],
+        Path(cfg.out) / name,
         stride=s.net.stride,  # type: ignore[arg-type]
         threshold=thr,
         metadata={
             "detection_threshold": f"{v['detection_threshold']:g}",
             "count_by": v["count_by"],
-            "description": f"stent marker U-Net ({s.name} loss), stent_instantiation",
+            "description": f"stent marker U-Net ({s.name} loss"
+            + (", shape head" if cfg.shapes else "")
+            + "), stent_instantiation",
             "loss": s.name,
             "seed": cfg.seed,
             "network": net_cfg.to_dict(),
             "conditions": asdict(cfg.conditions),
             "mm_per_px_at_isocenter": f"{mm_per_px_at_isocenter(run.source.carm):.9g}",
         },
+        shape_names=MARKER_SHAPES if cfg.shapes else (),
     )
     return {
         "onnx": str(path),
@@ -528,7 +636,8 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument(
         "--graft-weights",
         default=",".join(map(str, dc.graft_weights)) if dc.graft_weights else "uniform",
-        help="probabilities of iliac,fenestrated,thoracic, or 'uniform'",
+        help="probabilities of the grafts (iliac,fenestrated,thoracic; with --shapes their "
+        "_coded variants), or 'uniform'",
     )
     p.add_argument("--p-distractors", type=float, default=dc.p_distractors)
     p.add_argument("--p-motion", type=float, default=dc.p_motion)
@@ -550,6 +659,17 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     )
     p.add_argument("--val-frames", type=int, default=d.val_frames)
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads")
+    p.add_argument(
+        "--shapes",
+        action="store_true",
+        help="train the shapes network (shape head, shape-coded grafts, no baseline)",
+    )
+    p.add_argument("--shape-weight", type=float, default=d.shape_weight)
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="start from this exported ONNX model of the same backbone (batch norms frozen)",
+    )
     p.add_argument(
         "--ship", action="store_true", help="copy the models into the package, evaluate, card"
     )
@@ -580,8 +700,15 @@ def _config(a: argparse.Namespace, dc: FrameConditions, quanta: tuple[float, ...
             in_channels=a.input_channels,
         ),
         augment=AugmentOptions(crop_px=a.crop),
+        shapes=a.shapes,
+        shape_weight=a.shape_weight,
+        init_from=a.init_from,
         conditions=replace(
             dc,
+            grafts=CODED_GRAFTS if a.shapes else dc.grafts,
+            # The shape network was trained on the calibrated drift ("paper"); the plain
+            # models on the isotropic one (the default presets, FrameConditions).
+            presets=("paper", "mild") if a.shapes else dc.presets,
             graft_weights=None
             if a.graft_weights == "uniform"
             else tuple(float(w) for w in a.graft_weights.split(",")),
@@ -601,7 +728,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     result = train(cfg)
     print(f"trained in {result['wall_s'] / 60:.1f} min -> {cfg.out}", file=sys.stderr)
-    if args.ship:
+    if args.ship and cfg.shapes:
+        from stent_instantiation.train.ship import ship_shapes
+
+        evals = ship_shapes(result, command.replace("nice -n 19", "nice -n 10"))
+        s = evals["shapes"]["overall"]
+        print(
+            f"shapes: IoU {s['iou_mean']:.3f}, recall {s['recall_1mm']:.4f}, "
+            f"shape accuracy {s.get('shape_accuracy', float('nan')):.4f}",
+            file=sys.stderr,
+        )
+    elif args.ship:
         evals = ship(result, command)
         for k, e in evals.items():
             s = e["overall"]

@@ -78,7 +78,15 @@ def test_design_meshes_and_summary(tmp_path: Path) -> None:
     run_demo(tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     names = sorted(r["name"] for r in summary["designs"])
-    assert names == ["fenestrated", "iliac", "paper_fig3c", "thoracic"]
+    assert names == [
+        "fenestrated",
+        "fenestrated_coded",
+        "iliac",
+        "iliac_coded",
+        "paper_fig3c",
+        "thoracic",
+        "thoracic_coded",
+    ]
     for name in names:
         for ext in (".ply", ".stl", ".obj"):
             assert (tmp_path / "meshes" / f"{name}{ext}").stat().st_size > 0

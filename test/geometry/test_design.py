@@ -48,7 +48,8 @@ def base_design() -> dict:
 
 def test_shipped_designs_load() -> None:
     names = {load_design(p).name for p in shipped_designs()}
-    assert names == {"paper_fig3c", "iliac", "fenestrated", "thoracic"}
+    plain = {"paper_fig3c", "iliac", "fenestrated", "thoracic"}
+    assert names == plain | {"iliac_coded", "fenestrated_coded", "thoracic_coded"}
 
 
 def test_paper_fig3c_matches_the_paper() -> None:

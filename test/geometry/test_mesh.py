@@ -11,6 +11,7 @@ import trimesh
 from trimesh.grouping import group_rows
 
 from stent_instantiation.geometry.design import Design, load_design
+from stent_instantiation.geometry.marker_shapes import shape_parts
 from stent_instantiation.geometry.mesh import build_mesh, export_mesh
 from stent_instantiation.io.resources import shipped_designs
 
@@ -223,10 +224,18 @@ def test_markers_on_surface_at_designed_angle_and_height(built) -> None:
         assert theta == pytest.approx(spec.angle_rad % (2 * math.pi), abs=1e-12)
         box = trimesh.Trimesh(m.vertices, m.faces, process=False)
         assert box.is_watertight
-        assert box.volume == pytest.approx(float(np.prod(design.marker_size_mm)), rel=1e-9)
-        np.testing.assert_allclose(box.vertices.mean(axis=0), m.center, atol=1e-12)
+        # The shape's boxes do not overlap: the volume is the sum of theirs.
+        _, halves = shape_parts(spec.shape, design.marker_shape_size(m.type))
+        assert box.volume == pytest.approx(float(np.prod(2 * halves, axis=1).sum()), rel=1e-9)
+        if spec.shape == "bar" and spec.size_mm is None:
+            assert box.volume == pytest.approx(float(np.prod(design.marker_size_mm)), rel=1e-9)
+        boxes = m.vertices.reshape(-1, 8, 3)
+        vols = np.prod(2 * halves, axis=1)
+        centroid = (vols[:, None] * boxes.mean(axis=1)).sum(axis=0) / vols.sum()
+        np.testing.assert_allclose(centroid, m.center, atol=1e-12)
         # Its axial extent is the designed length.
-        assert np.ptp(box.vertices[:, 2]) == pytest.approx(design.marker_size_mm[0], abs=1e-12)
+        length = design.marker_shape_size(m.type)[0]
+        assert np.ptp(box.vertices[:, 2]) == pytest.approx(length, abs=1e-12)
 
 
 def test_stent_tubes_are_closed_solids(built) -> None:

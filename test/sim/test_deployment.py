@@ -195,3 +195,27 @@ def test_deterministic_for_a_seed(design) -> None:
     a = deploy(design, DeploymentParams.random(np.random.default_rng(4)), np.random.default_rng(9))
     b = deploy(design, DeploymentParams.random(np.random.default_rng(4)), np.random.default_rng(9))
     np.testing.assert_array_equal(a.marker_positions, b.marker_positions)
+
+
+def test_deformed_mesh_places_shape_coded_marker_solids() -> None:
+    """Each deployed marker solid is its type's shape (k boxes) around the drifted centre."""
+    from stent_instantiation.geometry.design import load_design
+    from stent_instantiation.geometry.mesh import place_marker_solids
+
+    coded = load_design(DESIGNS / "fenestrated_coded.yaml")
+    rng = np.random.default_rng(3)
+    dep = deploy(coded, DeploymentParams.random(rng, "paper"), rng)
+    mesh = dep.deformed_mesh(build_mesh(coded))
+    n, m = dep.marker_positions.shape[:2]
+    expected = place_marker_solids(
+        coded,
+        dep.marker_positions.reshape(-1, 3),
+        dep.marker_axes().reshape(-1, 3, 3),
+        np.repeat(np.arange(n), m),
+        np.tile([mk.type for mk in coded.markers], n),
+    )
+    assert len({len(s.vertices) for s in mesh.markers}) > 1  # shapes differ in box count
+    for got, want in zip(mesh.markers, expected, strict=True):
+        assert got.vertices.shape == want.vertices.shape == (len(got.faces) // 12 * 8, 3)
+        np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-9)
+        np.testing.assert_allclose(got.center, want.center, atol=1e-9)
