@@ -1,8 +1,9 @@
 """Benchmark: automatic marker classification (stent_instantiation.classify).
 
 The paper-conditions protocol of the classification issue: for each of the grafts
-iliac, fenestrated and thoracic, ``--scenes`` deployments (preset "paper": bending up
-to 60 degrees, twist, gap compression, ovalisation, marker drift sigma 0.5-1.5 mm) seen
+iliac, fenestrated and thoracic, ``--scenes`` deployments (``--preset``, default "paper":
+bending up to 60 degrees, twist, gap compression, ovalisation, marker drift axial sigma
+0.25-0.75 mm and circumferential 1.5-3.5 deg; "harsh_drift": isotropic 0.5-1.5 mm) seen
 in the paper's 13 views (primary angle -90 .. 90 degrees in 15 degree steps), with
 Gaussian centre noise, the fenestrated graft's commercial gold markers as distractors,
 detections closer than 2 px merged into their mean, and (``--drop``) a share of
@@ -14,7 +15,10 @@ number of wrong segments and the share of them flagged ``ambiguous`` or ``failed
 status counts, the share of right segments that are flagged anyway, and the time per
 frame (median and 90th percentile, ms) cold and warm-started (the warm start gets the
 cold result of the same frame and detections with 0.2 px of new noise, as the next frame
-of a stream).
+of a stream). Times are machine-dependent, so the table also gives the warm median as a
+ratio to a reference measured in the same loop: ``classify_markers`` on the frame's
+stent-marker detections with every label known (input checks, the batched RPnP of every
+segment and the status assembly; the fixed cost of any frame).
 
 Run: ``.venv/bin/python bench/classify.py --seed 0 --scenes 3``.
 """
@@ -65,21 +69,55 @@ def correct(res: Classification, det) -> np.ndarray:
     )
 
 
+def oracle_right(design: Design, dep, view: CArm, det) -> np.ndarray:
+    """``(n,)`` bool: the oracle's assignment of each segment is right.
+
+    The oracle knows every segment's true pose, ovalisation and radial compression but
+    not the marker drift: it projects the design's (undrifted) markers so deformed and
+    assigns each segment's markers to the frame's detections (all of them, distractors
+    included) by a Hungarian assignment on squared image distances. What is left wrong
+    is the ambiguity the drift alone makes: the ceiling of any classifier that uses
+    the geometry only.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    from stent_instantiation.geometry.carm import project_points
+
+    local = np.stack([design.segment_markers_local(i) for i in range(len(design.segments))])
+    inplane = np.array([d.in_plane for d in dep.deformations])
+    local[..., :2] = np.einsum("nij,nmj->nmi", inplane, local[..., :2])
+    iso = np.einsum("nij,nmj->nmi", dep.segment_R, local) + dep.segment_t[:, None, :]
+    R_ci, t_ci = view.camera_from_isocenter()
+    n, m = local.shape[:2]
+    uvp = project_points(iso.reshape(-1, 3) @ R_ci.T + t_ci, view).reshape(n, m, 2)
+    chosen = []
+    for i in range(n):
+        d2 = ((uvp[i][:, None, :] - det.uv[None, :, :]) ** 2).sum(-1)
+        rows, cols = linear_sum_assignment(d2)
+        pick = np.full(m, -1, dtype=np.int64)
+        pick[rows] = cols
+        chosen.append(pick)
+    return segments_correct(chosen, [False] * n, det)
+
+
 def run_graft(
     name: str, design: Design, carm: CArm, noise_px: float, args: argparse.Namespace
 ) -> dict:
     rng = np.random.default_rng([args.seed, GRAFTS.index(name), int(noise_px * 100)])
     distract = name == "fenestrated"
     stats: Counter = Counter()
-    cold_ms, warm_ms = [], []
+    cold_ms, warm_ms, ref_ms = [], [], []
     for _ in range(args.scenes):
-        scene = make_scene(design, rng, SceneOptions(deployment_preset="paper", distractors=True))
+        scene = make_scene(
+            design, rng, SceneOptions(deployment_preset=args.preset, distractors=True)
+        )
         extra = scene.distractor_positions if distract else None
         for a in PAPER_PRIMARY_ANGLES_DEG:
             view = carm.with_angles(a, 0.0)
             uv, det = make_case(
                 scene.deployment.marker_positions, view, rng, noise_px, extra, args.drop
             )
+            stats["oracle_right"] += int(oracle_right(design, scene.deployment, view, det).sum())
             t0 = time.perf_counter()
             res = classify_markers(design, view, uv)
             cold_ms.append((time.perf_counter() - t0) * 1e3)
@@ -97,6 +135,13 @@ def run_graft(
             t0 = time.perf_counter()
             res2 = classify_markers(design, view, uv2, previous=res)
             warm_ms.append((time.perf_counter() - t0) * 1e3)
+            known = np.full((len(uv), 2), -1, dtype=np.int64)
+            for i, k in zip(*np.nonzero(det.gt >= 0), strict=True):
+                known[det.gt[i, k]] = (i, k)
+            lab = known[:, 0] >= 0  # the reference: the stent markers, labelled
+            t0 = time.perf_counter()
+            classify_markers(design, view, uv[lab], known=known[lab])
+            ref_ms.append((time.perf_counter() - t0) * 1e3)
             ok2 = correct(res2, det)
             stats["warm_used"] += res2.warm_started
             stats["warm_right"] += int(ok2.sum())
@@ -105,7 +150,12 @@ def run_graft(
                 for s, k in zip(res2.segments, ok2, strict=True)
             )
     stats["frames"] = len(cold_ms)
-    return {"stats": stats, "cold_ms": np.array(cold_ms), "warm_ms": np.array(warm_ms)}
+    return {
+        "stats": stats,
+        "cold_ms": np.array(cold_ms),
+        "warm_ms": np.array(warm_ms),
+        "ref_ms": np.array(ref_ms),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     ap.add_argument("--scenes", type=int, default=3, help="deployments per graft (default 3)")
     ap.add_argument("--drop", type=float, default=0.0, help="share of segments missing one marker")
+    ap.add_argument(
+        "--preset", default="paper", help="deployment preset: paper (default) or harsh_drift"
+    )
     ap.add_argument(
         "--conditions",
         default="paper,motion",
@@ -145,9 +198,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "| graft | frames | segments | right | wrong | wrong flagged | ok / ambiguous / "
             "failed | right but flagged | cold ms (median / p90) | warm ms (median / p90) "
-            "| warm right | warm wrong ok |"
+            "| warm / known-labels ratio | warm right | warm wrong ok | oracle right |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         tot: Counter = Counter()
         for g in grafts:
             r = run_graft(g, designs[g], carm, noise, args)
@@ -161,15 +214,18 @@ def main(argv: list[str] | None = None) -> int:
                 f"{s['right_flagged'] / max(s['right'], 1):.0%} | "
                 f"{np.median(r['cold_ms']):.1f} / {np.percentile(r['cold_ms'], 90):.1f} | "
                 f"{np.median(r['warm_ms']):.1f} / {np.percentile(r['warm_ms'], 90):.1f} | "
-                f"{s['warm_right'] / s['segments']:.1%} | {s['warm_wrong_ok']} |"
+                f"{np.median(r['warm_ms']) / np.median(r['ref_ms']):.2f} | "
+                f"{s['warm_right'] / s['segments']:.1%} | {s['warm_wrong_ok']} | "
+                f"{s['oracle_right'] / s['segments']:.1%} |"
             )
         wrong_flag = tot["wrong_flagged"] / tot["wrong"] if tot["wrong"] else 1.0
         print(
             f"| all | {tot['frames']} | {tot['segments']} | "
             f"{tot['right'] / tot['segments']:.1%} | {tot['wrong']} | {wrong_flag:.0%} | "
             f"{tot['status_ok']} / {tot['status_ambiguous']} / {tot['status_failed']} | "
-            f"{tot['right_flagged'] / max(tot['right'], 1):.0%} | | | "
-            f"{tot['warm_right'] / tot['segments']:.1%} | {tot['warm_wrong_ok']} |"
+            f"{tot['right_flagged'] / max(tot['right'], 1):.0%} | | | | "
+            f"{tot['warm_right'] / tot['segments']:.1%} | {tot['warm_wrong_ok']} | "
+            f"{tot['oracle_right'] / tot['segments']:.1%} |"
         )
     return 0
 

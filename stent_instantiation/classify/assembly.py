@@ -12,7 +12,13 @@ from dataclasses import replace
 
 import numpy as np
 
+from stent_instantiation.classify.calibration import (
+    CalibrationModel,
+    segment_features,
+    shipped_model,
+)
 from stent_instantiation.classify.config import ClassifierConfig
+from stent_instantiation.classify.drift_check import frame_chi2
 from stent_instantiation.classify.frame import _Frame
 from stent_instantiation.classify.results import Classification, SegmentAssignment
 from stent_instantiation.classify.selection import _Verified
@@ -116,9 +122,105 @@ def _assemble(
             for k in range(model.m - 1, -1, -1):
                 if det[k] >= 0:
                     labels[det[k]] = (i, k)
-    if cfg.ok_needs_neighbours:
+    nm_map = {i: int((v.det >= 0).sum()) for i, v in ver.items()}
+    chi2 = frame_chi2(poses, nm_map, frame.fx, frame.check_cfg)
+    features = _features(frame, ver, segments, labels, index_unique, warm, chi2)
+    kind = "plain" if frame.shape_probs is None else "shape"
+    model = shipped_model(kind) if cfg.calibrated else None
+    if model is not None:
+        segments = _calibrated(segments, model.probability(features), model, cfg)
+    elif cfg.ok_needs_neighbours:
         segments = _neighbour_rule(segments)
-    return Classification(tuple(segments), labels, timings, warm, index_unique)
+    return Classification(
+        tuple(segments), labels, timings, warm, index_unique, features, frame.widened
+    )
+
+
+def _features(
+    frame: _Frame,
+    ver: dict[int, _Verified],
+    segments: list[SegmentAssignment],
+    labels: np.ndarray,
+    index_unique: bool,
+    warm: bool,
+    drift_chi2: float,
+) -> np.ndarray:
+    """``(n, F)`` the confidence model's features of every segment (NaN: not posed).
+
+    ``drift_chi2``: the frame's reduced chi-square under the configured noise model
+    (:func:`~.drift_check.frame_chi2`).
+    """
+    model, cfg = frame.model, frame.cfg
+    n = model.n
+    posed = np.array([s.status != SegmentStatus.FAILED for s in segments])
+    margin = np.array([s.margin if p else 0.0 for s, p in zip(segments, posed, strict=True)])
+    rms = np.array([s.reprojection_rms_px for s in segments]) / cfg.ok_rms_px
+    nm = np.array([s.n_markers for s in segments])
+    reasons = [ver[i].reason if i in ver else "" for i in range(n)]
+    shared = np.array(["claimed by two" in r for r in reasons])
+    near = np.array(["unexplained detection" in r for r in reasons])
+    unary = np.array([ver[i].cost if i in ver else 0.0 for i in range(n)])
+    evidence = np.zeros(n)
+    if frame.det_cost is not None:
+        for i, s in enumerate(segments):
+            k = np.flatnonzero(s.detections >= 0)
+            if posed[i] and k.size:
+                evidence[i] = float(frame.det_cost[s.detections[k], k].mean())
+    explained = int((labels[:, 0] >= 0).sum())
+    clutter = (frame.N - explained) / float(n * model.m)
+    return segment_features(
+        margin,
+        rms,
+        nm,
+        shared,
+        near,
+        posed,
+        unary,
+        evidence,
+        not index_unique,
+        clutter,
+        warm,
+        drift_chi2,
+        frame.widened,
+    )
+
+
+def _calibrated(
+    segments: list[SegmentAssignment],
+    p: np.ndarray,
+    model: CalibrationModel,
+    cfg: ClassifierConfig,
+) -> list[SegmentAssignment]:
+    """Statuses and confidences from the calibrated probabilities ``p (n,)``.
+
+    A posed segment is ``ok`` iff ``p >= ok_probability`` (the config's, else the
+    model's); its confidence is ``p`` (capped below 0.5 when ``ambiguous``).
+    """
+    tau = cfg.ok_probability if cfg.ok_probability is not None else model.ok_probability
+    out = []
+    for s, pi in zip(segments, p, strict=True):
+        if s.status == SegmentStatus.FAILED or not np.isfinite(pi):
+            out.append(s)
+            continue
+        if pi >= tau:
+            out.append(
+                replace(
+                    s, status=SegmentStatus.OK, confidence=float(pi), reason="", p_right=float(pi)
+                )
+            )
+        else:
+            note = f"calibrated P(right) {pi:.3f} < {tau:.3f}"
+            reason = f"{note}; {s.reason}" if s.reason else note
+            out.append(
+                replace(
+                    s,
+                    status=SegmentStatus.AMBIGUOUS,
+                    confidence=float(cap_ambiguous(pi)),
+                    reason=reason,
+                    p_right=float(pi),
+                )
+            )
+    return out
 
 
 def _neighbour_rule(segments: list[SegmentAssignment]) -> list[SegmentAssignment]:

@@ -225,6 +225,7 @@ def _match_requests(frame: _Frame, chains: list[_Chain], reqs: list[_Request]) -
         forced,
         head=frame.head,
         swaps=False,
+        det_cost=frame.det_cost,
     )
 
 

@@ -34,10 +34,15 @@ of each step in brackets):
    :mod:`.chain_dp`, :mod:`.selection`].
 4. **Poses and flags.** The chosen assignments' poses are solved by RPnP
    (:func:`~stent_instantiation.pose.rpnp_batch`, refined; warm started, by
-   Gauss-Newton from the fit); a segment is ``ok`` only with a margin of at least
-   ``ambiguity_margin`` and a small reprojection error, and only inside a run of
-   three such segments (wrong assignments come in runs along the chain) [:mod:`.poses`,
-   :mod:`.assembly`].
+   Gauss-Newton from the fit); a segment is ``ok`` iff the calibrated probability that
+   it is right (a logistic model of its margin, RMS, neighbours, evidence and frame,
+   fitted on simulated frames) reaches the model's threshold [:mod:`.poses`,
+   :mod:`.assembly`, :mod:`.calibration`]; with ``calibrated=False``, the margin rule
+   of earlier versions (a margin of at least ``ambiguity_margin``, a small RMS, inside
+   a run of three such segments).
+
+Detection scores and shape probabilities, when given, are evidence in every cost
+(:func:`~.costs._detection_costs`): a log-likelihood term per detection and type.
 
 Warm start: the previous frame's poses replace steps 1-2.
 
@@ -57,8 +62,10 @@ import numpy as np
 from stent_instantiation.classify.assembly import _all_failed, _assemble
 from stent_instantiation.classify.chains import _grow
 from stent_instantiation.classify.config import ClassificationError, ClassifierConfig
+from stent_instantiation.classify.costs import _detection_costs
+from stent_instantiation.classify.drift_check import frame_chi2
 from stent_instantiation.classify.frame import _Frame
-from stent_instantiation.classify.inputs import _check_inputs
+from stent_instantiation.classify.inputs import _check_inputs, _check_shape_probs
 from stent_instantiation.classify.pattern import _model
 from stent_instantiation.classify.poses import _solve_poses
 from stent_instantiation.classify.results import Classification
@@ -66,6 +73,7 @@ from stent_instantiation.classify.seeds import _make_seeds
 from stent_instantiation.classify.selection import _select, _Verified
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.geometry.design import Design
+from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
 from stent_instantiation.pose.status import SegmentStatus
 from stent_instantiation.stopwatch import Stopwatch
 
@@ -81,6 +89,7 @@ def classify_markers(
     previous: Classification | None = None,
     config: ClassifierConfig | None = None,
     known: np.ndarray | None = None,
+    shape_probs: np.ndarray | None = None,
 ) -> Classification:
     """Assign detected marker centres to (segment, marker type) and solve segment poses.
 
@@ -89,14 +98,18 @@ def classify_markers(
         carm: the C-arm geometry of the frame (intrinsics; the view angles give the
             head direction of the head prior).
         uv_px: ``(N, 2)`` detected marker centres (pixels, column/row).
-        scores: optional ``(N,)`` detection scores; validated, not used by the current
-            method (every detection is treated alike).
+        scores: optional ``(N,)`` detection scores (higher: more marker-like): evidence
+            in the costs (``score_weight``), never a hard filter.
         previous: the previous frame's result, for a warm start (its segment poses
             predict this frame's markers); falls back to a cold start when they do not.
         config: thresholds (default :class:`ClassifierConfig`).
         known: optional ``(N, 2)`` int, ``(segment, type)`` already known per detection,
             ``(-1, -1)`` unknown. All known: the poses are solved from them and flagged;
             some known: they are kept and the rest classified around them.
+        shape_probs: optional ``(N, K)`` probabilities of each detection's shape over
+            :data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES` (rows are
+            normalised); a type log-likelihood term in the costs (``shape_weight``):
+            on a shape-coded design it names the type of each detection.
 
     Returns:
         :class:`Classification`; fewer than 4 detections give every segment ``failed``.
@@ -114,8 +127,23 @@ def classify_markers(
             raise ClassificationError(
                 f"config must be a ClassifierConfig, got {type(cfg).__name__}"
             )
-        uv, _, kn = _check_inputs(design, carm, uv_px, scores, known)
+        uv, sc, kn = _check_inputs(design, carm, uv_px, scores, known)
+        sp = (
+            None
+            if shape_probs is None
+            else _check_shape_probs(shape_probs, uv.shape[0], len(MARKER_SHAPES))
+        )
         frame = _Frame(_model(design), carm, uv, cfg, kn)
+        frame.det_cost = _detection_costs(
+            frame.N,
+            np.asarray(design.marker_shape_ids, dtype=np.int64),
+            len(MARKER_SHAPES),
+            sp,
+            sc,
+            frame.model.n * frame.model.m,
+            frame.cfg,
+        )
+        frame.shape_probs = sp
         if frame.N < 4:
             return _all_failed(frame, "fewer than 4 detections", sw.ms)
         if kn is not None and (kn[:, 0] >= 0).all():
@@ -129,19 +157,52 @@ def classify_markers(
 
 
 def _cold(frame: _Frame, sw: Stopwatch) -> Classification:
-    """Cold start: seeds, chain growth, selection, poses (stage times into ``sw``)."""
+    """Cold start: seeds, chain growth, selection, poses (stage times into ``sw``).
+
+    Drift check: when the chosen chain's reduced chi-square under the configured noise
+    model exceeds ``drift_check_chi2`` (:func:`~.drift_check.frame_chi2`), the frame is
+    classified again with the wider model (``wide_drift_mm`` added) and that result is
+    kept when it poses at least as many segments (docs/classification.md, "Drift
+    check"); the calibration features record both (``drift_chi2``, ``widened``).
+    """
     sw.restart()
+    first = _cold_pass(frame, sw)
+    cfg = frame.cfg
+    if first is None:
+        return _all_failed(frame, "no marker pattern found", sw.ms)
+    chi2 = _chi2(frame, *first[:2])
+    if cfg.wide_drift_mm > 0 and chi2 > cfg.drift_check_chi2:
+        wide = frame.widen(cfg.wide_drift_mm)
+        second = _cold_pass(wide, sw)
+        if second is not None and len(second[1]) >= len(first[1]):
+            ver, poses, unique = second
+            return _assemble(wide, ver, poses, unique, sw.ms, False)
+    ver, poses, unique = first
+    return _assemble(frame, ver, poses, unique, sw.ms, False)
+
+
+def _chi2(frame: _Frame, ver: dict[int, _Verified], poses: dict) -> float:
+    """The drift check's reduced chi-square of a frame's chosen chain (configured model)."""
+    nm = {i: int((v.det >= 0).sum()) for i, v in ver.items()}
+    return frame_chi2(poses, nm, frame.fx, frame.check_cfg)
+
+
+def _cold_pass(frame: _Frame, sw: Stopwatch) -> tuple[dict[int, _Verified], dict, bool] | None:
+    """One cold classification: ``(chosen assignments, poses, offset unique)``, or None.
+
+    The stage times add up in ``sw`` over passes.
+    """
     chains = _make_seeds(frame)
     sw.lap("seeds")
     chains = _grow(frame, chains)
     sw.lap("growth")
     if not chains:
-        return _all_failed(frame, "no marker pattern found", sw.ms)
+        return None
     ver, unique = _select(frame, chains)
     sw.lap("verify")
     poses = _solve_poses(frame, ver, frame.cfg.pose_solver)
     sw.lap("pose")
-    return _assemble(frame, ver, poses, unique, sw.ms, False)
+    return ver, poses, unique
 
 
 def _solve_known(frame: _Frame, sw: Stopwatch) -> Classification:
@@ -182,6 +243,8 @@ def _warm(frame: _Frame, previous: Classification, sw: Stopwatch) -> Classificat
     }
     if len(prev) < max(1, math.ceil(cfg.warm_min_fraction * model.n)):
         return None
+    if previous.wide_drift and cfg.wide_drift_mm > 0:
+        frame = frame.widen(cfg.wide_drift_mm)
     ver, _ = _select(frame, [], prev, passes=cfg.warm_refine_passes)
     if len(ver) < max(1, math.ceil(cfg.warm_min_fraction * model.n)):
         return None

@@ -26,8 +26,17 @@ class ClassifierConfig:
 
     Attributes:
         noise_px: standard deviation of detected centres assumed by the costs (px).
-        drift_mm: standard deviation of marker positions relative to the design assumed
-            by the costs (mm; converted to px with the segment's image scale).
+        drift_axial_mm: standard deviation of a marker's drift along the segment axis
+            assumed by the costs (mm; the ``"paper"`` deployment preset draws 0.25-0.75).
+        drift_circ_deg: standard deviation of a marker's drift around the segment axis,
+            as an angle (deg; the ``"paper"`` preset draws 1.5-3.5), an arc of
+            ``radius x angle`` on the design's mean marker radius.
+        drift_mm: an isotropic drift per surface direction added to the two above (mm;
+            the model of earlier versions, which assumed 1.25 alone).
+        drift_check_chi2: a cold frame whose chosen chain's reduced chi-square under
+            this noise model (:func:`~.drift_check.frame_chi2`) exceeds this is
+            classified again with the wider model ``wide_drift_mm`` (inf: never).
+        wide_drift_mm: the isotropic drift (mm) the wider model adds.
         gate_px: radius around a predicted marker (after the common-shift correction)
             within which detections are candidates for it (px).
         shift_gate_px: largest common shift of a predicted segment accepted (px).
@@ -35,6 +44,10 @@ class ClassifierConfig:
         duplicate_cost: cost of one detection explaining two markers (a merge).
         seed_window: detections (the anchor included) searched for a seed at each end.
         seeds_per_end: seed hypotheses tried from each end.
+        seed_anchors: detections at each end of the cloud that seeds start from (the
+            most extreme ones; with evidence, those of marker-like evidence first).
+        anchor_max_evidence: a detection whose smallest evidence cost (shape, score)
+            exceeds this is passed over as an anchor while others are left.
         beam_width: chains kept after the first growth step (ranked by the seed's cost
             plus its best neighbour's) and grown to full length.
         seed_fits: seed sets (best affine-dependency residuals) given a pose fit.
@@ -78,6 +91,19 @@ class ClassifierConfig:
             removes the "pattern read backwards" alias of symmetric-looking patterns.
         head_max_angle_deg: axes up to this angle from the head direction cost nothing.
         head_sigma_deg: beyond it, cost ((angle - max) / sigma)².
+        shape_weight: weight of the shape evidence (``shape_probs``) in the costs: a
+            detection taken as type ``k`` costs ``-shape_weight log(K p(shape of k))``
+            (0: ignore shapes).
+        shape_max_cost: the largest shape cost of one detection (before the weight).
+        score_weight: weight of the detection-score evidence (``scores``): a detection
+            costs ``-score_weight (logit s - logit s_ref)`` (0: ignore scores).
+        score_max_cost: the largest score cost (or reward) of one detection.
+        calibrated: the status ``ok`` and the confidence come from the calibration
+            model (:mod:`~stent_instantiation.classify.calibration`): ``ok`` iff the
+            estimated probability that the segment is right is at least
+            ``ok_probability``; False: the margin rule of earlier versions.
+        ok_probability: the calibrated probability threshold of ``ok`` (None: the
+            calibration table's, chosen for <= 0.1 % wrong ``ok`` on its fitting set).
         ok_rms_px: largest RPnP reprojection RMS (px) of an ``ok`` segment.
         max_rms_px: largest RMS of any pose; above it the segment is ``failed``.
         pose_solver: ``"rpnp"`` (batched RPnP, refined) or ``"gauss_newton"`` (refine
@@ -103,13 +129,19 @@ class ClassifierConfig:
     """
 
     noise_px: float = 1.0
-    drift_mm: float = 1.25
+    drift_axial_mm: float = 0.5
+    drift_circ_deg: float = 2.5
+    drift_mm: float = 0.0
+    drift_check_chi2: float = 1.2
+    wide_drift_mm: float = 1.25
     gate_px: float = 12.0
     shift_gate_px: float = 25.0
     missing_cost: float = 20.0
     duplicate_cost: float = 8.0
     seed_window: int = 8
     seeds_per_end: int = 8
+    seed_anchors: int = 2
+    anchor_max_evidence: float = 1.5
     beam_width: int = 4
     seed_fits: int = 96
     seed_affine_sigma: float = 4.0
@@ -135,6 +167,12 @@ class ClassifierConfig:
     head_prior: bool = True
     head_max_angle_deg: float = 80.0
     head_sigma_deg: float = 10.0
+    shape_weight: float = 1.0
+    shape_max_cost: float = 8.0
+    score_weight: float = 1.0
+    score_max_cost: float = 3.0
+    calibrated: bool = True
+    ok_probability: float | None = None
     ok_rms_px: float = 4.0
     max_rms_px: float = 8.0
     pose_solver: str = "rpnp"
@@ -185,14 +223,40 @@ class ClassifierConfig:
             "head_sigma_deg",
             "ok_rms_px",
             "max_rms_px",
+            "anchor_max_evidence",
+            "shape_max_cost",
+            "score_max_cost",
         )
         for key in positive:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ClassificationError(f"ClassifierConfig.{key} must be > 0, got {value!r}")
-        if not (math.isfinite(self.drift_mm) and self.drift_mm >= 0):
+        if not (
+            isinstance(self.drift_check_chi2, (int, float))
+            and not math.isnan(self.drift_check_chi2)
+            and self.drift_check_chi2 > 0
+        ):
             raise ClassificationError(
-                f"ClassifierConfig.drift_mm must be >= 0, got {self.drift_mm!r}"
+                f"ClassifierConfig.drift_check_chi2 must be > 0 (inf: no check), got "
+                f"{self.drift_check_chi2!r}"
+            )
+        for key in (
+            "drift_mm",
+            "wide_drift_mm",
+            "drift_axial_mm",
+            "drift_circ_deg",
+            "shape_weight",
+            "score_weight",
+        ):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ClassificationError(f"ClassifierConfig.{key} must be >= 0, got {value!r}")
+        if self.ok_probability is not None and not (
+            isinstance(self.ok_probability, (int, float)) and 0.0 < self.ok_probability < 1.0
+        ):
+            raise ClassificationError(
+                f"ClassifierConfig.ok_probability must be None or in (0, 1), got "
+                f"{self.ok_probability!r}"
             )
         if not self.similarity_min_scale < self.similarity_max_scale:
             raise ClassificationError(
@@ -204,6 +268,7 @@ class ClassifierConfig:
         """Raise on a count field that is not an int or is below its minimum."""
         for key, low in (
             ("seeds_per_end", 1),
+            ("seed_anchors", 1),
             ("seed_fits", 1),
             ("beam_width", 1),
             ("refine_passes", 0),

@@ -103,6 +103,69 @@ def _head_cost(R: np.ndarray, head: np.ndarray | None, cfg: ClassifierConfig) ->
     return (over / cfg.head_sigma_deg) ** 2
 
 
+def _evidence_cost(det: np.ndarray, det_cost: np.ndarray | None) -> np.ndarray:
+    """Per-detection evidence cost of assignments ``det (..., m)`` (-1: missing).
+
+    ``det_cost (N, m)`` is the cost of detection ``d`` explaining marker type ``k`` (the
+    shape and score evidence of :func:`_detection_costs`); missing types cost nothing
+    here (they pay ``missing_cost``). None: zeros.
+    """
+    if det_cost is None:
+        return np.zeros(det.shape[:-1])
+    m = det.shape[-1]
+    c = det_cost[np.maximum(det, 0), np.arange(m)]
+    return np.where(det >= 0, c, 0.0).sum(-1)
+
+
+def _detection_costs(
+    n_det: int,
+    shape_ids: np.ndarray,
+    n_shapes: int,
+    shape_probs: np.ndarray | None,
+    scores: np.ndarray | None,
+    n_markers: int,
+    cfg: ClassifierConfig,
+) -> np.ndarray | None:
+    """``(N, m)`` cost of detection ``d`` explaining marker type ``k``, or None.
+
+    Shape evidence: ``-shape_weight log(K p[d, shape(k)])``, the log-likelihood ratio of
+    "type ``k``" against a detection of no particular shape (``1 / K`` each), clipped to
+    ``[-log K, shape_max_cost]``. Score evidence (the same for every type):
+    ``-score_weight (logit s_d - logit s_ref)`` clipped to ``+-score_max_cost``, with
+    ``s_ref`` the median score of the ``n_markers`` best-scoring detections (a
+    marker-like score is free, a low one costs, whatever the detector's scale; scores
+    outside (0, 1) are replaced by their rank quantiles first). Shape evidence is
+    used only when the design's types have distinct shapes and the probabilities are
+    given; score evidence only when scores are given and ``score_weight > 0``.
+
+    Args:
+        n_det: number of detections ``N``.
+        shape_ids: ``(m,)`` shape class id of each marker type.
+        n_shapes: ``K``, the number of shape classes.
+        shape_probs: ``(N, K)`` shape probabilities per detection, or None.
+        scores: ``(N,)`` detection scores, or None.
+        n_markers: the design's marker count (``n x m``).
+        cfg: weights and clips.
+    """
+    m = len(shape_ids)
+    out = None
+    if shape_probs is not None and cfg.shape_weight > 0:
+        p = np.clip(shape_probs[:, shape_ids] * n_shapes, 1e-12, None)
+        c = np.clip(-np.log(p), -np.log(n_shapes), cfg.shape_max_cost)
+        out = cfg.shape_weight * c
+    if scores is not None and cfg.score_weight > 0 and n_det:
+        s = np.asarray(scores, float)
+        if s.min() < 0.0 or s.max() > 1.0:
+            s = (np.argsort(np.argsort(s)) + 0.5) / n_det
+        s = np.clip(s, 1e-4, 1.0 - 1e-4)
+        top = np.sort(s)[::-1][: max(1, min(n_det, n_markers))]
+        ref = float(np.median(top))
+        logit = np.log(s / (1.0 - s)) - np.log(ref / (1.0 - ref))
+        c1 = np.clip(-cfg.score_weight * logit, -cfg.score_max_cost, cfg.score_max_cost)
+        out = (0.0 if out is None else out) + np.repeat(c1[:, None], m, axis=1)
+    return out
+
+
 def _sigma2(scale: np.ndarray, cfg: ClassifierConfig) -> np.ndarray:
     """Per-coordinate residual variance (px²) at image scale ``scale`` (px/mm)."""
     return cfg.noise_px**2 + (scale * cfg.drift_mm) ** 2

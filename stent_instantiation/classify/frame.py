@@ -8,6 +8,9 @@ labels, computed once per call of
 
 from __future__ import annotations
 
+import copy
+from dataclasses import replace
+
 import numpy as np
 
 from stent_instantiation.classify.config import ClassifierConfig
@@ -34,9 +37,15 @@ class _Frame:
         s0: image scale at the isocenter (fx-pixels per mm).
         pitch: compressed design centre spacing between consecutive segments (mm).
         head: ``(3,)`` head direction in the camera frame, or None (no head prior).
+        cfg: the configuration the stages read (``drift_mm`` the effective drift).
+        check_cfg: the configured noise model (equal to ``cfg`` unless widened).
+        widened: the costs assume the drift check's wider model (:meth:`widen`).
         known_taken: ``(N,)`` bool, the detection has a known label.
         known_seg: ``(N,)`` its known segment, -1 when unknown.
         forced: ``(n, m)`` the detection known for each (segment, type), -1 if none.
+        det_cost: ``(N, m)`` evidence cost of detection ``d`` as type ``k`` (shape
+            probabilities, scores), or None.
+        shape_probs: ``(N, K)`` normalised shape probabilities, or None.
     """
 
     def __init__(
@@ -48,7 +57,13 @@ class _Frame:
         known: np.ndarray | None,
     ) -> None:
         self.model = model
-        self.cfg = cfg
+        # The costs use one isotropic drift per image coordinate (``cfg.drift_mm`` as
+        # the stages read it): the mean of the axial and circumferential variances.
+        self.cfg = replace(cfg, drift_mm=effective_drift_mm(cfg, float(model.radius_mm.mean())))
+        # The configured noise model, which the drift check (:mod:`.drift_check`) and the
+        # calibration features measure residuals against, also when ``cfg`` is widened.
+        self.check_cfg = self.cfg
+        self.widened = False
         self.uv = uv
         fx, fy = (float(v) for v in carm.f_px)
         cu, cv = carm.principal_point_px
@@ -67,6 +82,10 @@ class _Frame:
         R_ci, _ = carm.camera_from_isocenter()
         self.head = R_ci[:, 2].copy() if cfg.head_prior else None
         self.known = known
+        # Evidence per detection (set by classify_markers): ``(N, m)`` cost of detection
+        # d as type k from shape probabilities and scores, and the ``(N, K)`` shapes.
+        self.det_cost: np.ndarray | None = None
+        self.shape_probs: np.ndarray | None = None
         # Known labels: which detections are taken, and the forced table per segment.
         self.known_taken = np.zeros(self.N, bool)
         self.known_seg = np.full(self.N, -1, dtype=np.int64)
@@ -76,6 +95,17 @@ class _Frame:
             self.known_taken[rows] = True
             self.known_seg[rows] = known[rows, 0]
             self.forced[known[rows, 0], known[rows, 1]] = rows
+
+    def widen(self, drift_mm: float) -> _Frame:
+        """A copy whose costs assume an extra isotropic drift ``drift_mm`` (mm).
+
+        The drift check's wider model: its variance adds to the configured one's;
+        ``check_cfg`` stays the configured model.
+        """
+        out = copy.copy(self)
+        out.cfg = replace(self.cfg, drift_mm=float(np.hypot(self.cfg.drift_mm, drift_mm)))
+        out.widened = True
+        return out
 
     def step_offset(self, j0: int, p_from: int, p_to: int) -> float:
         """Predicted axial distance (mm) from chain position p_from to p_to.
@@ -108,3 +138,14 @@ class _Frame:
         if index is not None:
             ex |= self.known_taken
         return ex
+
+
+def effective_drift_mm(cfg: ClassifierConfig, radius_mm: float) -> float:
+    """Isotropic per-coordinate drift (mm) equivalent to ``cfg``'s drift model.
+
+    ``sqrt((axial^2 + (radius x circ)^2) / 2 + drift_mm^2)``: the axial and
+    circumferential standard deviations averaged over the two image coordinates, plus
+    the isotropic part.
+    """
+    circ_mm = radius_mm * np.radians(cfg.drift_circ_deg)
+    return float(np.sqrt(0.5 * (cfg.drift_axial_mm**2 + circ_mm**2) + cfg.drift_mm**2))

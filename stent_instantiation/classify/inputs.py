@@ -55,6 +55,30 @@ def _check_inputs(
     return uv, sc, kn
 
 
+def _check_shape_probs(shape_probs: Any, n_det: int, n_shapes: int) -> np.ndarray:
+    """``shape_probs`` as an ``(n_det, n_shapes)`` array of rows summing to 1.
+
+    Each row is normalised; a row must be finite, non-negative and not all zero.
+    """
+    try:
+        p = np.asarray(shape_probs, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ClassificationError(f"shape_probs must be an (N, K) array ({exc})") from exc
+    if p.shape != (n_det, n_shapes):
+        raise ClassificationError(
+            f"shape_probs must have shape ({n_det}, {n_shapes}) (detections x MARKER_SHAPES), "
+            f"got {p.shape}"
+        )
+    if not np.isfinite(p).all() or (p < 0).any():
+        raise ClassificationError("shape_probs must be finite and >= 0")
+    total = p.sum(axis=1, keepdims=True)
+    if n_det and not (total > 0).all():
+        raise ClassificationError(
+            f"shape_probs row {int(np.flatnonzero(total[:, 0] <= 0)[0])} is all zero"
+        )
+    return p / np.where(total > 0, total, 1.0)
+
+
 def _check_uv(uv_px: Any) -> np.ndarray:
     """``uv_px`` as an ``(N, 2)`` float array of finite values."""
     try:

@@ -24,7 +24,13 @@ from functools import lru_cache
 import numpy as np
 
 from stent_instantiation.classify.config import ClassifierConfig
-from stent_instantiation.classify.costs import _head_cost, _Prior, _prior_cost, _sigma2
+from stent_instantiation.classify.costs import (
+    _evidence_cost,
+    _head_cost,
+    _Prior,
+    _prior_cost,
+    _sigma2,
+)
 from stent_instantiation.classify.pattern import _Model
 from stent_instantiation.classify.poses import _project_q
 from stent_instantiation.classify.weak_perspective import _Fit, _wp_fit
@@ -73,13 +79,15 @@ def _score(
     prior: _Prior | None,
     head: np.ndarray | None,
     cfg: ClassifierConfig,
+    det_cost: np.ndarray | None = None,
 ) -> tuple[np.ndarray, _Fit]:
     """Cost of assignments ``det (B, A, m)`` of segments ``seg (B,)``.
 
     The weak-perspective residual over sigma², plus ``missing_cost`` per missing type,
     ``duplicate_cost`` per merge (two types on one detection), the continuity prior and
-    the head prior. An assignment with fewer than 4 (or ``m - max_missing``) types, or
-    a degenerate fit, costs inf.
+    the head prior, plus the detections' evidence cost (``det_cost (N, m)``, shape and
+    score; :func:`~.costs._evidence_cost`). An assignment with fewer than 4 (or
+    ``m - max_missing``) types, or a degenerate fit, costs inf.
 
     Returns:
         ``cost (B, A)`` and the fits (batch shape ``(B, A)``).
@@ -101,6 +109,7 @@ def _score(
         + dups * cfg.duplicate_cost
         + _prior_cost(fit, prior, fx)
         + _head_cost(fit.R, head, cfg)
+        + _evidence_cost(det, det_cost)
     )
     bad = ~fit.ok | (nass < 4) | (nass < m - model.max_missing)
     return np.where(bad, np.inf, cost), fit
@@ -120,6 +129,7 @@ def _match(
     rounds: int = 2,
     head: np.ndarray | None = None,
     swaps: bool = True,
+    det_cost: np.ndarray | None = None,
 ) -> _Match:
     """Match B predicted segments to the detections (ICP-like) and score alternatives.
 
@@ -143,6 +153,7 @@ def _match(
         rounds: nearest-assignment rounds.
         head: ``(3,)`` head direction in the camera frame for the axis prior (or None).
         swaps: include the swap alternatives (not needed while growing chains).
+        det_cost: ``(N, m)`` evidence cost of detection ``d`` as type ``k``, or None.
 
     Returns:
         The best assignment per request and the candidates scored.
@@ -154,7 +165,9 @@ def _match(
     )
     cands, valid = _local_alternatives(model, base, nn2, d2nd, d2, fm, cfg.gate_px**2, swaps)
     valid &= front[:, None]
-    cost, fR, ft, fs = _score_candidates(model, q, fx, seg, cands, valid, prior, head, cfg)
+    cost, fR, ft, fs = _score_candidates(
+        model, q, fx, seg, cands, valid, prior, head, cfg, det_cost
+    )
     return _best_of(cands, cost, fR, ft, fs)
 
 
@@ -493,6 +506,7 @@ def _score_candidates(
     prior: _Prior | None,
     head: np.ndarray | None,
     cfg: ClassifierConfig,
+    det_cost: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Score the valid candidates ``cands (B, A, m)`` (flattened), scatter back.
 
@@ -508,7 +522,7 @@ def _score_candidates(
     fs = np.ones((B, A))
     if rb.size:
         sub = prior.rows(rb) if prior is not None else None
-        c1, f1 = _score(model, q, fx, seg[rb], cands[rb, ra][:, None, :], sub, head, cfg)
+        c1, f1 = _score(model, q, fx, seg[rb], cands[rb, ra][:, None, :], sub, head, cfg, det_cost)
         cost[rb, ra] = c1[:, 0]
         fR[rb, ra], ft[rb, ra], fs[rb, ra] = f1.R[:, 0], f1.t[:, 0], f1.scale[:, 0]
     return cost, fR, ft, fs

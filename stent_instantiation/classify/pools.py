@@ -74,6 +74,7 @@ def _build_pools(
         excl,
         frame.forced[req_index],
         head=frame.head,
+        det_cost=frame.det_cost,
     )
     return _pool_candidates(frame, req_index, res.cands, res.cand_cost)
 
@@ -180,6 +181,7 @@ def _enumerate_pools(
             None,
             frame.head,
             cfg,
+            frame.det_cost,
         )
         cost[rb, rc] = c1[:, 0]
     keep = min(cfg.enum_keep, cost.shape[1])

@@ -33,6 +33,10 @@ class SegmentAssignment:
         margin: cost difference between the second-best and the best assignment of
             this segment (inf when there was no alternative, 0 when failed).
         reason: short text for a non-``ok`` status ("" when ok).
+        p_right: the calibrated probability that this assignment is right
+            (:mod:`~stent_instantiation.classify.calibration`; NaN when failed or when
+            no calibration model is used). ``confidence`` is this probability for an
+            ``ok`` segment, capped below 0.5 for an ``ambiguous`` one.
     """
 
     index: int
@@ -45,6 +49,7 @@ class SegmentAssignment:
     n_markers: int
     margin: float = 0.0
     reason: str = ""
+    p_right: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -60,10 +65,16 @@ class Classification:
         timings_ms: stage times (ms): ``seeds``, ``growth``, ``verify``, ``pose``,
             ``total`` (and ``warm`` when a warm start was tried).
         warm_started: whether the previous frame's poses were used (and sufficed).
+        features: ``(n, F)`` the confidence model's features per segment
+            (:data:`~stent_instantiation.classify.calibration.FEATURES`; NaN rows for
+            segments not found), or None.
         chain_offset_unique: whether the segment indices of the chain are determined.
             The chain DP places a chain shorter than the design at every possible index
             offset, so an undetermined offset shows as small margins (``ambiguous``
             segments) and this is True.
+        wide_drift: the drift check found the residuals too large for the configured
+            noise model and the result is the wider model's (``wide_drift_mm``); a warm
+            start from it uses the wider model too.
     """
 
     segments: tuple[SegmentAssignment, ...]
@@ -71,6 +82,8 @@ class Classification:
     timings_ms: dict[str, float] = field(default_factory=dict)
     warm_started: bool = False
     chain_offset_unique: bool = True
+    features: np.ndarray | None = None
+    wide_drift: bool = False
 
     @property
     def statuses(self) -> tuple[SegmentStatus, ...]:

@@ -18,7 +18,7 @@ import numpy as np
 
 from stent_instantiation.classify.chains import _Chain, _normalise_depth, _Seg
 from stent_instantiation.classify.config import ClassifierConfig
-from stent_instantiation.classify.costs import _head_cost, _sigma2
+from stent_instantiation.classify.costs import _evidence_cost, _head_cost, _sigma2
 from stent_instantiation.classify.frame import _Frame
 from stent_instantiation.classify.matching import _pairs
 from stent_instantiation.classify.pattern import _combinations, _Model
@@ -375,6 +375,7 @@ def _with_seed_swaps(
         + ls * ls
         + dups * cfg.duplicate_cost
         + _head_cost(f2.R, frame.head, cfg)
+        + _evidence_cost(X, frame.det_cost)
     )
     c2 = np.where(f2.ok, c2, np.inf)
     fit = _Fit(*(np.concatenate([getattr(fit, k), getattr(f2, k)]) for k in _FIT_FIELDS))
@@ -400,16 +401,50 @@ def _make_seeds(frame: _Frame) -> list[_Chain]:
     tau = qc @ evecs[:, -1]
     centroid = q.mean(axis=0)
     chains: list[_Chain] = []
-    for anchor in dict.fromkeys([int(np.argmin(tau)), int(np.argmax(tau))]):
-        mid = frame.model.n // 2
-        cost, det, fit = _seed_candidates(
-            frame.model, q, frame.fx, anchor, frame.s0, frame.cfg, mid, None, frame.head
-        )
-        if cost.size == 0:
+    mid = frame.model.n // 2
+    used: set[int] = set()
+    for order in (np.argsort(tau, kind="stable"), np.argsort(-tau, kind="stable")):
+        anchors = [a for a in _anchors(frame, order) if a not in used]
+        used.update(anchors)
+        found = []
+        for anchor in anchors:
+            c, d, f = _seed_candidates(
+                frame.model, q, frame.fx, anchor, frame.s0, frame.cfg, mid, None, frame.head
+            )
+            if c.size:
+                found.append((c, d, f))
+        if not found:
             continue
+        cost = np.concatenate([c for c, _, _ in found])
+        det = np.concatenate([d for _, d, _ in found])
+        fit = _Fit(*(np.concatenate([getattr(f, k) for _, _, f in found]) for k in _FIT_FIELDS))
+        cost = cost + _evidence_cost(det, frame.det_cost)
         cost, det, fit = _with_seed_swaps(frame, cost, det, fit)
         chains.extend(_ranked_seeds(frame, cost, det, fit, centroid))
     return chains
+
+
+def _anchors(frame: _Frame, order: np.ndarray) -> list[int]:
+    """The ``seed_anchors`` detections seeds start from at one end of the cloud.
+
+    ``order`` lists the detections from that end inward. The most extreme ones are
+    taken, skipping (when scores or shapes give evidence) those whose best evidence cost
+    is over ``anchor_max_evidence`` -- a false blob at the end of the cloud must not be
+    the only place seeds start from -- unless too few remain.
+    """
+    k = frame.cfg.seed_anchors
+    if frame.det_cost is None:
+        return [int(a) for a in order[:k]]
+    best = frame.det_cost.min(axis=1)
+    good = [int(a) for a in order if best[a] <= frame.cfg.anchor_max_evidence]
+    head = [int(a) for a in order[: 2 * k]]
+    picked = [a for a in good if a in head][:k]
+    for a in head:
+        if len(picked) >= k:
+            break
+        if a not in picked:
+            picked.append(a)
+    return picked
 
 
 def _known_seed(frame: _Frame) -> _Chain | None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -64,6 +65,9 @@ class FrameResult:
         radial_scale_error_pct: radial scale error (%).
         angular_error_floor_deg: angular error of the true poses (marker drift alone, deg).
         instantiated: False when no segment could be posed (its errors are NaN).
+        right_ok: right segments reported ``ok``.
+        segment_right: per segment, whether it is right (the reliability diagram).
+        segment_p_right: per segment, the classifier's calibrated P(right) (NaN: none).
     """
 
     design: str
@@ -85,6 +89,9 @@ class FrameResult:
     radial_scale_error_pct: float = math.nan
     angular_error_floor_deg: float = math.nan
     instantiated: bool = True
+    right_ok: int = 0
+    segment_right: list[bool] = field(default_factory=list)
+    segment_p_right: list[float] = field(default_factory=list)
 
 
 def angles_in_frame(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -194,6 +201,61 @@ def classification_counts(
     return int(right.sum()), len(right), unflagged, counts
 
 
+def confidence_rows(
+    result: Instantiation, truth: SyntheticDetections
+) -> tuple[int, list[bool], list[float]]:
+    """``(right and ok, right per segment, calibrated P(right) per segment)`` of a frame.
+
+    The status is the instantiation's (after the pose stage); P(right) is the
+    classifier's (:attr:`~stent_instantiation.classify.SegmentAssignment.p_right`, NaN
+    for a failed segment or without a calibration model).
+    """
+    cls = result.classification.segments
+    right = segments_correct(
+        [s.detections for s in cls], [s.status == SegmentStatus.FAILED for s in cls], truth
+    )
+    right_ok = sum(
+        bool(k) and seg.status == SegmentStatus.OK
+        for seg, k in zip(result.segments, right, strict=True)
+    )
+    p = [float(getattr(s, "p_right", math.nan)) for s in cls]
+    return int(right_ok), [bool(k) for k in right], p
+
+
+#: Bin edges of the reliability diagram (calibrated P(right)).
+RELIABILITY_BINS = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999, 1.0)
+
+
+def reliability(rows: Sequence[FrameResult]) -> list[dict[str, Any]]:
+    """The reliability diagram of the automatic mode, per bin of calibrated P(right).
+
+    Each bin holds its segments, their mean P and the share of them right.
+
+    Returns:
+        ``[{"lo", "hi", "segments", "mean_p", "fraction_right"}]`` (:data:`RELIABILITY_BINS`;
+        the last bin includes 1), bins without segments included with NaN means.
+    """
+    p = np.array([x for r in rows if r.mode == "automatic" for x in r.segment_p_right], float)
+    y = np.array([x for r in rows if r.mode == "automatic" for x in r.segment_right], float)
+    keep = np.isfinite(p)
+    p, y = p[keep], y[keep]
+    out = []
+    edges = RELIABILITY_BINS
+    for k, (lo, hi) in enumerate(pairwise(edges)):
+        sel = (p >= lo) & ((p < hi) if k < len(edges) - 2 else (p <= hi))
+        n = int(sel.sum())
+        out.append(
+            {
+                "lo": lo,
+                "hi": hi,
+                "segments": n,
+                "mean_p": float(p[sel].mean()) if n else math.nan,
+                "fraction_right": float(y[sel].mean()) if n else math.nan,
+            }
+        )
+    return out
+
+
 def finite_mean(rows: Sequence[FrameResult], key: str) -> float:
     """Mean of ``key`` over the rows where it is finite.
 
@@ -222,8 +284,9 @@ def per_design(results: Sequence[FrameResult]) -> dict[str, dict[str, Any]]:
 
     Returns:
         ``{design: {mode: {error means (mm, deg, %), "classification_pct",
-        "wrong_unflagged", "frames_not_instantiated", "status_counts", "time_ms_p50",
-        "time_ms_p90"}}}``, designs in the order of ``results``.
+        "wrong_unflagged", "ok_wrong_pct" (wrong ``ok`` / ``ok``), "right_ok_pct"
+        (right ``ok`` / right), "frames_not_instantiated", "status_counts",
+        "time_ms_p50", "time_ms_p90"}}}``, designs in the order of ``results``.
     """
     out: dict[str, dict[str, Any]] = {}
     for design in dict.fromkeys(r.design for r in results):
@@ -248,6 +311,10 @@ def _design_mode_summary(rows: Sequence[FrameResult]) -> dict[str, Any]:
         100.0 * sum(r.segments_correct for r in rows) / max(sum(r.segments_total for r in rows), 1)
     )
     d["wrong_unflagged"] = sum(r.wrong_unflagged for r in rows)
+    n_ok = sum(r.status_counts.get(SegmentStatus.OK.value, 0) for r in rows)
+    n_right = sum(r.segments_correct for r in rows)
+    d["ok_wrong_pct"] = 100.0 * d["wrong_unflagged"] / n_ok if n_ok else math.nan
+    d["right_ok_pct"] = 100.0 * sum(r.right_ok for r in rows) / n_right if n_right else math.nan
     d["frames_not_instantiated"] = sum(not r.instantiated for r in rows)
     d["status_counts"] = counts
     d["time_ms_p50"] = float(np.median(totals)) if totals else math.nan

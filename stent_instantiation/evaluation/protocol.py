@@ -17,6 +17,17 @@ simulator (real-anatomy background, the dose of ``quanta``, motion frames blurre
 (at the isocentre) of a ground-truth marker, with that marker's correspondence, and
 "automatic" all detections with automatic classification.
 
+With ``false_positives = k`` (``evaluate --false-positives K``) every automatic frame
+gets ``k`` false detections (:mod:`stent_instantiation.sim.false_detections`: blobs at
+hole rims or the graft's silhouette, at stent-ring crossings, and noise), drawn from a
+stream of their own so that the frame's other detections are those of the clean run;
+every detection then has a score (synthetic centres: drawn per kind from overlapping
+distributions; detected centres: the detector's, and for the false ones quantiles of
+the frame's own scores). On a shape-coded design (``Design.shape_coded``) the automatic
+mode also gives the classifier per-detection shape probabilities: the detector's shape
+head when it has one, else :func:`stent_instantiation.sim.shape_evidence.synthetic_shape_probs`
+from each detection's true shape (``shape_evidence=False``: none).
+
 The measures (marker, angle and mesh distances, classification) are
 :mod:`stent_instantiation.evaluation.metrics`; the JSON, Markdown and plots that
 :func:`run_evaluation` writes are :mod:`stent_instantiation.evaluation.report`.
@@ -26,7 +37,8 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import asdict, dataclass
+import zlib
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -39,12 +51,13 @@ from stent_instantiation.evaluation.metrics import (
     FrameResult,
     angle_floor_deg,
     classification_counts,
+    confidence_rows,
     frame_metrics,
 )
 from stent_instantiation.evaluation.report import write_evaluation
 from stent_instantiation.geometry.carm import CArm, load_carm, paper_views
 from stent_instantiation.geometry.design import Design, load_design
-from stent_instantiation.geometry.mesh import build_mesh
+from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh
 from stent_instantiation.geometry.mesh_distance import MeshDistance
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.pipeline import Instantiation, Instantiator, InstantiatorConfig
@@ -86,6 +99,8 @@ class EvaluationPreset:
         detector: ``"onnx"``, ``"weighted"`` or ``"classical"`` (``centres="detector"``).
         quanta: dose of the rendered images (mean quanta per pixel behind the patient).
         motion_blur_px: motion blur length of the motion frames in rendered images (px).
+        false_positives: false detections added to every automatic frame.
+        shape_evidence: give the classifier shape probabilities on shape-coded designs.
     """
 
     name: str
@@ -103,10 +118,14 @@ class EvaluationPreset:
     detector: str = "onnx"
     quanta: float = 400.0
     motion_blur_px: float = 5.0
+    false_positives: int = 0
+    shape_evidence: bool = True
 
     def __post_init__(self) -> None:
         if self.centres not in CENTRE_SOURCES:
             raise ValueError(f"centres must be one of {CENTRE_SOURCES}, got {self.centres!r}")
+        if not isinstance(self.false_positives, int) or self.false_positives < 0:
+            raise ValueError(f"false_positives must be an int >= 0, got {self.false_positives!r}")
 
 
 PRESETS: dict[str, EvaluationPreset] = {
@@ -151,12 +170,13 @@ class _DetectedCentres:
 
     def detect(
         self, design: Design, scene: Scene, view: CArm, motion: bool, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray | None]:
         """Render one frame and detect its markers.
 
         Returns:
-            ``(uv (N, 2) px, scores (N,), markers_uv (n, m, 2) px, detection time ms)``;
-            ``markers_uv`` are the projected ground-truth marker centres.
+            ``(uv (N, 2) px, scores (N,), markers_uv (n, m, 2) px, detection time ms,
+            shape probabilities (N, K) or None)``; ``markers_uv`` are the projected
+            ground-truth marker centres.
         """
         from stent_instantiation.sim.simulator import RenderOptions, Simulator
 
@@ -171,7 +191,8 @@ class _DetectedCentres:
         det = self.detector.detect(frame.image, view)
         n, m = scene.deployment.marker_positions.shape[:2]
         ms = float(det.timings_ms.get("total", math.nan))
-        return det.uv, det.score, frame.marker_uv.reshape(n, m, 2), ms
+        shape_probs = getattr(det, "shape_probs", None)
+        return det.uv, det.score, frame.marker_uv.reshape(n, m, 2), ms, shape_probs
 
 
 def evaluate(
@@ -203,7 +224,7 @@ def evaluate(
     bar = progress(desc="evaluate", total=total, file=log, unit="frame")
     for design in designs:
         reference = build_mesh(design)
-        solver = Instantiator(design, carm, config, reference_mesh=reference)
+        solver = Instantiator(design, carm, config, reference_mesh=_solver_mesh(design, reference))
         opts = SceneOptions(
             deployment_preset=preset.deployment_preset,
             distractors=design.name in preset.distractors,
@@ -216,12 +237,25 @@ def evaluate(
                 angle = float(scene_rng.uniform(-45, 45))
                 frames.append((carm.with_angles(angle, 0.0), True))
             for view, motion in frames:
-                case = _FrameCase(design, scene, view, motion, setup, frame_no)
+                case = _FrameCase(design, scene, view, motion, setup, frame_no, preset.seed)
                 results.extend(_solve_frame(case, solver, preset, rng, detected))
                 frame_no += 1
                 bar.update(1)
     bar.close()
     return results
+
+
+def _solver_mesh(design: Design, reference: StentGraftMesh) -> StentGraftMesh:
+    """The reference mesh the instantiation draws: the design's, with plain markers.
+
+    The shape stage draws every marker as one box of the same vertex count; a
+    shape-coded design's markers (unions of boxes) are drawn as plain bars instead.
+    The evaluated distances use the graft surface only, which is the same.
+    """
+    if design.plain_markers:
+        return reference
+    plain = replace(design, markers=tuple(replace(m, shape="bar") for m in design.markers))
+    return build_mesh(plain)
 
 
 @dataclass(frozen=True)
@@ -234,9 +268,19 @@ class _FrameCase:
     motion: bool
     setup: int
     frame_no: int
+    seed: int = 0
+
+    def extra_rng(self) -> np.random.Generator:
+        """The frame's own stream for false detections and shape evidence."""
+        return np.random.default_rng(
+            [self.seed, 2, zlib.crc32(self.design.name.encode()), self.frame_no]
+        )
 
 
-_Inputs = tuple[np.ndarray, np.ndarray | None, np.ndarray | None, SyntheticDetections]
+#: ``(uv (N, 2), known (N, 2) or None, scores (N,) or None, truth, shape probs or None)``.
+_Inputs = tuple[
+    np.ndarray, np.ndarray | None, np.ndarray | None, SyntheticDetections, np.ndarray | None
+]
 
 
 def _frame_inputs(
@@ -252,16 +296,28 @@ def _frame_inputs(
         truth)}, detection time ms)``; the time is None for synthetic centres.
     """
     dep, scene, view = case.scene.deployment, case.scene, case.view
+    shapes = case.design.marker_shape_ids
+    extra = case.extra_rng()
     if detected is not None:
-        uv, scores, markers_uv, detect_ms = detected.detect(
+        uv, scores, markers_uv, detect_ms, probs = detected.detect(
             case.design, scene, view, case.motion, rng
         )
-        truth = match_detections(uv, markers_uv, detected.gate_px)
+        truth = match_detections(uv, markers_uv, detected.gate_px, shapes)
         keep = truth.labels[:, 0] >= 0
-        manual = match_detections(uv[keep], markers_uv, detected.gate_px)
+        manual = match_detections(uv[keep], markers_uv, detected.gate_px, shapes)
+        uv_a, sc_a, truth_a = add_false_positives(
+            uv, scores, truth, scene, view, preset.false_positives, extra
+        )
+        if probs is not None and preset.false_positives:
+            probs = None  # the injected blobs have no network output: all synthetic
+        probs_a = (
+            (probs if probs is not None else synthetic_probs(case.design, truth_a, extra))
+            if preset.shape_evidence
+            else None
+        )
         inputs = {
-            "manual": (manual.uv, manual.labels, scores[keep], manual),
-            "automatic": (uv, None, scores, truth),
+            "manual": (manual.uv, manual.labels, scores[keep], manual, None),
+            "automatic": (uv_a, None, sc_a, truth_a, probs_a),
         }
         return inputs, detect_ms
     manual = synthetic_detections(dep.marker_positions, view, rng, 0.0, merge_px=0.0)
@@ -272,12 +328,91 @@ def _frame_inputs(
         preset.motion_noise_px if case.motion else preset.centre_noise_px,
         scene.distractor_positions if len(scene.distractor_positions) else None,
         merge_px=preset.merge_px,
+        marker_shapes=shapes,
     )
+    uv_a, sc_a, truth_a = add_false_positives(
+        auto.uv, None, auto, scene, view, preset.false_positives, extra
+    )
+    probs_a = synthetic_probs(case.design, truth_a, extra) if preset.shape_evidence else None
     inputs = {
-        "manual": (manual.uv, manual.labels, None, manual),
-        "automatic": (auto.uv, None, None, auto),
+        "manual": (manual.uv, manual.labels, None, manual, None),
+        "automatic": (uv_a, None, sc_a, truth_a, probs_a),
     }
     return inputs, None
+
+
+def add_false_positives(
+    uv: np.ndarray,
+    scores: np.ndarray | None,
+    truth: SyntheticDetections,
+    scene: Scene,
+    view: CArm,
+    n: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray | None, SyntheticDetections]:
+    """``n`` false detections added to a frame's detections, and every detection scored.
+
+    ``n = 0``: the frame unchanged. Otherwise the false ones
+    (:func:`~stent_instantiation.sim.false_detections.false_detections`) are appended
+    with ground truth "no marker" and the detections shuffled. Scores: without detector
+    scores (synthetic centres), the true markers' are drawn from the ``"marker"``
+    distribution, the distractors' from the ``"rim"`` one
+    (:func:`~stent_instantiation.sim.false_detections.detection_attributes`); with them,
+    a false detection's score is the frame's own score quantile at ``Beta(2, 3)`` (a
+    typical false blob scores like the frame's weaker markers).
+
+    Returns:
+        ``(uv (N + n, 2), scores (N + n,) or None, truth)``.
+    """
+    if n <= 0:
+        return uv, scores, truth
+    from stent_instantiation.sim.false_detections import detection_attributes, false_detections
+
+    fd = false_detections(scene, view, n, rng)
+    if scores is None:
+        sc = detection_attributes("marker", len(uv), rng).score
+        other = truth.labels[:, 0] < 0
+        sc[other] = detection_attributes("rim", int(other.sum()), rng).score
+        fp_sc = fd.attributes.score
+    else:
+        sc = np.asarray(scores, float)
+        fp_sc = np.quantile(sc, rng.beta(2.0, 3.0, n)) if len(sc) else fd.attributes.score
+    all_uv = np.vstack([uv, fd.uv])
+    all_sc = np.concatenate([sc, fp_sc])
+    perm = rng.permutation(len(all_uv))
+    inv = np.argsort(perm)
+    gt = np.where(truth.gt >= 0, inv[np.maximum(truth.gt, 0)], -1)
+    pad = np.full((n, 2), -1, dtype=np.int64)
+    shape_index = truth.shape_index
+    if len(shape_index) == len(uv):
+        shape_index = np.concatenate([shape_index, np.full(n, -1, dtype=np.int64)])[perm]
+    new = SyntheticDetections(
+        all_uv[perm],
+        gt,
+        np.concatenate([truth.merged, np.zeros(n, bool)])[perm],
+        np.vstack([truth.labels, pad])[perm],
+        shape_index,
+    )
+    return all_uv[perm], all_sc[perm], new
+
+
+def synthetic_probs(
+    design: Design, truth: SyntheticDetections, rng: np.random.Generator
+) -> np.ndarray | None:
+    """Shape probabilities of a frame's detections on a shape-coded design, else None.
+
+    From each detection's true shape class (``truth.shape_index``, -1: no stent marker)
+    by :func:`stent_instantiation.sim.shape_evidence.synthetic_shape_probs`.
+    """
+    if not design.shape_coded:
+        return None
+    from stent_instantiation.sim.shape_evidence import synthetic_shape_probs
+
+    index = truth.shape_index
+    if len(index) != len(truth.uv):
+        shapes = np.asarray(design.marker_shape_ids, dtype=np.int64)
+        index = np.where(truth.labels[:, 0] >= 0, shapes[np.maximum(truth.labels[:, 1], 0)], -1)
+    return synthetic_shape_probs(index, rng)
 
 
 @dataclass(frozen=True)
@@ -327,9 +462,10 @@ def _solve_frame(
     inputs, detect_ms = _frame_inputs(case, preset, rng, detected)
     out = []
     for mode in MODES:
-        uv, known, scores, truth = inputs[mode]
+        uv, known, scores, truth, shape_probs = inputs[mode]
         try:
-            result = solver.solve(uv, known=known, scores=scores)
+            extra = {} if shape_probs is None else {"shape_probs": shape_probs}
+            result = solver.solve(uv, known=known, scores=scores, **extra)
         except StentInstantiationError:
             result = None
         numbers = _judge(result, truth, gt, preset.mesh_stride, len(case.design.segments))
@@ -368,6 +504,7 @@ def _judge(
             result, gt.markers, gt.R, gt.t, gt.mesh, mesh_stride, gt.radial_scale
         )
         correct, total, unflagged, counts = classification_counts(result, truth)
+        right_ok, right, p_right = confidence_rows(result, truth)
         times = dict(result.timings_ms)
     else:
         # No segment could be posed: a frame the pipeline reports and skips. Its
@@ -376,6 +513,7 @@ def _judge(
         n = n_segments
         correct, total, unflagged, times = 0, n, 0, {}
         counts = {s.value: (n if s == SegmentStatus.FAILED else 0) for s in SegmentStatus}
+        right_ok, right, p_right = 0, [False] * n, [math.nan] * n
     return {
         **metrics,
         "segments_correct": correct,
@@ -383,16 +521,25 @@ def _judge(
         "wrong_unflagged": unflagged,
         "status_counts": counts,
         "time_ms": times,
+        "right_ok": right_ok,
+        "segment_right": right,
+        "segment_p_right": p_right,
     }
 
 
 def _preset_for_run(
-    preset_name: str, seed: int | None, setups: int | None, detector: str | None
+    preset_name: str,
+    seed: int | None,
+    setups: int | None,
+    detector: str | None,
+    false_positives: int = 0,
+    designs: tuple[str, ...] | None = None,
 ) -> EvaluationPreset:
     """The named preset with the command line's overrides.
 
     Raises:
-        ValueError: unknown preset, ``setups < 1`` or unknown detector.
+        ValueError: unknown preset, ``setups < 1``, unknown detector,
+            ``false_positives < 0`` or an empty ``designs``.
     """
     if preset_name not in PRESETS:
         raise ValueError(f"unknown preset {preset_name!r}; known: {', '.join(PRESETS)}")
@@ -410,6 +557,16 @@ def _preset_for_run(
         if detector not in DETECTOR_KINDS:
             raise ValueError(f"--detector must be one of {DETECTOR_KINDS}, got {detector!r}")
         changes.update(centres="detector", detector=detector)
+    if false_positives:
+        changes["false_positives"] = false_positives
+    if designs is not None:
+        if not designs:
+            raise ValueError("designs must name at least one design")
+        changes["designs"] = tuple(designs)
+        # Designs named "<graft>_coded" keep their graft's distractors.
+        changes["distractors"] = tuple(
+            d for d in designs if d.removesuffix("_coded") in preset.distractors
+        )
     if changes:
         preset = EvaluationPreset(**{**asdict(preset), **changes})
     return preset
@@ -424,6 +581,8 @@ def run_evaluation(
     log: TextIO | None = sys.stderr,
     detector: str | None = None,
     radial_scale: bool = True,
+    false_positives: int = 0,
+    designs: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """``stent-instantiation evaluate``: run a preset, write JSON, Markdown and plots.
 
@@ -438,6 +597,8 @@ def run_evaluation(
             that detector on rendered frames (module docstring) instead of the
             synthetic centres.
         radial_scale: False: rigid segment poses (design radius), for comparison.
+        false_positives: false detections added to every automatic frame.
+        designs: designs instead of the preset's (names or paths).
 
     Returns:
         The ``evaluation.json`` document.
@@ -445,7 +606,7 @@ def run_evaluation(
     Raises:
         ValueError: unknown preset or detector, or ``setups < 1``.
     """
-    preset = _preset_for_run(preset_name, seed, setups, detector)
+    preset = _preset_for_run(preset_name, seed, setups, detector, false_positives, designs)
     carm = load_carm(carm_path or resolve_carm(DEFAULT_CARM))
     config = InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=radial_scale))
     results = evaluate(preset, carm, log=log, config=config)

@@ -17,7 +17,12 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from stent_instantiation.evaluation.metrics import FrameResult, finite_mean, per_design
+from stent_instantiation.evaluation.metrics import (
+    FrameResult,
+    finite_mean,
+    per_design,
+    reliability,
+)
 
 if TYPE_CHECKING:
     from stent_instantiation.evaluation.protocol import EvaluationPreset
@@ -79,6 +84,17 @@ def _classification_rows(
     lines = ["| Classification (A) % | " + " | ".join(cls) + " |"]
     unflagged = [str(sum(r.wrong_unflagged for r in auto)) for auto in groups]
     lines.append("| Wrong and not flagged (A) | " + " | ".join(unflagged) + " |")
+    ok_wrong, right_ok = [], []
+    for auto in groups:
+        n_ok = sum(r.status_counts.get("ok", 0) for r in auto)
+        n_right = sum(r.segments_correct for r in auto)
+        wrong = sum(r.wrong_unflagged for r in auto)
+        ok_wrong.append(f"{100.0 * wrong / n_ok:.2f}" if n_ok else "-")
+        right_ok.append(
+            f"{100.0 * sum(r.right_ok for r in auto) / n_right:.1f}" if n_right else "-"
+        )
+    lines.append("| `ok` that are wrong (A) % | " + " | ".join(ok_wrong) + " |")
+    lines.append("| Right and `ok` (A) % of right | " + " | ".join(right_ok) + " |")
     if any(not r.instantiated for r in results):
         failed = [str(sum(not r.instantiated for r in auto)) for auto in groups]
         lines.append("| Frames not instantiated (A) | " + " | ".join(failed) + " |")
@@ -127,6 +143,52 @@ def write_plots(results: Sequence[FrameResult], out_dir: Path) -> list[Path]:
     return paths
 
 
+def reliability_table(results: Sequence[FrameResult]) -> str:
+    """The reliability diagram as a Markdown table (automatic mode, all designs).
+
+    Per bin of the classifier's calibrated P(right): segments, mean P, share right.
+    """
+    lines = [
+        "| P(right) bin | segments | mean P(right) | fraction right |",
+        "|---|---|---|---|",
+    ]
+    for b in reliability(results):
+        mean = "-" if not b["segments"] else f"{b['mean_p']:.4f}"
+        frac = "-" if not b["segments"] else f"{b['fraction_right']:.3f}"
+        lines.append(f"| {b['lo']:.3f}-{b['hi']:.3f} | {b['segments']} | {mean} | {frac} |")
+    return "\n".join(lines)
+
+
+def write_reliability_plot(results: Sequence[FrameResult], out_dir: Path) -> Path | None:
+    """``reliability.png``: fraction right against mean P(right) per bin (None: no P)."""
+    bins = [b for b in reliability(results) if b["segments"]]
+    if not bins:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.5, 4.0))
+    ax.plot([0, 1], [0, 1], "--", color="grey", lw=1, label="calibrated")
+    ax.plot(
+        [b["mean_p"] for b in bins], [b["fraction_right"] for b in bins], "o-", label="measured"
+    )
+    for b in bins:
+        ax.annotate(str(b["segments"]), (b["mean_p"], b["fraction_right"]), fontsize=7)
+    ax.set_xlabel("calibrated P(right) (bin mean)")
+    ax.set_ylabel("fraction of segments right")
+    ax.set_xlim(0, 1.01)
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out_dir / "reliability.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def evaluation_document(
     preset: EvaluationPreset, radial_scale: bool, carm: CArm, results: Sequence[FrameResult]
 ) -> dict[str, Any]:
@@ -136,6 +198,7 @@ def evaluation_document(
         "radial_scale": radial_scale,
         "carm": carm.to_dict(),
         "per_design": per_design(results),
+        "reliability": reliability(results),
         "frames": [asdict(r) for r in results],
     }
 
@@ -177,7 +240,11 @@ def write_evaluation(
     doc = evaluation_document(preset, radial_scale, carm, results)
     (out / "evaluation.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     plots = write_plots(results, out)
+    rel = write_reliability_plot(results, out)
     md = [evaluation_title(preset, radial_scale), "", table, ""]
+    if rel is not None:
+        md += ["Reliability of the calibrated status (automatic mode):", ""]
+        md += [reliability_table(results), "", f"![reliability]({rel.name})", ""]
     md += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "evaluation.md").write_text("\n".join(md) + "\n", encoding="utf-8")
     return doc, table

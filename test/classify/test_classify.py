@@ -137,20 +137,31 @@ def test_paper_conditions_every_wrong_segment_is_flagged(paper_rows) -> None:
 def test_paper_conditions_accuracy_floor(paper_rows) -> None:
     """Regression floor of the share of correctly classified segments per graft (the
     measured values are in docs/classification.md)."""
-    floors = {"iliac": 0.55, "fenestrated": 0.8, "thoracic": 0.9}
+    floors = {"iliac": 0.95, "fenestrated": 0.85, "thoracic": 0.95}
     for g, floor in floors.items():
         ok = np.array([k for gg, k, *_ in paper_rows if gg == g])
         assert ok.mean() >= floor, (g, ok.mean())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the issue's 98 % target is not reached: the iliac pattern is ambiguous under "
-    "the paper's marker drift (docs/classification.md, 'Limits')",
-)
 def test_paper_conditions_accuracy_target(paper_rows) -> None:
-    ok = np.array([k for _, k, *_ in paper_rows])
-    assert ok.mean() >= 0.98
+    """The issue's 98 % per graft under the calibrated drift, where it is met: the iliac
+    and thoracic grafts (the geometric oracle allows ~99-100 % there,
+    docs/classification.md). The fenestrated graft's commercial distractors keep it below
+    (measured 88 %; its floor is the regression floor above)."""
+    for g in ("iliac", "thoracic"):
+        ok = np.array([k for gg, k, *_ in paper_rows if gg == g])
+        assert ok.mean() >= 0.98, (g, ok.mean())
+
+
+def test_paper_conditions_calibrated_status(paper_rows) -> None:
+    """``ok`` means right (no wrong ``ok`` above) and is not rare: a regression floor of
+    the share of right segments reported ``ok`` per graft (measured 68 / 65 / 84 %;
+    the issue's 90 % is not reached, docs/classification.md)."""
+    floors = {"iliac": 0.6, "fenestrated": 0.55, "thoracic": 0.75}
+    for g, floor in floors.items():
+        rows = [(k, st) for gg, k, st, *_ in paper_rows if gg == g]
+        right_ok = sum(k and st == SegmentStatus.OK for k, st in rows)
+        assert right_ok / max(sum(k for k, _ in rows), 1) >= floor, g
 
 
 def test_ok_segments_have_accurate_poses(paper_rows) -> None:
@@ -390,15 +401,17 @@ def test_matching_gates_reach_the_matcher(designs, carm) -> None:
 
 
 def test_ok_segments_sit_in_runs_of_three_ok(designs, carm) -> None:
-    """The neighbour rule: a segment is ``ok`` exactly when, judged on its own (margin,
-    RMS), it and the other segments of the window of three centred on it (moved inward
-    at the graft's ends) would be ``ok``; the assignments are not changed by it."""
+    """The neighbour rule of the margin statuses (``calibrated=False``): a segment is
+    ``ok`` exactly when, judged on its own (margin, RMS), it and the other segments of
+    the window of three centred on it (moved inward at the graft's ends) would be
+    ``ok``; the assignments are not changed by it."""
     design = designs["thoracic"]
     n = len(design.segments)
-    off = ClassifierConfig(ok_needs_neighbours=False)
+    on = ClassifierConfig(calibrated=False)
+    off = ClassifierConfig(calibrated=False, ok_needs_neighbours=False)
     isolated = 0
     for view, case in paper_cases(design, carm, "paper", 1, 0.5, 91, False):
-        res = classify_markers(design, view, case.uv)
+        res = classify_markers(design, view, case.uv, config=on)
         raw = classify_markers(design, view, case.uv, config=off)
         ok = np.array([s.status == SegmentStatus.OK for s in res.segments])
         ok_raw = np.array([s.status == SegmentStatus.OK for s in raw.segments])

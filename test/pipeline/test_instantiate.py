@@ -217,11 +217,13 @@ def test_evaluation_survives_a_frame_without_any_pose(monkeypatch) -> None:
     original = Instantiator.solve
     calls = {"n": 0}
 
-    def flaky(self, uv, known=None, scores=None, previous=None):
+    def flaky(self, uv, known=None, scores=None, previous=None, shape_probs=None):
         calls["n"] += 1
         if calls["n"] == 3:  # frame 1, manual mode
             raise StentInstantiationError("no stent segment has a usable pose")
-        return original(self, uv, known=known, scores=scores, previous=previous)
+        return original(
+            self, uv, known=known, scores=scores, previous=previous, shape_probs=shape_probs
+        )
 
     monkeypatch.setattr(Instantiator, "solve", flaky)
     carm = load_carm(CONFIG / "carm" / "flat_panel_512.yaml")
