@@ -48,6 +48,8 @@
   ros__parameters:
     output_frame: xray_source       # xray_source | carm_isocenter
     warm_start: true                # classification starts from the previous frame
+    tracking: true                  # lock on and track the stream (docs/tracking.md)
+    tracking_max_gap_s: 0.5         # a longer or backwards stamp gap resets the tracker
     radial_scale: true              # estimate each segment's radial compression with its pose
     smoothing_window: 1             # poses averaged per segment (1 = none)
     jump_threshold_mm: 5.0

@@ -11,7 +11,14 @@ field        datatype   meaning
 ``segment``  INT32      stent segment index, ``-1`` unknown / unclassified
 ``type``     INT32      marker type within the segment, ``-1`` unknown
 ``score``    FLOAT32    detection confidence (NaN: none given)
+``shape_pK`` FLOAT32    optional, ``K = 0, 1, ...``: the probability that the detection
+                        has marker shape ``K`` (shape-coded designs; the detector's
+                        ``Detections.shape_probs`` row), written only when given
 ============ ========== ===============================================================
+
+A cloud with ``shape_p0 .. shape_p{K-1}`` carries ``(N, K)`` shape probabilities
+(:attr:`MarkerDetections.shape_probs`); a cloud without them (every older message) reads
+as ``shape_probs = None``.
 
 Written clouds are unorganised (``height = 1``, ``width = N``), packed (``point_step =
 20``, ``row_step = 20 N``), little-endian (``is_bigendian = False``) and dense
@@ -49,6 +56,12 @@ MARKER_FIELDS: tuple[tuple[str, int], ...] = (
 
 UNKNOWN = -1
 """``segment`` / ``type`` value of an unclassified marker."""
+
+SHAPE_FIELD_PREFIX = "shape_p"
+"""Name prefix of the optional shape-probability fields (``shape_p0``, ``shape_p1``, ...)."""
+
+MAX_SHAPES = 16
+"""The most shape-probability fields written or read."""
 
 POINTFIELD_DTYPES: dict[int, np.dtype] = {
     PointField.INT8: np.dtype(np.int8),
@@ -88,6 +101,23 @@ _WRITE_DTYPE = np.dtype(
 )
 
 
+def _write_dtype(shapes: int) -> np.dtype:
+    """The packed little-endian point layout with ``shapes`` shape-probability fields."""
+    if not shapes:
+        return _WRITE_DTYPE
+    names = [name for name, _ in MARKER_FIELDS] + [
+        f"{SHAPE_FIELD_PREFIX}{j}" for j in range(shapes)
+    ]
+    return np.dtype(
+        {
+            "names": names,
+            "formats": ["<f4", "<f4", "<i4", "<i4", "<f4"] + ["<f4"] * shapes,
+            "offsets": [0, 4, 8, 12, 16] + [20 + 4 * j for j in range(shapes)],
+            "itemsize": 20 + 4 * shapes,
+        }
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class MarkerDetections:
     """2D marker detections of one image (``N`` markers; pixels, no mm/m conversion).
@@ -97,6 +127,8 @@ class MarkerDetections:
         segment: ``(N,)`` int64 segment index, :data:`UNKNOWN` (-1) if unclassified.
         type: ``(N,)`` int64 marker type, :data:`UNKNOWN` (-1) if unclassified.
         score: ``(N,)`` float64 confidence, NaN where none is given.
+        shape_probs: ``(N, K)`` float64 per-detection marker-shape probabilities, or
+            None (no shape-coded detector).
 
     ``segment``, ``type`` and ``score`` may be given as ``None`` (all unknown / NaN).
     The arrays are converted and validated on construction; values must fit an int32 and,
@@ -107,6 +139,7 @@ class MarkerDetections:
     segment: np.ndarray | None = None
     type: np.ndarray | None = None
     score: np.ndarray | None = None
+    shape_probs: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         uv = np.asarray(self.uv, dtype=np.float64)
@@ -133,6 +166,19 @@ class MarkerDetections:
         if score.shape != (n,):
             raise PointCloudConversionError(f"score: expected shape ({n},), got {score.shape}")
         object.__setattr__(self, "score", score)
+        if self.shape_probs is not None:
+            probs = np.asarray(self.shape_probs, np.float64)
+            if probs.ndim != 2 or probs.shape[0] != n or probs.shape[1] < 1:
+                raise PointCloudConversionError(
+                    f"shape_probs: expected shape ({n}, K) with K >= 1, got {probs.shape}"
+                )
+            if probs.shape[1] > MAX_SHAPES:
+                raise PointCloudConversionError(
+                    f"shape_probs: at most {MAX_SHAPES} shapes, got {probs.shape[1]}"
+                )
+            if not np.all(np.isfinite(probs)):
+                raise PointCloudConversionError("shape_probs: values must be finite")
+            object.__setattr__(self, "shape_probs", probs)
 
     def __len__(self) -> int:
         """Number of markers ``N``."""
@@ -148,23 +194,30 @@ def markers_to_cloud(
     5e-4 px below 8192 px).
     """
     n = len(detections)
-    buf = np.zeros(n, dtype=_WRITE_DTYPE)
+    probs = detections.shape_probs
+    k = 0 if probs is None else probs.shape[1]
+    dtype = _write_dtype(k)
+    buf = np.zeros(n, dtype=dtype)
     buf["u"] = detections.uv[:, 0]
     buf["v"] = detections.uv[:, 1]
     buf["segment"] = detections.segment
     buf["type"] = detections.type
     buf["score"] = detections.score
+    for j in range(k):
+        buf[f"{SHAPE_FIELD_PREFIX}{j}"] = probs[:, j]
+    names = [name for name, _ in MARKER_FIELDS] + [f"{SHAPE_FIELD_PREFIX}{j}" for j in range(k)]
+    types = [dt for _, dt in MARKER_FIELDS] + [PointField.FLOAT32] * k
     msg = PointCloud2(
         header=make_header(stamp, frame_id),
         height=1,
         width=n,
         fields=[
-            PointField(name=name, offset=int(_WRITE_DTYPE.fields[name][1]), datatype=dt, count=1)
-            for name, dt in MARKER_FIELDS
+            PointField(name=name, offset=int(dtype.fields[name][1]), datatype=dt, count=1)
+            for name, dt in zip(names, types, strict=True)
         ],
         is_bigendian=False,
-        point_step=_WRITE_DTYPE.itemsize,
-        row_step=_WRITE_DTYPE.itemsize * n,
+        point_step=dtype.itemsize,
+        row_step=dtype.itemsize * n,
         is_dense=True,  # u, v are finite by construction; a NaN score means "no score"
     )
     msg.data = buf.tobytes()
@@ -181,7 +234,7 @@ def _field_layout(msg: PointCloud2, names: Iterable[str]) -> dict[str, tuple[int
             continue
         if field.name in layout:
             raise PointCloudConversionError(f"fields: '{field.name}' appears more than once")
-        accepted = _ACCEPTED[field.name]
+        accepted = _ACCEPTED.get(field.name, _FLOAT_TYPES)
         if field.datatype not in accepted:
             raise PointCloudConversionError(
                 f"fields['{field.name}'].datatype: {field.datatype} "
@@ -225,7 +278,11 @@ def cloud_to_markers(
         raise PointCloudConversionError(
             f"required: unknown field(s) {sorted(unknown)}; known: {list(_ACCEPTED)}"
         )
-    layout = _field_layout(msg, _ACCEPTED)
+    shape_names = [f"{SHAPE_FIELD_PREFIX}{j}" for j in range(MAX_SHAPES)]
+    layout = _field_layout(msg, [*_ACCEPTED, *shape_names])
+    k = 0
+    while k < MAX_SHAPES and shape_names[k] in layout:
+        k += 1
     missing = [name for name in _ACCEPTED if name in required_set and name not in layout]
     if missing:
         present = [f.name for f in msg.fields]
@@ -262,4 +319,9 @@ def cloud_to_markers(
         segment=values["segment"].astype(np.int64) if "segment" in values else None,
         type=values["type"].astype(np.int64) if "type" in values else None,
         score=values["score"].astype(np.float64) if "score" in values else None,
+        shape_probs=(
+            np.stack([values[shape_names[j]] for j in range(k)], axis=1).astype(np.float64)
+            if k
+            else None
+        ),
     )

@@ -1,10 +1,13 @@
 """From 2D marker centres to the whole deployed graft: the per-frame API.
 
-:class:`Instantiator` is what the ROS node calls once per frame (and what
-``stent-instantiation solve`` runs): classify the detected marker centres into
-(segment, type) (:mod:`stent_instantiation.classify`), take each segment's RPnP pose,
-then build the shape, mesh, centreline and target paths (:mod:`stent_instantiation.shape.builder`).
-Everything it returns is in the X-ray source frame (``xray_source``), mm.
+:class:`Instantiator` is what ``stent-instantiation solve`` runs once per frame: classify
+the detected marker centres into (segment, type) (:mod:`stent_instantiation.classify`),
+take each segment's RPnP pose, then build the shape, mesh, centreline and target paths
+(:mod:`stent_instantiation.shape.builder`). A stream is solved by a
+:class:`StreamInstantiator`: a per-stream tracker
+(:mod:`stent_instantiation.classify.tracking`, docs/tracking.md: lock on, track,
+re-verify every frame) in place of the classification, then the same pose and shape
+stages. Everything it returns is in the X-ray source frame (``xray_source``), mm.
 
 Nothing implausible gets through: a frame whose detections look like noise is refused
 (:mod:`stent_instantiation.classify.noise_frame`, :class:`NoiseFrameError`), detections
@@ -46,6 +49,7 @@ from stent_instantiation.classify.noise_frame import (
     NoiseFrameError,
     assess_noise_frame,
 )
+from stent_instantiation.classify.tracking import StreamTracker, TrackerConfig, TrackResult
 from stent_instantiation.geometry.carm import CArm, pixels_to_normalized
 from stent_instantiation.geometry.design import Design
 from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh
@@ -163,6 +167,7 @@ class Instantiator:
         known: np.ndarray | None = None,
         scores: np.ndarray | None = None,
         previous: Instantiation | None = None,
+        shape_probs: np.ndarray | None = None,
     ) -> Instantiation:
         """Instantiate the graft from one frame's marker centres.
 
@@ -171,7 +176,8 @@ class Instantiator:
         always kept) and posed; every segment that would be ``ok`` or
         ``ambiguous`` must pass the plausibility checks, before the shape stage and again
         with the shape stage's poses, or it is ``failed`` with the reason (and the shape
-        stage interpolates it).
+        stage interpolates it). A stream is better solved by a
+        :class:`StreamInstantiator` (tracking, docs/tracking.md).
 
         Args:
             uv_px: ``(N, 2)`` marker centres (pixels, DESIGN.md convention).
@@ -179,6 +185,8 @@ class Instantiator:
                 automatically); None: all unknown.
             scores: ``(N,)`` detection scores, or None.
             previous: the previous frame's result, to warm-start the classification.
+            shape_probs: ``(N, K)`` per detection the probability of each marker shape
+                (shape-coded designs, ``Detections.shape_probs``), or None.
 
         Raises:
             NoiseFrameError: the detections look like noise (the message says why).
@@ -188,16 +196,58 @@ class Instantiator:
         """
         start = time.perf_counter()
         watch = Stopwatch()
-        classification = classify_frame(
+        classification = self.classify(
+            uv_px,
+            known,
+            scores,
+            previous=previous.classification if previous is not None else None,
+            shape_probs=shape_probs,
+        )
+        watch.lap("classify_and_pose")
+        return self.finish(uv_px, classification, watch, start)
+
+    def classify(
+        self,
+        uv_px: np.ndarray,
+        known: np.ndarray | None = None,
+        scores: np.ndarray | None = None,
+        *,
+        previous: Classification | None = None,
+        shape_probs: np.ndarray | None = None,
+    ) -> Classification:
+        """The frame's classification (:func:`classify_frame` with this design and view)."""
+        extra = {} if shape_probs is None else {"shape_probs": shape_probs}
+        return classify_frame(
             self.design,
             self.carm,
             uv_px,
             scores,
-            previous=previous.classification if previous is not None else None,
+            previous=previous,
             config=self.config,
             known=known,
+            **extra,
         )
-        watch.lap("classify_and_pose")
+
+    def finish(
+        self,
+        uv_px: np.ndarray,
+        classification: Classification,
+        watch: Stopwatch | None = None,
+        start: float | None = None,
+    ) -> Instantiation:
+        """Stages 4-5 on a frame's classification: refined poses, plausibility, shape.
+
+        Args:
+            uv_px: ``(N, 2)`` the centres the classification labels (px).
+            classification: :meth:`classify`'s (or a tracker's) result.
+            watch: the frame's stopwatch (its laps so far are kept), or None.
+            start: :func:`time.perf_counter` at the frame's start, or None (now).
+
+        Raises:
+            ShapeError: no segment has a usable, plausible pose.
+        """
+        start = time.perf_counter() if start is None else start
+        watch = watch or Stopwatch()
         refined = refine_segment_poses(
             self.design, self.carm, uv_px, classification, self.config, self._markers_local
         )
@@ -247,6 +297,109 @@ class Instantiator:
         return Instantiation(tuple(results), shape, classification, timings)
 
 
+@dataclass(frozen=True)
+class StreamFrameResult:
+    """One frame of a stream solved by a :class:`StreamInstantiator`.
+
+    Attributes:
+        instantiation: the frame's :class:`Instantiation`, None when it was refused
+            (``error`` says why).
+        track: the tracker's verdict (:class:`~stent_instantiation.classify.tracking.TrackResult`;
+            None when the frame was refused before it).
+        error: why the frame was refused ("" when solved).
+    """
+
+    instantiation: Instantiation | None
+    track: TrackResult | None
+    error: str = ""
+
+    @property
+    def event(self) -> str:
+        """The tracker's lock / release event of this frame ("" none)."""
+        return self.track.event if self.track is not None else ""
+
+
+class StreamInstantiator:
+    """An :class:`Instantiator` with a per-stream tracker (docs/tracking.md).
+
+    Keep one per stream (design and view); call :meth:`reset` on a discontinuity (a
+    dropped run of frames, a new view). Frames are classified cold until one locks the
+    tracker (:class:`~stent_instantiation.classify.tracking.StreamTracker`), then
+    tracked and re-verified every frame; a tracked segment is ``ok`` only when this
+    frame's checks all pass.
+
+    Args:
+        design: the design; carm: the view.
+        config: stage options (:class:`InstantiatorConfig`).
+        tracker: tracker thresholds (:class:`~stent_instantiation.classify.tracking.TrackerConfig`).
+        instantiator: an existing :class:`Instantiator` of the same design and view
+            (its shape builder is reused), or None.
+    """
+
+    def __init__(
+        self,
+        design: Design,
+        carm: CArm,
+        config: InstantiatorConfig | None = None,
+        tracker: TrackerConfig | None = None,
+        instantiator: Instantiator | None = None,
+    ) -> None:
+        self.instantiator = instantiator or Instantiator(design, carm, config)
+        self.tracker = StreamTracker(design, carm, tracker)
+
+    @property
+    def locked(self) -> bool:
+        """Whether the stream is locked (frames tracked)."""
+        return self.tracker.state.locked
+
+    def reset(self) -> None:
+        """Forget the stream: the next frame is classified cold."""
+        self.tracker.reset()
+
+    def solve(
+        self,
+        uv_px: np.ndarray,
+        scores: np.ndarray | None = None,
+        shape_probs: np.ndarray | None = None,
+        known: np.ndarray | None = None,
+    ) -> StreamFrameResult:
+        """One frame of the stream (``uv_px`` ``(N, 2)`` px, as :meth:`Instantiator.solve`).
+
+        Labelled centres (``known``) skip the tracker (the labels are used as given).
+        A refused frame (noise, no usable pose) resets the tracker and is returned with
+        its reason, not raised.
+        """
+        inst = self.instantiator
+        start = time.perf_counter()
+        watch = Stopwatch()
+        if known is not None and (np.asarray(known) >= 0).any():
+            try:
+                return StreamFrameResult(
+                    inst.solve(uv_px, known, scores, shape_probs=shape_probs), None
+                )
+            except (NoiseFrameError, ShapeError) as exc:
+                self.reset()
+                return StreamFrameResult(None, None, str(exc))
+        try:
+            track = self.tracker.step(
+                uv_px,
+                lambda: inst.classify(uv_px, None, scores, shape_probs=shape_probs),
+                shape_probs,
+            )
+        except NoiseFrameError as exc:
+            self.reset()
+            return StreamFrameResult(None, None, f"detections look like noise: {exc}")
+        watch.lap("classify_and_pose")
+        try:
+            result = inst.finish(uv_px, track.classification, watch, start)
+        except ShapeError as exc:
+            self.reset()
+            return StreamFrameResult(None, track, str(exc))
+        if self.tracker.state.locked:  # the next prediction uses the fitted compression
+            self.tracker.set_radial_scale(np.array([s.radial_scale for s in result.segments]))
+        return StreamFrameResult(result, track)
+
+
 def classify_frame(
     design: Design,
     carm: CArm,
@@ -256,6 +409,7 @@ def classify_frame(
     previous: Classification | None = None,
     config: InstantiatorConfig | None = None,
     known: np.ndarray | None = None,
+    shape_probs: np.ndarray | None = None,
 ) -> Classification:
     """One frame's classification, noise frames refused, isolated detections left out.
 
@@ -277,6 +431,8 @@ def classify_frame(
         config: the options (:class:`InstantiatorConfig`: ``noise``, ``isolated``,
             ``classifier``).
         known: ``(N, 2)`` (segment, type) per centre, -1 unknown; None: all unknown.
+        shape_probs: ``(N, K)`` shape probabilities per centre over ``MARKER_SHAPES``,
+            or None (the classifier's type evidence on shape-coded designs).
 
     Returns:
         The :class:`~stent_instantiation.classify.Classification`, its detection indices
@@ -299,8 +455,20 @@ def classify_frame(
         keep = _kept_detections(design, carm, uv, kn, cfg.isolated)
     if keep is None:
         return classify_markers(
-            design, carm, uv_px, scores, previous=previous, config=cfg.classifier, known=known
+            design,
+            carm,
+            uv_px,
+            scores,
+            previous=previous,
+            config=cfg.classifier,
+            known=known,
+            shape_probs=shape_probs,
         )
+    shape_probs_kept = shape_probs
+    if shape_probs is not None:
+        sp = np.asarray(shape_probs)
+        # Malformed probabilities go to classify_markers as they are (it names them).
+        shape_probs_kept = sp[keep] if sp.ndim == 2 and sp.shape[0] == len(uv) else sp
     sub = classify_markers(
         design,
         carm,
@@ -309,6 +477,7 @@ def classify_frame(
         previous=previous,
         config=cfg.classifier,
         known=None if kn is None else kn[keep],
+        shape_probs=shape_probs_kept,
     )
     return _on_all_detections(sub, np.flatnonzero(keep), len(uv))
 

@@ -31,6 +31,12 @@ def add_demo_command(sub: Any) -> None:
         "--bag", type=input_path, default=None, help="use this bag instead of simulating"
     )
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the simulated stream (>= 0)")
+    p.add_argument(
+        "--design",
+        default=None,
+        help="design of the simulated stream (name or file; default fenestrated; "
+        "fenestrated_coded: shape-coded markers with the shapes network)",
+    )
     p.set_defaults(func=_cmd_demo)
 
 
@@ -38,5 +44,5 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from stent_instantiation.cli.ros import import_ros_module
 
     job = import_ros_module("stent_instantiation.nodes.tools.demo_job")
-    job.run_demo_job(args.out, frames=args.frames, bag=args.bag, seed=args.seed)
+    job.run_demo_job(args.out, frames=args.frames, bag=args.bag, seed=args.seed, design=args.design)
     return 0

@@ -15,6 +15,18 @@ from stent_instantiation.cli.arguments import carm_arg, int_in, output_folder, s
 
 #: The most deployments per graft ``--setups`` takes.
 MAX_SETUPS = 1_000
+#: The most streams per design ``--streams`` takes.
+MAX_STREAMS = 1_000
+#: The most false detections per frame ``--false-positives`` takes.
+MAX_FALSE_POSITIVES = 500
+
+
+def _designs_arg(value: str) -> tuple[str, ...]:
+    """``--designs``: a comma list of design names or files (at least one)."""
+    names = tuple(v.strip() for v in value.split(",") if v.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"must name at least one design, got {shown(value)}")
+    return names
 
 
 def _preset_arg(value: str) -> str:
@@ -33,11 +45,25 @@ def add_evaluate_command(sub: Any) -> None:
         "--preset",
         type=_preset_arg,
         default="paper",
-        help="paper, rigid, quick or mild (default paper)",
+        help="paper, rigid, quick, harsh_drift or mild (default paper)",
+    )
+    p.add_argument(
+        "--designs",
+        type=_designs_arg,
+        default=None,
+        help="comma list of designs instead of the preset's, e.g. "
+        "iliac_coded,fenestrated_coded,thoracic_coded (shape-coded markers)",
+    )
+    p.add_argument(
+        "--false-positives",
+        type=int_in(0, MAX_FALSE_POSITIVES),
+        default=0,
+        help="false detections added to every automatic frame (rim, ring-crossing and "
+        f"noise blobs; 0..{MAX_FALSE_POSITIVES}, default 0)",
     )
     p.add_argument(
         "--detector",
-        choices=["onnx", "weighted", "classical"],
+        choices=["onnx", "weighted", "classical", "shapes"],
         default=None,
         help="evaluate this detector on the held-out set and take the protocol's centres "
         "from it on rendered frames (default: synthetic centres, no detector)",
@@ -55,6 +81,14 @@ def add_evaluate_command(sub: Any) -> None:
         action="store_true",
         help="rigid segment poses at the design radius (for comparison; docs/pose.md)",
     )
+    p.add_argument(
+        "--streams",
+        type=int_in(0, MAX_STREAMS),
+        default=0,
+        help="instead of the paper's protocol, N simulated streams per design solved "
+        "through the stream tracker (evaluation/streams.py, docs/tracking.md; "
+        f"1..{MAX_STREAMS}; default 0: the protocol)",
+    )
     p.add_argument("--out", type=output_folder, default="out/evaluation", help="output folder")
     p.add_argument(
         "--quiet", action="store_true", help="no progress bars and no summary table on stderr"
@@ -62,9 +96,25 @@ def add_evaluate_command(sub: Any) -> None:
     p.set_defaults(func=_cmd_evaluate)
 
 
+def _cmd_streams(args: argparse.Namespace) -> int:
+    """``evaluate --streams N``: the stream protocol (:mod:`.evaluation.streams`)."""
+    from stent_instantiation.evaluation import streams
+
+    argv = ["--out", str(args.out), "--streams", str(args.streams)]
+    if args.designs:
+        argv += ["--designs", *args.designs]
+    if args.seed is not None:
+        argv += ["--seed", str(args.seed)]
+    if args.detector is not None:
+        argv += ["--centres", "detector", "--detector", args.detector]
+    return streams.main(argv)
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from stent_instantiation.evaluation.protocol import run_evaluation
 
+    if args.streams:
+        return _cmd_streams(args)
     log = None if args.quiet else sys.stderr
     if args.detector is not None:
         from stent_instantiation.evaluation.detection import evaluate_detector
@@ -82,6 +132,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         log=log,
         detector=args.detector,
         radial_scale=not args.no_radial_scale,
+        false_positives=args.false_positives,
+        designs=args.designs,
     )
     print(f"wrote {args.out}/evaluation.md, evaluation.json and plots", file=sys.stderr)
     return 0

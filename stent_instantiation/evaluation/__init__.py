@@ -11,6 +11,13 @@ Owns metrics, the evaluation protocols and their reports (JSON, Markdown, plots)
   (``python -m stent_instantiation.evaluation.detection``);
 - ``detection_metrics``: its measures (IoU, recall and precision within 1 mm, centre
   error, false positives, latency);
+- ``calibration_fit``: the classifier's confidence model fitted on simulated frames
+  disjoint from the protocol's (``python -m stent_instantiation.evaluation.calibration_fit
+  --write`` writes ``classify/calibration_table.py``);
+- ``streams``: simulated streams solved frame by frame through the stream tracker
+  (``stent-instantiation evaluate --streams N``, docs/tracking.md);
+- ``drift_calibration``: the true-pose angle floor per graft and drift preset against the
+  paper's measured errors (``python -m stent_instantiation.evaluation.drift_calibration``);
 - ``compare``: two protocol runs compared frame by frame
   (``python -m stent_instantiation.evaluation.compare``);
 - ``graft_views``: the instantiated graft seen from two viewpoints, coloured by its

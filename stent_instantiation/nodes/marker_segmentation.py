@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 from sensor_msgs.msg import Image, PointCloud2
 
 from msg_adapters import MarkerDetections, markers_to_cloud, msg_to_image
@@ -173,9 +174,19 @@ class MarkerSegmentationNode(PipelineNode):
                 "image (noise only? the wrong marker_polarity?)"
             )
         cloud = markers_to_cloud(
-            MarkerDetections(det.uv, score=det.score),
+            # shape_probs (N, K): a shape-coded detector's per-detection shape likelihoods
+            MarkerDetections(det.uv, score=det.score, shape_probs=_shape_probs(det)),
             msg.header.stamp,
             self.source_frame_of(msg.header.frame_id),
         )
         self._pub.publish(cloud)
         return True
+
+
+def _shape_probs(det: Any) -> Any:
+    """The detections' ``(N, K)`` shape probabilities, None when the detector gives none."""
+    probs = getattr(det, "shape_probs", None)
+    if probs is None:
+        return None
+    probs = np.asarray(probs, dtype=float)
+    return probs if probs.ndim == 2 and len(probs) == len(det.uv) else None

@@ -331,6 +331,12 @@ class PipelineNode(LifecycleNode):
     def release(self) -> None:
         """Drop what :meth:`configure` loaded (override; publishers are destroyed here)."""
 
+    def on_transition(self) -> None:
+        """Called on every lifecycle transition that keeps the node (activate, deactivate).
+
+        Override to forget per-stream state (the ``segment_pose`` node's tracker).
+        """
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``configure``: validate the parameters and run :meth:`configure`."""
         self.configure_error = None
@@ -349,11 +355,13 @@ class PipelineNode(LifecycleNode):
         """``activate``: enable the lifecycle publishers and start processing frames."""
         result = super().on_activate(state)
         self.active = result == TransitionCallbackReturn.SUCCESS
+        self.on_transition()
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``deactivate``: stop processing; every loaded state is kept."""
         self.active = False
+        self.on_transition()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -3,7 +3,12 @@
 Subscribes ``stent/markers_2d`` (PointCloud2; ``segment``/``type`` given where known,
 -1 = classify automatically), runs :func:`stent_instantiation.pipeline.classify_frame`
 (a frame whose detections look like noise is rejected; warm-started from the previous
-frame's solution when ``warm_start``), refines the poses
+frame's solution when ``warm_start``) -- or, when ``tracking`` (the default), tracks the
+stream once a frame has locked on (:class:`stent_instantiation.classify.tracking.StreamTracker`:
+warm start from the locked poses, a constant-velocity motion model, re-verification
+every frame; docs/tracking.md), reset on a discontinuity (a stamp gap over
+``tracking_max_gap_s`` or backwards), a new design or view and every lifecycle
+transition -- then refines the poses
 (:func:`stent_instantiation.pipeline.refine_segment_poses`: four-marker segments
 checked against their neighbours, each pose with its segment's radial scale when
 ``radial_scale``, every pose checked for physical plausibility, docs/pose.md), optionally smooths
@@ -57,6 +62,7 @@ from msg_adapters import (
 )
 from stent_instantiation.classify import Classification
 from stent_instantiation.classify.noise_frame import NoiseFrameError
+from stent_instantiation.classify.tracking import StreamTracker
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import resolve_design
 from stent_instantiation.nodes.carm_source import CArmSource
@@ -91,6 +97,17 @@ PARAMS = (
         choices=GRAPH_FRAMES,
     ),
     Param("warm_start", True, "start each frame's classification from the previous one"),
+    Param(
+        "tracking",
+        True,
+        "track the stream once a frame locks on (re-verified every frame; docs/tracking.md)",
+    ),
+    Param(
+        "tracking_max_gap_s",
+        0.5,
+        "a stamp gap longer than this (s), or a stamp going backwards, resets the tracker",
+        bounds=(0.0, 3600.0),
+    ),
     Param("radial_scale", True, "estimate each segment's radial compression with its pose"),
     Param("smoothing_window", 1, "poses averaged per segment (1 = none)", bounds=(1, 30)),
     Param(
@@ -130,12 +147,18 @@ class SegmentPoseNode(PipelineNode):
         self._previous: Classification | None = None
         self._status_counts = {s.value: 0 for s in SegmentStatus}
         self._jumps = 0
+        self._tracker: StreamTracker | None = None
+        self._tracker_key: tuple[Any, ...] | None = None
+        self._last_stamp_ns: int | None = None
+        self._locks = 0
+        self._releases = 0
         super().__init__("segment_pose", PARAMS, **kwargs)
 
     def configure(self) -> None:
         """Load the design and the C-arm, start the smoother; create the topics."""
         self._set_design(load_design(resolve_design(self.param("design_file"))))
         self._previous = None
+        self._reset_tracking()
         self._smoother = self._new_smoother()
         self.carm_source = CArmSource(self, self._on_view_change)
         self._pub_status = self.output(DiagnosticArray, "stent/segment_status", RELIABLE_QOS)
@@ -144,9 +167,34 @@ class SegmentPoseNode(PipelineNode):
         self.subscribe(PointCloud2, "stent/markers_2d", self._on_markers, RELIABLE_QOS)
 
     def release(self) -> None:
-        """Drop the design, the warm start and the smoother's history."""
+        """Drop the design, the warm start, the tracker and the smoother's history."""
         self._design = None
         self._previous = None
+        self._reset_tracking()
+
+    def on_transition(self) -> None:
+        """A lifecycle transition (activate, deactivate) ends the stream being tracked."""
+        self._reset_tracking()
+
+    def _reset_tracking(self) -> None:
+        """Forget the stream: the next frame is classified cold."""
+        self._tracker = None
+        self._tracker_key = None
+        self._last_stamp_ns = None
+
+    def _tracker_for(self, carm: Any, stamp: Any) -> StreamTracker:
+        """The stream's tracker (a new one for a new design or view, or after a gap)."""
+        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        gap = self.param("tracking_max_gap_s") * 1e9
+        last = self._last_stamp_ns
+        if last is not None and (ns < last or ns - last > gap):
+            self._tracker = None
+        self._last_stamp_ns = ns
+        key = (id(self._design), _view_key(carm))
+        if self._tracker is None or self._tracker_key != key:
+            self._tracker = StreamTracker(self._design, carm)
+            self._tracker_key = key
+        return self._tracker
 
     def _new_smoother(self, changes: Mapping[str, Any] | None = None) -> PoseSmoother:
         """A smoother from the parameters, with ``changes`` (not yet set) taking precedence."""
@@ -166,6 +214,9 @@ class SegmentPoseNode(PipelineNode):
         if "design_file" in values:
             self._set_design(load_design(resolve_design(values["design_file"])))
             self._previous = None
+            self._reset_tracking()
+        if "tracking" in values:
+            self._reset_tracking()
         if "carm_file" in values:
             self.carm_source.set_file(values["carm_file"])
         if {"design_file", "smoothing_window", "jump_threshold_mm", "jump_threshold_deg"} & set(
@@ -183,6 +234,7 @@ class SegmentPoseNode(PipelineNode):
         # Camera-frame history means nothing in a new view.
         self._smoother.reset()
         self._previous = None
+        self._reset_tracking()
 
     def diagnostic_values(self) -> dict[str, Any]:
         """Design, C-arm updates, jumps and the running count of each segment status."""
@@ -190,6 +242,9 @@ class SegmentPoseNode(PipelineNode):
             "design": self._design.name if self._design is not None else "",
             "carm_updates": self.carm_source.updates if self.carm_source is not None else 0,
             "jumps": self._jumps,
+            "tracking_locked": bool(self._tracker is not None and self._tracker.state.locked),
+            "tracking_locks": self._locks,
+            "tracking_releases": self._releases,
             **{f"segments_{k}": v for k, v in self._status_counts.items()},
         }
 
@@ -206,23 +261,43 @@ class SegmentPoseNode(PipelineNode):
         config = InstantiatorConfig(
             radial_scale=RadialScaleConfig(enabled=self.param("radial_scale"))
         )
-        try:  # noise frames refused, isolated detections left out (as Instantiator.solve)
-            cls = classify_frame(
+        scores = None if np.all(np.isnan(markers.score)) else np.nan_to_num(markers.score, nan=0.0)
+        labelled = bool(np.any(known >= 0))
+        extra = {} if markers.shape_probs is None else {"shape_probs": markers.shape_probs}
+
+        def classify() -> Classification:
+            return classify_frame(
                 self._design,
                 carm,
                 markers.uv,
-                None if np.all(np.isnan(markers.score)) else np.nan_to_num(markers.score, nan=0.0),
+                scores,
                 previous=self._previous if self.param("warm_start") else None,
                 config=config,
-                known=known if np.any(known >= 0) else None,
+                known=known if labelled else None,
+                **extra,
             )
+
+        tracker = None
+        try:  # noise frames refused, isolated detections left out (as Instantiator.solve)
+            if self.param("tracking") and not labelled:
+                tracker = self._tracker_for(carm, msg.header.stamp)
+                track = tracker.step(markers.uv, classify, markers.shape_probs)
+                cls = track.classification
+                self._locks += track.event.endswith("lock")
+                self._releases += track.event.startswith("release")
+                for stage, ms in track.timings_ms.items():
+                    self.stats.add_latency(f"tracking_{stage}", ms)
+            else:
+                cls = classify()
         except NoiseFrameError as exc:
             self._previous = None
+            self._reset_tracking()
             raise FrameRejectedError(f"detections look like noise: {exc}") from exc
         for stage, ms in cls.timings_ms.items():
             self.stats.add_latency(f"classify_{stage}", ms)
         if cls.n_ok == 0 and not any(s.status == SegmentStatus.AMBIGUOUS for s in cls.segments):
             self._previous = None
+            self._reset_tracking()
             raise FrameRejectedError("no stent segment could be posed from the markers")
         self._previous = cls
         stamp = msg.header.stamp
@@ -242,7 +317,10 @@ class SegmentPoseNode(PipelineNode):
             )
         except ShapeError as exc:
             self._previous = None
+            self._reset_tracking()
             raise FrameRejectedError(str(exc)) from exc
+        if tracker is not None and tracker.state.locked:
+            tracker.set_radial_scale(refined.radial_scale)
         for s in statuses:
             self._status_counts[s.value] += 1
         valid = np.array(
@@ -321,3 +399,15 @@ class SegmentPoseNode(PipelineNode):
             node_name=self.get_name(),
             hardware_id=self.hardware_id(),
         )
+
+
+def _view_key(carm: Any) -> tuple[Any, ...]:
+    """What makes a view the same for the tracker: intrinsics, size, pose of the C-arm."""
+    return (
+        tuple(float(f) for f in carm.f_px),
+        tuple(float(c) for c in carm.principal_point_px),
+        tuple(int(x) for x in carm.image_size_px),
+        float(carm.primary_angle_deg),
+        float(carm.secondary_angle_deg),
+        float(carm.source_to_isocenter_mm),
+    )

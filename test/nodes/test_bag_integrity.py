@@ -354,12 +354,15 @@ def test_play_refuses_a_corrupt_bag_with_exit_2_and_one_line(tmp_path, shipped_b
     data = bytearray(shipped_bytes)
     data[3_000_000] ^= 0x04
     bad.write_bytes(data)
-    with pytest.raises(BagError, match="at byte"):
+    with pytest.raises(BagError, match="at byte") as info:
         BagPlayer(bad)  # before any node exists (no rclpy context needed)
+    # The chunk record holding the flipped byte: at most a chunk's length before it.
+    assert 3_000_000 - 2**20 < info.value.offset <= 3_000_000
     assert bag_play.main([str(bad), "--fast"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("play: error: cannot read bag "), err
-    assert str(bad) in err[0] and "CRC mismatch" in err[0] and "at byte 2936260" in err[0]
+    assert str(bad) in err[0] and "CRC mismatch" in err[0]
+    assert f"at byte {info.value.offset}" in err[0]
     assert cli_main.main(["play", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "at byte" in err[0], err

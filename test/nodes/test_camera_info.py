@@ -36,7 +36,6 @@ from msg_adapters.camera_info import (
     intrinsics_to_camera_info,
     uncorrected_distortion,
 )
-from stent_instantiation.classify import classify_markers
 from stent_instantiation.geometry.carm import load_carm
 from stent_instantiation.geometry.design import load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
@@ -45,7 +44,7 @@ from stent_instantiation.nodes.carm_source import carm_from_json
 from stent_instantiation.nodes.fluoro_ingest import camera_info_topic
 from stent_instantiation.nodes.pipeline_node import DIAGNOSTICS_TOPIC, RELIABLE_QOS
 from stent_instantiation.nodes.tools.graph_run import GraphHarness, read_bag_frames, stamp_key
-from stent_instantiation.pipeline import InstantiatorConfig, refine_segment_poses
+from stent_instantiation.pipeline import InstantiatorConfig, classify_frame, refine_segment_poses
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 BAG = Path(__file__).parents[1] / "data" / "sim_fenestrated.mcap"
@@ -94,12 +93,10 @@ def test_camera_info_topic_is_the_image_sibling() -> None:
     assert camera_info_topic("/image_raw") == "/camera_info"
 
 
-def _core_poses(carm, markers_msg, labeled_msg):
-    """The node's core calls (classification with the graph's labels, refinement)."""
-    markers = cloud_to_markers(labeled_msg, required=("u", "v"))
-    scores = cloud_to_markers(markers_msg).score
-    known = np.column_stack([markers.segment, markers.type])
-    cls = classify_markers(DESIGN, carm, markers.uv, scores, known=known)
+def _core_poses(carm, markers_msg):
+    """The node's core calls (a cold classification of the frame's markers, refinement)."""
+    markers = cloud_to_markers(markers_msg)
+    cls = classify_frame(DESIGN, carm, markers.uv, markers.score)
     markers_local = np.stack([DESIGN.segment_markers_local(i) for i in range(len(DESIGN.segments))])
     refined = refine_segment_poses(
         DESIGN, carm, markers.uv, cls, InstantiatorConfig(), markers_local
@@ -119,6 +116,8 @@ def test_camera_info_with_other_intrinsics_changes_the_poses_accordingly() -> No
     args = (
         *("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true"),
         *("-p", "warm_start:=false", "-p", "camera_info_wait_s:=2.0"),
+        # each frame classified on its own, as the core reference below (no tracking)
+        *("-p", "tracking:=false"),
     )
     with GraphHarness(94, ros_arguments=args) as g:
         info_pub = g.sink.create_publisher(CameraInfo, "fluoro/camera_info", RELIABLE_QOS)
@@ -159,8 +158,8 @@ def test_camera_info_with_other_intrinsics_changes_the_poses_accordingly() -> No
         out = outputs[stamp_key(f.image.header)]
         poses = out.segment_poses()
         assert poses.valid.sum() >= 4
-        R, t = _core_poses(other_carm, out.markers_2d, out.labeled)
-        _, t0 = _core_poses(carm, out.markers_2d, out.labeled)
+        R, t = _core_poses(other_carm, out.markers_2d)
+        _, t0 = _core_poses(carm, out.markers_2d)
         v = poses.valid
         assert np.allclose(poses.t_mm[v], t[v], atol=1e-3)
         assert np.allclose(poses.R[v], R[v], atol=1e-6)

@@ -33,3 +33,32 @@ def test_the_demo_publishes_ambiguous_segments_and_the_report_says_why() -> None
     md = demo_job._markdown(_report())
     assert demo_job.AMBIGUOUS_NOTE in md
     assert "publish_ambiguous: true" in md and "#15" in md
+
+
+def test_the_report_gives_the_ok_share_after_the_lock_and_the_wrong_ok_count() -> None:
+    r = _report()
+    r["stream_statuses"] = {
+        "settle_s": 0.5,
+        "statuses": 110,
+        "ok": 88,
+        "wrong_and_ok": 1,
+        "unjudged_ok": 0,
+        "ok_fraction": 0.8,
+        "wrong_given_ok": 1 / 88,
+    }
+    md = demo_job._markdown(r)
+    assert "After the first 0.5 s" in md
+    assert "**88 of 110 segment statuses `ok` (80.0 %)**" in md
+    assert "wrong and `ok`: 1 of 88 judged `ok` statuses (1.14 %)" in md
+
+
+def test_the_demo_design_is_the_plain_graft_and_the_coded_one_builds() -> None:
+    from stent_instantiation.geometry.design import load_design
+    from stent_instantiation.geometry.mesh import build_mesh
+    from stent_instantiation.io.resources import resolve_design
+    from stent_instantiation.shape.builder import ShapeBuilder
+
+    assert demo_job.demo_design() == demo_job.DEMO_DESIGN == "fenestrated"
+    coded = load_design(resolve_design(demo_job.CODED_DEMO_DESIGN))
+    assert coded.shape_coded
+    ShapeBuilder(coded, build_mesh(coded, 4.0, 6.0, 4))  # the --design option works

@@ -3,10 +3,11 @@ parameters, the isocenter frame, and the nodes in separate processes.
 
 Every test runs DDS on loopback in a domain of its own (domain ids 131-139).
 
-The shipped bag's segments are all ``ambiguous`` today (calibrating ``ok`` is issue #15):
-with the safe default ``publish_ambiguous: false`` the graph publishes no pose for them,
-so every test that replays the bag and checks poses or paths sets
-``publish_ambiguous:=true`` (:data:`REPLAY`); one test checks the default itself.
+Some of the shipped bag's segments are ``ambiguous`` (the first frames, before the stream
+locks on, and segments the tracker cannot verify; docs/tracking.md): with the safe default
+``publish_ambiguous: false`` the graph publishes no pose for them, so every test that
+replays the bag and checks every frame's poses or paths sets ``publish_ambiguous:=true``
+(:data:`REPLAY`); one test checks the default itself.
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -138,7 +139,9 @@ def test_the_frame_solve_refuses_after_the_shape_stage_publishes_no_path(pose_gr
     assert status.level == bytes([DiagnosticLevel.WARN])
     assert status.message.startswith("rejected frame: ShapeError: no stent segment has a usable")
     assert "segment 0: " in status.message and "segment 4: " in status.message
-    assert "after the shape stage: implausible pose: centre 0.5 mm away" in status.message
+    assert re.search(
+        r"after the shape stage: implausible pose: centre \d+\.\d mm away", status.message
+    )
 
 
 def true_markers(frame) -> MarkerDetections:

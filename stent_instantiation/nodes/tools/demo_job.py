@@ -5,11 +5,13 @@
    bag given with ``--bag``.
 2. Bring up the four nodes in this process (DDS on loopback, the domain of
    ``ROS_DOMAIN_ID``), publish the bag's frames as fast as the graph takes them, and
-   collect every output. The demo sets ``publish_ambiguous: true``
-   (:data:`DEMO_PARAMETERS`): the simulated stream's segments come out ``ambiguous``
-   until the classifier's confidence is calibrated (issue #15), and the node's safe
-   default (``false``, ok segments only) would publish no pose and no path; the report
-   says so.
+   collect every output. ``segment_pose`` tracks the stream (docs/tracking.md): once a
+   frame locks on, re-verified segments are ``ok``. The demo sets ``publish_ambiguous:
+   true`` (:data:`DEMO_PARAMETERS`) so that the frames before the lock, and segments the
+   tracker cannot verify, still get a pose and a path; the report says so, and gives the
+   share of ``ok`` statuses after the first 0.5 s and how many of them are wrong (against
+   the bag's ground truth). The stream's design is the plain fenestrated graft
+   (:data:`DEMO_DESIGN`; why not the shape-coded one yet: there).
 3. Write, under ``OUT``:
 
    - ``overlays/frame_NNN.png``: the frame with the detected markers (circles), the
@@ -84,8 +86,14 @@ def run_demo_job(
     bag: str | Path | None = None,
     seed: int = 0,
     log: TextIO = sys.stderr,
+    design: str | None = None,
 ) -> dict[str, Any]:
-    """Run the job (module docstring); returns the report document."""
+    """Run the job (module docstring); returns the report document.
+
+    ``design``: the simulated stream's design (default :func:`demo_design`, the plain
+    fenestrated graft; ``"fenestrated_coded"`` for shape-coded markers, with the shapes
+    network). Not used with ``bag``.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     print("[1/4] reference meshes of the shipped designs", file=log)
@@ -94,8 +102,9 @@ def run_demo_job(
         from stent_instantiation.nodes.tools.bag_record import record_sim
 
         bag = out / "stream.mcap"
-        print(f"[2/4] recording {frames} simulated frames into {bag}", file=log)
-        record_sim(bag, "fenestrated", n_frames=frames, seed=seed, overwrite=True, progress=log)
+        design = design or demo_design()
+        print(f"[2/4] recording {frames} simulated frames of {design} into {bag}", file=log)
+        record_sim(bag, design, n_frames=frames, seed=seed, overwrite=True, progress=log)
     else:
         print(f"[2/4] using the bag {bag}", file=log)
     bag_frames = read_bag_frames(str(bag))
@@ -107,7 +116,7 @@ def run_demo_job(
 
     print(f"[3/4] running the graph on {len(bag_frames)} frames", file=log)
     domain = int(os.environ.get("ROS_DOMAIN_ID", "57"))
-    params = ("-p", f"design_file:={design_name}", *DEMO_PARAMETERS)
+    params = ("-p", f"design_file:={design_name}", *DEMO_PARAMETERS, *_shapes_model(design))
     holes = [h.name for h in design.holes]
     with GraphHarness(domain, target_names=holes, ros_arguments=params) as g:
         g.nodes[3].set_parameters([_param("mesh_period_s", 0.0)])
@@ -144,6 +153,7 @@ def run_demo_job(
     _write_full_mesh(out / "meshes" / "final_full.ply", outputs, design)
     _write_targets(out, bag_frames, outputs)
     report = _report(bag, design, bag_frames, outputs, accuracy, stages, counts, wall_s)
+    report["stream_statuses"] = stream_status_summary(bag_frames, outputs, design)
     report["pictures"] = _write_pictures(out, bag_frames, outputs, builder, carm, log)
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     (out / "report.md").write_text(_markdown(report), encoding="utf-8")
@@ -156,12 +166,117 @@ def run_demo_job(
 DEMO_PARAMETERS = ("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true")
 #: What report.md says about ``publish_ambiguous`` (the demo overrides the safe default).
 AMBIGUOUS_NOTE = (
-    "This demo runs `segment_pose` with `publish_ambiguous: true`: on this simulated "
-    "stream the segments come out `ambiguous` (the classifier's confidence is not "
-    "calibrated yet, issue #15), and with the node's safe default (`false`: only `ok` "
-    "segments are posed) the graph would publish no pose and no target path. A "
-    "deployment keeps the default until `ok` is calibrated."
+    "This demo runs `segment_pose` with `publish_ambiguous: true`, so that the frames "
+    "before the stream locks on, and the segments the tracker cannot verify in a frame, "
+    "still get a pose and a target path; their status stays `ambiguous`. A deployment "
+    "keeps the node's safe default (`false`): only `ok` segments -- re-verified in every "
+    "frame by the stream tracker (docs/tracking.md, issue #15) -- reach the planner."
 )
+#: The demo stream's design. The plain fenestrated graft: with the shipped shapes network
+#: (shape accuracy 66 %, bars read right 19 %, docs/detection.md "Shape-coded markers")
+#: the shape-coded stream gave fewer `ok` statuses than the plain one (9 % against 80 %
+#: after 0.5 s, seed 0), so shape coding is opt-in until that network is better:
+#: ``stent-instantiation demo --design fenestrated_coded``.
+DEMO_DESIGN = "fenestrated"
+#: The shape-coded variant of the demo's graft.
+CODED_DEMO_DESIGN = "fenestrated_coded"
+#: Statuses of the frames before this time (s from the first frame) are not counted in
+#: the report's "after the first 0.5 s" figure (the stream locks on in that time).
+SETTLE_S = 0.5
+#: A detection is the marker it is labelled as when within this distance of the true
+#: marker's centre (px at the image; about 1 mm at the isocentre of the shipped C-arm).
+MATCH_GATE_PX = 2.0
+
+
+def demo_design() -> str:
+    """The default design of the demo stream (:data:`DEMO_DESIGN`)."""
+    return DEMO_DESIGN
+
+
+def _shapes_model(design: Design) -> tuple[str, ...]:
+    """``-p model_path:=...`` of the shipped shapes network for a shape-coded design."""
+    if not getattr(design, "shape_coded", False):
+        return ()
+    try:
+        from stent_instantiation.detect.onnx_backend import SHAPES_MODEL_PATH
+    except ImportError:
+        return ()
+    return ("-p", f"model_path:={SHAPES_MODEL_PATH}") if SHAPES_MODEL_PATH.is_file() else ()
+
+
+def _stamp_s(bf: BagFrame) -> float:
+    st = bf.image.header.stamp
+    return st.sec + 1e-9 * st.nanosec
+
+
+def stream_status_summary(
+    frames: list[BagFrame], outputs: list[FrameOutputs], design: Design
+) -> dict[str, Any]:
+    """The statuses after the first :data:`SETTLE_S` s, and how many ``ok`` ones are wrong.
+
+    A frame's segment is *right* when the detections ``segment_pose`` labelled with it
+    (``stent/markers_2d_labeled``) are exactly the true markers' (each within
+    :data:`MATCH_GATE_PX` of the true centre in the bag's ground truth,
+    :func:`~stent_instantiation.sim.detections.segments_correct`); a frame without
+    ground truth or labels counts its ``ok`` statuses as not judged.
+    """
+    from stent_instantiation.sim.detections import match_detections, segments_correct
+
+    n, m = len(design.segments), len(design.markers)
+    out = {
+        "settle_s": SETTLE_S,
+        "statuses": 0,
+        "ok": 0,
+        "wrong_and_ok": 0,
+        "unjudged_ok": 0,
+        "ok_fraction": float("nan"),
+        "wrong_given_ok": float("nan"),
+    }
+    if not frames:
+        return out
+    t0 = _stamp_s(frames[0])
+    for bf, fo in zip(frames, outputs, strict=True):
+        if _stamp_s(bf) - t0 < SETTLE_S - 1e-6:
+            continue
+        row = _status_row(fo, n)
+        out["statuses"] += n
+        ok = np.array([r == SegmentStatus.OK for r in row])
+        out["ok"] += int(ok.sum())
+        right = _right_segments(bf, fo, n, m, match_detections, segments_correct)
+        if right is None:
+            out["unjudged_ok"] += int(ok.sum())
+            continue
+        out["wrong_and_ok"] += int((ok & ~right).sum())
+    if out["statuses"]:
+        out["ok_fraction"] = out["ok"] / out["statuses"]
+    judged = out["ok"] - out["unjudged_ok"]
+    if judged:
+        out["wrong_given_ok"] = out["wrong_and_ok"] / judged
+    return out
+
+
+def _right_segments(bf, fo, n, m, match_detections, segments_correct) -> np.ndarray | None:
+    """``(n,)`` bool per segment, or None without ground truth or labels."""
+    if fo.labeled is None or not bf.gt_frame_json:
+        return None
+    try:
+        gt = json.loads(bf.gt_frame_json)
+        truth_uv = np.full((n, m, 2), np.nan)
+        for mk in gt["markers"]:
+            truth_uv[int(mk["segment"]), int(mk["type"])] = (float(mk["u"]), float(mk["v"]))
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+    labeled = cloud_to_markers(fo.labeled, required=("u", "v"))
+    truth = match_detections(labeled.uv, np.nan_to_num(truth_uv, nan=-1e6), MATCH_GATE_PX)
+    chosen = []
+    for i in range(n):
+        det = np.full(m, -1, dtype=np.int64)
+        for d in np.flatnonzero(labeled.segment == i):
+            k = int(labeled.type[d])
+            if 0 <= k < m:
+                det[k] = d
+        chosen.append(det)
+    return segments_correct(chosen, [not (c >= 0).any() for c in chosen], truth)
 
 
 def _param(name: str, value: Any) -> Any:
@@ -442,6 +557,7 @@ def _markdown(r: dict[str, Any]) -> str:
         "Segment statuses over all frames: "
         + ", ".join(f"{v} {k}" for k, v in sorted(r["segment_statuses"].items())),
         "",
+        *_stream_markdown(r.get("stream_statuses")),
         AMBIGUOUS_NOTE,
         "",
         "## Latency, image published -> target paths received (one frame in flight)",
@@ -470,6 +586,23 @@ def _markdown(r: dict[str, Any]) -> str:
         "with red centres), `meshes/`, `targets.json`, `targets.csv`, `designs/`.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _stream_markdown(st: dict[str, Any] | None) -> list[str]:
+    """The report's lines on the statuses after the stream locked on (none without)."""
+    if not st or not st.get("statuses"):
+        return []
+    wrong = st["wrong_given_ok"]
+    judged = st["ok"] - st["unjudged_ok"]
+    return [
+        f"After the first {st['settle_s']:g} s (the stream locks on, docs/tracking.md): "
+        f"**{st['ok']} of {st['statuses']} segment statuses `ok` "
+        f"({100 * st['ok_fraction']:.1f} %)**; wrong and `ok`: {st['wrong_and_ok']} of "
+        f"{judged} judged `ok` statuses"
+        + (f" ({100 * wrong:.2f} %)" if judged else "")
+        + " (labels checked against the bag's ground truth).",
+        "",
+    ]
 
 
 def _pictures_markdown(p: dict[str, Any]) -> list[str]:
