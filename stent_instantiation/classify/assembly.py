@@ -194,7 +194,8 @@ def _calibrated(
     """Statuses and confidences from the calibrated probabilities ``p (n,)``.
 
     A posed segment is ``ok`` iff ``p >= ok_probability`` (the config's, else the
-    model's); its confidence is ``p`` (capped below 0.5 when ``ambiguous``).
+    model's), ``failed`` if ``p < fail_probability``, else ``ambiguous``; its confidence
+    is ``p`` (capped below 0.5 when ``ambiguous``, 0 when ``failed``).
     """
     tau = cfg.ok_probability if cfg.ok_probability is not None else model.ok_probability
     out = []
@@ -206,6 +207,14 @@ def _calibrated(
             out.append(
                 replace(
                     s, status=SegmentStatus.OK, confidence=float(pi), reason="", p_right=float(pi)
+                )
+            )
+        elif pi < cfg.fail_probability:
+            note = f"calibrated P(right) {pi:.3f} < {cfg.fail_probability:g}: almost surely wrong"
+            reason = f"{note}; {s.reason}" if s.reason else note
+            out.append(
+                replace(
+                    s, status=SegmentStatus.FAILED, confidence=0.0, reason=reason, p_right=float(pi)
                 )
             )
         else:

@@ -104,6 +104,10 @@ class ClassifierConfig:
             ``ok_probability``; False: the margin rule of earlier versions.
         ok_probability: the calibrated probability threshold of ``ok`` (None: the
             calibration table's, chosen for <= 0.1 % wrong ``ok`` on its fitting set).
+        fail_probability: a posed segment whose calibrated probability of being right is
+            below this is ``failed``, not ``ambiguous`` (nothing that is almost surely
+            wrong is published, even with ``publish_ambiguous``; e.g. a pattern found in
+            a frame of noise). 0 turns it off.
         ok_rms_px: largest RPnP reprojection RMS (px) of an ``ok`` segment.
         max_rms_px: largest RMS of any pose; above it the segment is ``failed``.
         pose_solver: ``"rpnp"`` (batched RPnP, refined) or ``"gauss_newton"`` (refine
@@ -173,6 +177,7 @@ class ClassifierConfig:
     score_max_cost: float = 3.0
     calibrated: bool = True
     ok_probability: float | None = None
+    fail_probability: float = 0.01
     ok_rms_px: float = 4.0
     max_rms_px: float = 8.0
     pose_solver: str = "rpnp"
@@ -257,6 +262,14 @@ class ClassifierConfig:
             raise ClassificationError(
                 f"ClassifierConfig.ok_probability must be None or in (0, 1), got "
                 f"{self.ok_probability!r}"
+            )
+        if not (
+            isinstance(self.fail_probability, (int, float))
+            and 0.0 <= self.fail_probability < (self.ok_probability or 1.0)
+        ):
+            raise ClassificationError(
+                f"ClassifierConfig.fail_probability must be in [0, ok_probability), got "
+                f"{self.fail_probability!r}"
             )
         if not self.similarity_min_scale < self.similarity_max_scale:
             raise ClassificationError(

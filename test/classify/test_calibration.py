@@ -172,3 +172,13 @@ def test_scores_are_evidence_not_a_filter(carm):
     assert res.segments[3].detections[2] == det.gt[3, 2]
     with pytest.raises(ClassificationError, match="scores"):
         classify_markers(design, view, det.uv, scores[:-1])
+
+
+def test_fail_probability_is_validated() -> None:
+    from stent_instantiation.classify import ClassificationError, ClassifierConfig
+
+    assert ClassifierConfig().fail_probability == 0.01
+    ClassifierConfig(fail_probability=0.0)  # off
+    for bad in (-0.1, 0.995, float("nan"), "0.1"):
+        with pytest.raises(ClassificationError, match="fail_probability"):
+            ClassifierConfig(fail_probability=bad, ok_probability=0.99)

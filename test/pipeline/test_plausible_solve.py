@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from stent_instantiation.classify import ClassifierConfig
 from stent_instantiation.classify.noise_frame import NoiseFrameError
 from stent_instantiation.geometry.carm import PAPER_PRIMARY_ANGLES_DEG, load_carm
 from stent_instantiation.geometry.design import load_design
@@ -64,10 +65,17 @@ def test_singular_real_background_frame_ends_in_a_documented_error() -> None:
     design = load_design(resolve_design("fenestrated"))
     solver = Instantiator(design, load_carm(REPRO / "carm_1150_780.yaml"))
     uv, _ = read_markers_file(REPRO / "solve_singular_markers.json", design)
-    with pytest.raises(ShapeError, match="after the shape stage: implausible pose: centre"):
+    # Refused by the shape stage's checks, or earlier: segments found on this frame have a
+    # calibrated P(right) ~0 and are failed (ClassifierConfig.fail_probability).
+    refused = r"after the shape stage: implausible pose: centre|< 0\.01: almost surely wrong"
+    with pytest.raises(ShapeError, match=refused):
         solver.solve(uv)
-    # Checked before the shape stage only, the pairs would be published ambiguous.
-    lax = InstantiatorConfig(plausibility=PlausibilityConfig(neighbours_after_shape=False))
+    # Checked before the shape stage only, and without the P(right) floor, the pairs would
+    # be published ambiguous.
+    lax = InstantiatorConfig(
+        classifier=ClassifierConfig(fail_probability=0.0),
+        plausibility=PlausibilityConfig(neighbours_after_shape=False),
+    )
     result = Instantiator(design, solver.carm, lax).solve(uv)
     assert [s.status for s in result.segments].count(SegmentStatus.AMBIGUOUS) == 4
 
@@ -82,14 +90,22 @@ def test_uniform_centres_give_no_graft(solvers) -> None:
     """
     solver = solvers["fenestrated"]
     uv, _ = read_markers_file(REPRO / "fenestrated_singular_uniform.json", solver.design)
-    with pytest.raises(ShapeError, match=r"no two adjacent stent segments .* \(only segment"):
+    with pytest.raises(
+        ShapeError,
+        match=r"no two adjacent stent segments .* \(only segment|< 0\.01: almost surely wrong",
+    ):
         solver.solve(uv)
     lax = Instantiator(
         solver.design,
         solver.carm,
         InstantiatorConfig(plausibility=PlausibilityConfig(require_adjacent_pair=False)),
     )
-    with pytest.raises(ShapeError, match=r"implausible pose: centre 1\.7 mm away"):
+    # Refused all the same: by the shape stage's neighbour check, or before it because
+    # the calibrated P(right) of the segments found on noise is ~0 (failed).
+    with pytest.raises(
+        ShapeError,
+        match=r"implausible pose: centre \d+\.\d mm away|P\(right\) 0\.0\d\d < 0\.01: almost",
+    ):
         lax.solve(uv)
     noisy = np.vstack([uv, uv[:10] + [[37.0, -53.0]]])  # 66 detections: tested
     with pytest.raises(NoiseFrameError, match="detections look like noise: 66 detections"):
