@@ -128,7 +128,7 @@ def _assemble(
     kind = "plain" if frame.shape_probs is None else "shape"
     model = shipped_model(kind) if cfg.calibrated else None
     if model is not None:
-        segments = _calibrated(segments, model.probability(features), model, cfg)
+        segments = _calibrated(segments, model.probability(features), model, cfg, frame.widened)
     elif cfg.ok_needs_neighbours:
         segments = _neighbour_rule(segments)
     return Classification(
@@ -190,12 +190,14 @@ def _calibrated(
     p: np.ndarray,
     model: CalibrationModel,
     cfg: ClassifierConfig,
+    widened: bool = False,
 ) -> list[SegmentAssignment]:
     """Statuses and confidences from the calibrated probabilities ``p (n,)``.
 
     A posed segment is ``ok`` iff ``p >= ok_probability`` (the config's, else the
-    model's), ``failed`` if ``p < fail_probability``, else ``ambiguous``; its confidence
-    is ``p`` (capped below 0.5 when ``ambiguous``, 0 when ``failed``).
+    model's), ``failed`` if ``p < fail_probability`` in a frame the drift check classified
+    with the wide model (``widened``), else ``ambiguous``; its confidence is ``p``
+    (capped below 0.5 when ``ambiguous``; a ``failed`` one has no pose and confidence 0).
     """
     tau = cfg.ok_probability if cfg.ok_probability is not None else model.ok_probability
     out = []
@@ -209,13 +211,14 @@ def _calibrated(
                     s, status=SegmentStatus.OK, confidence=float(pi), reason="", p_right=float(pi)
                 )
             )
-        elif pi < cfg.fail_probability:
-            note = f"calibrated P(right) {pi:.3f} < {cfg.fail_probability:g}: almost surely wrong"
+        elif widened and pi < cfg.fail_probability:
+            note = (
+                f"calibrated P(right) {pi:.3f} < {cfg.fail_probability:g}: almost surely "
+                "wrong (wide drift model)"
+            )
             reason = f"{note}; {s.reason}" if s.reason else note
             out.append(
-                replace(
-                    s, status=SegmentStatus.FAILED, confidence=0.0, reason=reason, p_right=float(pi)
-                )
+                replace(_failed_segment(s.index, len(s.detections), reason), p_right=float(pi))
             )
         else:
             note = f"calibrated P(right) {pi:.3f} < {tau:.3f}"

@@ -104,10 +104,11 @@ class ClassifierConfig:
             ``ok_probability``; False: the margin rule of earlier versions.
         ok_probability: the calibrated probability threshold of ``ok`` (None: the
             calibration table's, chosen for <= 0.1 % wrong ``ok`` on its fitting set).
-        fail_probability: a posed segment whose calibrated probability of being right is
-            below this is ``failed``, not ``ambiguous`` (nothing that is almost surely
-            wrong is published, even with ``publish_ambiguous``; e.g. a pattern found in
-            a frame of noise). 0 turns it off.
+        fail_probability: in a frame the drift check classified with the wide drift
+            model, a posed segment whose calibrated probability of being right is below
+            this is ``failed``, not ``ambiguous`` (the wide model finds patterns in frames
+            of noise; nothing almost surely wrong is published, even with
+            ``publish_ambiguous``). 0 turns it off.
         ok_rms_px: largest RPnP reprojection RMS (px) of an ``ok`` segment.
         max_rms_px: largest RMS of any pose; above it the segment is ``failed``.
         pose_solver: ``"rpnp"`` (batched RPnP, refined) or ``"gauss_newton"`` (refine

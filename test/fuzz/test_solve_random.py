@@ -127,4 +127,8 @@ def test_repro_inputs_end_cleanly(carm, name, markers, carm_file) -> None:
         Instantiator(design, view).solve(uv, known=known if (known >= 0).any() else None)
     message = str(err.value)
     assert "\n" not in message
-    assert "implausible pose" in message or "no two adjacent" in message
+    assert (
+        "implausible pose" in message
+        or "no two adjacent" in message
+        or "almost surely wrong (wide drift model)" in message
+    )
