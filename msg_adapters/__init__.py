@@ -58,6 +58,7 @@ from msg_adapters.markers_2d import (
 from msg_adapters.mesh import (
     DEFAULT_MESH_COLOR,
     DEFAULT_MESH_NS,
+    MeshSerializer,
     marker_to_triangles,
     mesh_to_marker,
     mesh_to_marker_bytes,
@@ -65,7 +66,12 @@ from msg_adapters.mesh import (
     mesh_to_shape_msg_bytes,
     shape_msg_to_mesh,
 )
-from msg_adapters.path import path_to_polyline, polyline_to_path, tangent_quaternions
+from msg_adapters.path import (
+    path_to_polyline,
+    polyline_to_path,
+    polyline_to_path_bytes,
+    tangent_quaternions,
+)
 from msg_adapters.poses import (
     FAILED_ENCODINGS,
     SegmentPoses,
@@ -80,7 +86,9 @@ from msg_adapters.poses import (
 from msg_adapters.rviz import (
     delete_all_marker,
     polylines_to_marker_array,
+    polylines_to_marker_array_bytes,
     targets_to_marker_array,
+    targets_to_marker_array_bytes,
 )
 from msg_adapters.segment_status import (
     SegmentReport,
@@ -119,6 +127,7 @@ __all__ = [
     "Intrinsics",
     "MarkerDetections",
     "MeshConversionError",
+    "MeshSerializer",
     "MessageConversionError",
     "PathConversionError",
     "PointCloudConversionError",
@@ -155,7 +164,9 @@ __all__ = [
     "msg_to_segment_statuses",
     "path_to_polyline",
     "polyline_to_path",
+    "polyline_to_path_bytes",
     "polylines_to_marker_array",
+    "polylines_to_marker_array_bytes",
     "pose_indices",
     "pose_to_msg",
     "poses_to_msg",
@@ -170,6 +181,7 @@ __all__ = [
     "status_values",
     "tangent_quaternions",
     "targets_to_marker_array",
+    "targets_to_marker_array_bytes",
     "tf_message_class",
     "transform_to_carm",
 ]

@@ -14,6 +14,13 @@ marker's ``scale`` and ``pose`` (as RViz does) and returns unwelded triangles.
 ``shape_msgs/Mesh`` (``stent/graft_mesh_shape``, planners): ``vertices`` (metres) and
 one ``MeshTriangle`` per face (shared vertices, no header, no colour): the same vertices
 and faces as the Marker, whose ``points`` are ``vertices[faces]``.
+
+Per-frame serialisation (``graft_mesh``: the faces never change, only the vertices do):
+:class:`MeshSerializer` checks the faces once and keeps what does not change (the flat
+triangle-list index ``faces.ravel()``, the shape_msgs triangle bytes, the Marker's
+serialised template per frame id, :mod:`msg_adapters.cdr_template`); each frame it checks
+the vertices and writes their bytes. :func:`mesh_to_marker_bytes` and
+:func:`mesh_to_shape_msg_bytes` are the one-off forms.
 """
 
 from __future__ import annotations
@@ -27,9 +34,19 @@ from shape_msgs.msg import Mesh, MeshTriangle
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
+from msg_adapters.cdr_template import (
+    SEQUENCE,
+    SplicedTemplate,
+    TemplateCache,
+    TemplateError,
+    sentinel_point,
+    sentinel_stamp,
+    serialize,
+    stamp_bytes,
+)
 from msg_adapters.errors import MeshConversionError, PoseConversionError
 from msg_adapters.frames import XRAY_SOURCE_FRAME
-from msg_adapters.header import StampLike, make_header
+from msg_adapters.header import StampLike, make_header, make_stamp
 from msg_adapters.poses import quaternion_to_rotation
 from msg_adapters.units import m_to_mm, mm_to_m
 
@@ -40,13 +57,25 @@ DEFAULT_MESH_NS = "stent_graft"
 """Default marker namespace."""
 
 
-def _check_mesh(vertices_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Validated float64 ``(V, 3)`` vertices and int64 ``(F, 3)`` faces."""
+def _check_vertices(vertices_mm: np.ndarray) -> np.ndarray:
+    """Validated float64 ``(V, 3)`` vertices."""
     vertices = np.asarray(vertices_mm, dtype=np.float64)
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise MeshConversionError(f"vertices_mm: expected shape (V, 3), got {vertices.shape}")
     if not np.all(np.isfinite(vertices)):
         raise MeshConversionError("vertices_mm: contains non-finite values")
+    return vertices
+
+
+def _index_range_error(n_vertices: int, low: int, high: int) -> MeshConversionError:
+    return MeshConversionError(
+        f"faces: indices must lie in [0, {n_vertices - 1}], got [{low}, {high}]"
+    )
+
+
+def _check_mesh(vertices_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Validated float64 ``(V, 3)`` vertices and int64 ``(F, 3)`` faces."""
+    vertices = _check_vertices(vertices_mm)
     f = np.asarray(faces)
     if f.size == 0:
         f = f.reshape(0, 3).astype(np.int64)
@@ -56,10 +85,7 @@ def _check_mesh(vertices_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
         )
     f = f.astype(np.int64)
     if f.size and (f.min() < 0 or f.max() >= len(vertices)):
-        raise MeshConversionError(
-            f"faces: indices must lie in [0, {len(vertices) - 1}], got "
-            f"[{int(f.min())}, {int(f.max())}]"
-        )
+        raise _index_range_error(len(vertices), int(f.min()), int(f.max()))
     return vertices, f
 
 
@@ -124,8 +150,137 @@ def mesh_to_marker(
     return msg
 
 
-#: A value no real coordinate takes: marks the points sequence in a serialised template.
-_SENTINEL = np.array([1.234567891e300, -2.345678912e300, 3.456789123e300], "<f8").tobytes()
+class MeshSerializer:
+    """CDR bytes of one mesh topology's Marker and ``shape_msgs/Mesh``, frame after frame.
+
+    The faces are checked once here (integer ``(F, 3)``, non-negative, at most uint32);
+    each call checks the vertices (``(V, 3)``, finite, ``V`` above every face index) and
+    writes their bytes into the precomputed layout (module docstring). The bytes
+    deserialise to messages equal field by field to :func:`mesh_to_marker` and
+    :func:`mesh_to_shape_msg` of the same arrays (the same float64 values).
+
+    Args:
+        faces: ``(F, 3)`` integer vertex indices (kept: :attr:`faces`).
+        ns, marker_id, color: the Marker's, as :func:`mesh_to_marker`.
+
+    Raises:
+        MeshConversionError: bad faces, ``ns`` / ``marker_id`` or colour.
+    """
+
+    def __init__(
+        self,
+        faces: np.ndarray,
+        *,
+        ns: str = DEFAULT_MESH_NS,
+        marker_id: int = 0,
+        color: Sequence[float] = DEFAULT_MESH_COLOR,
+    ) -> None:
+        self.faces = faces
+        f = np.asarray(faces)
+        if f.size == 0:
+            f = f.reshape(0, 3).astype(np.int64)
+        if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
+            raise MeshConversionError(
+                f"faces: expected an integer (F, 3) array, got {f.dtype} {f.shape}"
+            )
+        f = f.astype(np.int64)
+        self._low = int(f.min()) if f.size else 0
+        self._high = int(f.max()) if f.size else -1
+        if self._low < 0:
+            raise _index_range_error(self._high + 1, self._low, self._high)
+        if not isinstance(ns, str) or isinstance(marker_id, bool) or not isinstance(marker_id, int):
+            raise MeshConversionError(
+                f"ns/marker_id: expected str and int, got {ns!r}, {marker_id!r}"
+            )
+        _color(color)
+        self._ns, self._id, self._color = ns, marker_id, tuple(color)
+        self._flat = np.ascontiguousarray(f.ravel(), dtype=np.intp)
+        self._shape_head = None
+        if self._high <= 2**32 - 1:
+            self._shape_head = b"".join(
+                (
+                    b"\x00\x01\x00\x00",
+                    len(f).to_bytes(4, "little"),
+                    np.ascontiguousarray(f, dtype="<u4").tobytes(),
+                )
+            )
+        self._pad = bytes(4) if len(f) % 2 else b""
+        self._templates = TemplateCache(self._template, size=8)
+
+    def _template(self, frame_id: str) -> SplicedTemplate:
+        def build(k: int) -> Marker:
+            msg = mesh_to_marker(
+                np.zeros((3, 3)),
+                np.array([[0, 1, 2]]),
+                (0, 0),
+                frame_id,
+                ns=self._ns,
+                marker_id=self._id,
+                color=self._color,
+            )
+            msg.header.stamp = sentinel_stamp()
+            msg.points = [sentinel_point() for _ in range(k)]
+            return msg
+
+        return SplicedTemplate(build, [(SEQUENCE, 1)], stamps=1)
+
+    def _vertices(self, vertices_mm: np.ndarray) -> np.ndarray:
+        vertices = _check_vertices(vertices_mm)
+        if self._high >= len(vertices):
+            raise _index_range_error(len(vertices), self._low, self._high)
+        return vertices
+
+    def marker_bytes(
+        self, vertices_mm: np.ndarray, stamp: StampLike, frame_id: str = XRAY_SOURCE_FRAME
+    ) -> bytes:
+        """The serialised TRIANGLE_LIST ``Marker`` of :func:`mesh_to_marker`.
+
+        Raises:
+            MeshConversionError: bad vertices, a face index beyond them.
+        """
+        vertices = self._vertices(vertices_mm)
+        time = stamp_bytes(make_stamp(stamp))
+        tpl = None
+        if len(self._flat) and isinstance(frame_id, str):
+            try:
+                tpl = self._templates.get(frame_id)
+            except TemplateError:  # not little-endian CDR: rclpy serialises
+                tpl = None
+        if tpl is None:
+            return serialize(
+                mesh_to_marker(
+                    vertices,
+                    self._flat.reshape(-1, 3),
+                    stamp,
+                    frame_id,
+                    ns=self._ns,
+                    marker_id=self._id,
+                    color=self._color,
+                )
+            )
+        # Metres first, then the gather: the same divisions, V instead of 3 F of them.
+        points = np.take(mm_to_m(vertices), self._flat, axis=0)
+        return tpl.fill(time, [points])
+
+    def shape_msg_bytes(self, vertices_mm: np.ndarray) -> bytes:
+        """The serialised ``shape_msgs/Mesh`` of :func:`mesh_to_shape_msg` (module docstring).
+
+        Little-endian CDR: the encapsulation header ``00 01 00 00``, the uint32 triangle
+        count, ``3 F`` uint32 indices, the uint32 vertex count, padding to 8 bytes (4
+        bytes when ``F`` is odd), then ``3 V`` float64 (metres).
+
+        Raises:
+            MeshConversionError: bad vertices, a face index beyond them or beyond uint32.
+        """
+        vertices = self._vertices(vertices_mm)
+        if self._shape_head is None:
+            raise MeshConversionError(f"faces: index {self._high} does not fit a uint32")
+        points = np.ascontiguousarray(mm_to_m(vertices), dtype="<f8")
+        parts = [self._shape_head, len(points).to_bytes(4, "little")]
+        if len(points):
+            parts.append(self._pad)  # the float64 array starts at a multiple of 8
+        parts.append(points.tobytes())
+        return b"".join(parts)
 
 
 def mesh_to_marker_bytes(
@@ -141,52 +296,16 @@ def mesh_to_marker_bytes(
     """The serialised (CDR) ``Marker`` that :func:`mesh_to_marker` would give, made fast.
 
     Building one rclpy ``Point`` per vertex and serialising them costs ~6 µs per point
-    (~60 ms for a 3,500-face graft); here rclpy serialises the marker with one sentinel
-    point and the points' bytes are written by NumPy in its place. In CDR the sequence is
-    a uint32 count, padding to 8 bytes, then 24 bytes per point; changing the count by
-    ``k`` moves the rest of the message by ``24 k`` bytes, a multiple of 8, so every later
-    field keeps its alignment. Publish the bytes with ``Publisher.publish(data)``.
+    (~60 ms for a 3,500-face graft); here a serialised template gets the points' bytes
+    from NumPy (:class:`MeshSerializer`; keep one of those when the faces do not change).
+    Publish the bytes with ``Publisher.publish(data)``.
 
     Raises:
         MeshConversionError: as :func:`mesh_to_marker`.
     """
-    from rclpy.serialization import serialize_message
-
     vertices, f = _check_mesh(vertices_mm, faces)
-    template = mesh_to_marker(
-        np.zeros((3, 3)),
-        np.array([[0, 1, 2]]),
-        stamp,
-        frame_id,
-        ns=ns,
-        marker_id=marker_id,
-        color=color,
-    )
-    # The sentinel set in metres as it is (no mm -> m rounding can alter its bytes).
-    x, y, z = np.frombuffer(_SENTINEL, "<f8").tolist()
-    template.points = [Point(x=x, y=y, z=z)]
-    buf = serialize_message(template)
-    if buf[:2] != b"\x00\x01":  # not little-endian CDR: no splicing
-        return serialize_message(
-            mesh_to_marker(vertices, f, stamp, frame_id, ns=ns, marker_id=marker_id, color=color)
-        )
-    at = buf.find(_SENTINEL)
-    count_at = next(
-        (c for c in (at - 4, at - 8) if c >= 0 and buf[c : c + 4] == (1).to_bytes(4, "little")),
-        None,
-    )
-    if at < 0 or count_at is None or buf.find(_SENTINEL, at + 1) >= 0:
-        raise MeshConversionError("cannot locate the points sequence in the serialised marker")
-    points = np.ascontiguousarray(mm_to_m(vertices[f].reshape(-1, 3)), dtype="<f8")
-    return b"".join(
-        (
-            buf[:count_at],
-            len(points).to_bytes(4, "little"),
-            buf[count_at + 4 : at],
-            points.tobytes(),
-            buf[at + 24 :],
-        )
-    )
+    serializer = MeshSerializer(f, ns=ns, marker_id=marker_id, color=color)
+    return serializer.marker_bytes(vertices, stamp, frame_id)
 
 
 def marker_to_triangles(msg: Marker) -> tuple[np.ndarray, np.ndarray]:
@@ -242,11 +361,9 @@ def mesh_to_shape_msg(vertices_mm: np.ndarray, faces: np.ndarray) -> Mesh:
 def mesh_to_shape_msg_bytes(vertices_mm: np.ndarray, faces: np.ndarray) -> bytes:
     """The serialised (CDR) ``shape_msgs/Mesh`` of :func:`mesh_to_shape_msg`, made by NumPy.
 
-    Little-endian CDR: the encapsulation header ``00 01 00 00``, the uint32 triangle count,
-    ``3 F`` uint32 indices, the uint32 vertex count, padding to 8 bytes (4 bytes when ``F``
-    is odd), then ``3 V`` float64 (metres); no rclpy ``Point`` per vertex is built. It
-    deserialises to exactly the message of :func:`mesh_to_shape_msg`. Publish it with
-    ``Publisher.publish(data)``.
+    The layout is :meth:`MeshSerializer.shape_msg_bytes`'s; no rclpy ``Point`` per vertex
+    is built. It deserialises to exactly the message of :func:`mesh_to_shape_msg`. Publish
+    it with ``Publisher.publish(data)``.
 
     Raises:
         MeshConversionError: as :func:`mesh_to_shape_msg`.
@@ -254,17 +371,7 @@ def mesh_to_shape_msg_bytes(vertices_mm: np.ndarray, faces: np.ndarray) -> bytes
     vertices, f = _check_mesh(vertices_mm, faces)
     if f.size and f.max() > 2**32 - 1:
         raise MeshConversionError(f"faces: index {int(f.max())} does not fit a uint32")
-    points = np.ascontiguousarray(mm_to_m(vertices), dtype="<f8")
-    parts = [
-        b"\x00\x01\x00\x00",
-        len(f).to_bytes(4, "little"),
-        np.ascontiguousarray(f, dtype="<u4").tobytes(),
-        len(points).to_bytes(4, "little"),
-    ]
-    if len(f) % 2 and len(points):
-        parts.append(bytes(4))  # the float64 array starts at a multiple of 8
-    parts.append(points.tobytes())
-    return b"".join(parts)
+    return MeshSerializer(f).shape_msg_bytes(vertices)
 
 
 def shape_msg_to_mesh(msg: Mesh) -> tuple[np.ndarray, np.ndarray]:

@@ -28,6 +28,10 @@ with the image's stamp and in the poses' frame:
    DELETEALL first, one LINE_STRIP per stent).
 
 Paths and meshes are reliable + transient-local: a late subscriber gets the last ones.
+Every output is published as CDR bytes written by NumPy into serialised templates (the
+``*_bytes`` adapters of ``msg_adapters``; the graft's faces are checked and laid out
+once per design, :class:`msg_adapters.mesh.MeshSerializer`): the same messages, field
+by field, without an rclpy object per point (a few ms per frame less).
 The shape is built in the X-ray source frame (the continuity weights are defined along
 the viewing rays). Poses whose frame is ``isocenter_frame`` are taken there and back with
 the C-arm of ``carm_file`` / ``fluoro/carm``; any other frame id is the source frame
@@ -55,14 +59,12 @@ from msg_adapters import (
     FrameMap,
     SegmentPoses,
     SegmentReport,
-    mesh_to_marker_bytes,
-    mesh_to_shape_msg_bytes,
     msg_to_poses,
     msg_to_segment_statuses,
-    polyline_to_path,
-    polylines_to_marker_array,
-    targets_to_marker_array,
 )
+from msg_adapters.mesh import MeshSerializer
+from msg_adapters.path import polyline_to_path_bytes
+from msg_adapters.rviz import polylines_to_marker_array_bytes, targets_to_marker_array_bytes
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.geometry.mesh import build_mesh
 from stent_instantiation.io.resources import resolve_design
@@ -162,6 +164,7 @@ class GraftMeshNode(PipelineNode):
         mesh = build_mesh(design, get("mesh_height_step_mm"), get("mesh_angle_step_deg"), 4)
         self._design = design
         self._builder = ShapeBuilder(design, mesh)
+        self._mesh_serializer = MeshSerializer(mesh.graft.faces)
         self._markers_local = np.stack(
             [design.segment_markers_local(i) for i in range(len(design.segments))]
         )
@@ -317,19 +320,21 @@ class GraftMeshNode(PipelineNode):
         for tg in targets:
             pub = self._pub_targets.get(tg.name)
             if pub is not None:
-                pub.publish(polyline_to_path(tg.path_mm, stamp, frame))
-        self._pub_markers.publish(targets_to_marker_array(targets, centerline, stamp, frame))
-        self._pub_centerline.publish(polyline_to_path(centerline, stamp, frame))
+                pub.publish(polyline_to_path_bytes(tg.path_mm, stamp, frame))
+        self._pub_markers.publish(targets_to_marker_array_bytes(targets, centerline, stamp, frame))
+        self._pub_centerline.publish(polyline_to_path_bytes(centerline, stamp, frame))
 
     def _publish_mesh(self, shape: Shape, to_out: FrameMap, stamp: Any, frame: str) -> None:
         graft = shape.mesh.graft
-        # Serialised directly (msg_adapters.mesh_to_marker_bytes): ~1 ms instead of ~60.
+        if graft.faces is not self._mesh_serializer.faces:  # the shape builder keeps them
+            self._mesh_serializer = MeshSerializer(graft.faces)
+        serializer = self._mesh_serializer
         vertices = to_out.points(graft.vertices)
-        self._pub_mesh.publish(mesh_to_marker_bytes(vertices, graft.faces, stamp, frame))
+        self._pub_mesh.publish(serializer.marker_bytes(vertices, stamp, frame))
         iso = self.param("isocenter_frame")
         if frame != iso:
             vertices = FrameMap.isocenter(self.carm_source.carm, iso).points(graft.vertices)
-        self._pub_shape.publish(mesh_to_shape_msg_bytes(vertices, graft.faces))
+        self._pub_shape.publish(serializer.shape_msg_bytes(vertices))
         k = self.param("stent_wire_stride")
         wires = [to_out.points(np.vstack([s.path[::k], s.path[:1]])) for s in shape.mesh.stents]
-        self._pub_wires.publish(polylines_to_marker_array(wires, stamp, frame))
+        self._pub_wires.publish(polylines_to_marker_array_bytes(wires, stamp, frame))

@@ -38,7 +38,7 @@ from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.geometry.design import Design
 from stent_instantiation.geometry.mesh import MarkerSolid, StentGraftMesh, StentWire, build_mesh
 from stent_instantiation.pose.status import SegmentStatus
-from stent_instantiation.shape.graft_gap import gap_frames
+from stent_instantiation.shape.graft_gap import gap_frames_batch
 from stent_instantiation.shape.targets import (
     Target,
     centerline_end_height,
@@ -136,17 +136,21 @@ class ShapeBuilder:
         segs = design.segments
         self._centers_z = np.array([s.center_height_mm for s in segs])
         self._half = np.array([s.height_mm / 2.0 for s in segs])
-        self._graft = _PointMap(design, self.reference_mesh.graft.vertices)
+        # The gap circles of every point map, evaluated together once per build.
+        self._circles = _GapCircles()
+        self._graft = _PointMap(design, self.reference_mesh.graft.vertices, self._circles)
         z_end = centerline_end_height(design)
         n_axis = int(np.ceil(z_end)) + 1
         axis = np.column_stack([np.zeros(n_axis), np.zeros(n_axis), np.linspace(0, z_end, n_axis)])
-        self._axis = _PointMap(design, axis)
+        self._axis = _PointMap(design, axis, self._circles)
         hole_pts = []
         for hole in design.holes:
             z, theta = hole_center_design(design, hole)
             hole_pts.append(surface_point_and_normal(design, z, theta))
         self._holes = np.array(hole_pts).reshape(-1, 2, 3)
-        self._hole_map = _PointMap(design, self._holes[:, 0]) if len(self._holes) else None
+        self._hole_map = (
+            _PointMap(design, self._holes[:, 0], self._circles) if len(self._holes) else None
+        )
         # Local points stored transposed (3, n): R @ P is a fast small-by-wide product,
         # much faster than the (n, 3) @ R.T of the same numbers.
         self._stent_local = [
@@ -160,7 +164,8 @@ class ShapeBuilder:
         # boxes per shape), so their vertices are kept flat with the segment of each.
         markers = self.reference_mesh.markers
         local = [m.vertices - [0, 0, self._centers_z[m.segment]] for m in markers]
-        self._marker_splits = np.cumsum([len(v) for v in local])[:-1]
+        ends = np.cumsum([len(v) for v in local]).tolist()
+        self._marker_slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
         self._marker_local = np.concatenate(local) if local else np.zeros((0, 3))
         self._marker_vseg = np.repeat([m.segment for m in markers], [len(v) for v in local]).astype(
             int
@@ -290,7 +295,7 @@ class ShapeBuilder:
         sm = scale[seg]
         shift = self._marker_vcentre * np.column_stack([sm - 1.0, sm - 1.0, np.zeros_like(sm)])
         flat = np.einsum("vj,vij->vi", self._marker_local + shift, R[seg]) + t[seg]
-        solids = np.split(flat, self._marker_splits)
+        solids = [flat[k] for k in self._marker_slices]  # views, as np.split gives
         ms = scale[self._marker_seg]
         c = self._marker_centre * np.column_stack([ms, ms, np.ones_like(ms)])
         centres = np.einsum("mj,mij->mi", c, R[self._marker_seg]) + t[self._marker_seg]
@@ -362,13 +367,16 @@ class ShapeBuilder:
         status: list[SegmentStatus],
         usable: np.ndarray,
     ) -> np.ndarray:
+        # Norms as sqrt(x . x) and outer products as broadcasts: the values of
+        # np.linalg.norm and np.outer, without their per-call overhead.
         cfg = self.config
         n = len(t)
+        eye = np.eye(3)
         A = np.zeros((3 * n, 3 * n))
         b = np.zeros(3 * n)
         for i in range(n):
-            u = t[i] / np.linalg.norm(t[i])
-            W = np.eye(3) - (1.0 - cfg.depth_weight) * np.outer(u, u)
+            u = t[i] / np.sqrt(t[i].dot(t[i]))
+            W = eye - (1.0 - cfg.depth_weight) * (u[:, None] * u[None, :])
             if status[i] == SegmentStatus.AMBIGUOUS:
                 W *= cfg.ambiguous_weight
             elif status[i] == SegmentStatus.INTERPOLATED:
@@ -377,25 +385,47 @@ class ShapeBuilder:
         lam = cfg.continuity_weight
         for g in range(n - 1):
             axis = R[g][:, 2] + R[g + 1][:, 2]
-            axis /= np.linalg.norm(axis)
-            P = np.eye(3) - np.outer(axis, axis)
+            axis /= np.sqrt(axis.dot(axis))
+            P = eye - axis[:, None] * axis[None, :]
             c_a = R[g] @ [0.0, 0.0, self._half[g]] + t[g]
             c_b = R[g + 1] @ [0.0, 0.0, -self._half[g + 1]] + t[g + 1]
             r = c_b - c_a
             # residual P (r + d_{g+1} - d_g): J = [-P, P] on (d_g, d_{g+1}).
             ia, ib = slice(3 * g, 3 * g + 3), slice(3 * g + 3, 3 * g + 6)
-            A[ia, ia] += lam * P
-            A[ib, ib] += lam * P
-            A[ia, ib] -= lam * P
-            A[ib, ia] -= lam * P
-            b[ia] += lam * P @ r
-            b[ib] -= lam * P @ r
+            lam_P = lam * P
+            A[ia, ia] += lam_P
+            A[ib, ib] += lam_P
+            A[ia, ib] -= lam_P
+            A[ib, ia] -= lam_P
+            Pr = lam_P @ r
+            b[ia] += Pr
+            b[ib] -= Pr
         return np.linalg.solve(A, b).reshape(n, 3)
 
 
 def _rigid(R: np.ndarray, t: np.ndarray, local_t: np.ndarray) -> np.ndarray:
     """``(n, 3)`` points ``R p + t`` from transposed local points ``local_t (3, n)``."""
     return (R @ local_t + t[:, None]).T
+
+
+class _GapCircles:
+    """The gap circles ``(gap, fraction)`` a builder's point maps need, in one table.
+
+    Each :class:`_PointMap` adds its circles (:meth:`add` gives their first row);
+    :meth:`_Frames.circles` evaluates the whole table in one
+    :func:`~stent_instantiation.shape.graft_gap.gap_frames_batch` call per build.
+    """
+
+    def __init__(self) -> None:
+        self.gap = np.zeros(0, dtype=int)  # (C,) the gap of each circle
+        self.fraction = np.zeros(0)  # (C,) its fraction across the gap
+
+    def add(self, gap: np.ndarray, fraction: np.ndarray) -> int:
+        """Append circles; returns the row of the first."""
+        start = len(self.gap)
+        self.gap = np.concatenate([self.gap, gap])
+        self.fraction = np.concatenate([self.fraction, fraction])
+        return start
 
 
 class _Frames:
@@ -412,14 +442,38 @@ class _Frames:
         half = np.array([s.height_mm / 2.0 for s in design.segments])
         self.top = np.einsum("nij,j->ni", R, [0.0, 0.0, 1.0]) * half[:, None] + t
         self.bottom = t - R[:, :, 2] * half[:, None]
+        self._circles: tuple[_GapCircles, int, np.ndarray, np.ndarray] | None = None
+
+    def circles(self, table: _GapCircles) -> tuple[np.ndarray, np.ndarray]:
+        """Rotations ``(C, 3, 3)`` and centres ``(C, 3)`` (mm) of the table's circles.
+
+        Gap ``g`` joins segments ``g`` and ``g + 1``. Evaluated once per table (the
+        builder's maps share one).
+        """
+        cached = self._circles
+        if cached is None or cached[0] is not table or cached[1] != len(table.gap):
+            R, c = gap_frames_batch(
+                self.R[:-1], self.top[:-1], self.R[1:], self.bottom[1:], table.gap, table.fraction
+            )
+            cached = self._circles = (table, len(table.gap), R, c)
+        return cached[2], cached[3]
 
 
 class _PointMap:
-    """Maps fixed design points (graft frame) through segment poses and gap circles."""
+    """Maps fixed design points (graft frame) through segment poses and gap circles.
 
-    def __init__(self, design: Design, points: np.ndarray) -> None:
+    The gap circles (each gap's distinct fractions, as
+    :func:`~stent_instantiation.shape.graft_gap.gap_frames` gets them) go into a
+    :class:`_GapCircles` table, shared by the builder's maps and evaluated once per build
+    with the same elementwise operations as a ``gap_frames`` call per gap.
+    """
+
+    def __init__(
+        self, design: Design, points: np.ndarray, circles: _GapCircles | None = None
+    ) -> None:
         pts = np.asarray(points, dtype=float)
         self.n_points = len(pts)
+        self.circles = circles if circles is not None else _GapCircles()
         owner, frac = design.locate_heights(pts[:, 2])
         centers = np.array([s.center_height_mm for s in design.segments])
         self.segment_groups = []
@@ -428,13 +482,25 @@ class _PointMap:
             if len(idx):
                 local_t = np.ascontiguousarray((pts[idx] - [0.0, 0.0, centers[i]]).T)
                 self.segment_groups.append((i, idx, local_t))
-        self.gap_groups = []
+        gaps, fracs, idxs, inverses = [], [], [], []
         for g in range(len(design.segments) - 1):
             idx = np.flatnonzero(owner == -(g + 1))
             if len(idx):
                 fr, inverse = np.unique(frac[idx], return_inverse=True)
-                xy = (pts[idx, 0][:, None], pts[idx, 1][:, None])
-                self.gap_groups.append((g, idx, fr, inverse, xy))
+                inverses.append(inverse + sum(len(f) for f in fracs))
+                gaps.append(np.full(len(fr), g))
+                fracs.append(fr)
+                idxs.append(idx)
+        self.has_gaps = bool(idxs)
+        if self.has_gaps:
+            self.gap = np.concatenate(gaps)  # (C,) the gap of each of this map's circles
+            self.fraction = np.concatenate(fracs)  # (C,) its fraction across the gap
+            self.gap_idx = np.concatenate(idxs)  # (P,) the points on gap circles
+            self.gap_inverse = np.concatenate(inverses)  # (P,) each one's circle
+            # (P,) each one's row of the shared table
+            self.gap_rows = self.gap_inverse + self.circles.add(self.gap, self.fraction)
+            self.gap_x = pts[self.gap_idx, 0][:, None]
+            self.gap_y = pts[self.gap_idx, 1][:, None]
 
     def apply(
         self, frames: _Frames, with_rotation: bool = False
@@ -445,16 +511,17 @@ class _PointMap:
             out[idx] = _rigid(frames.RS[i], frames.t[i], local_t)
             if rot is not None:
                 rot[idx] = frames.R[i]
-        for g, idx, fr, inverse, (x, y) in self.gap_groups:
-            Rf, cf = gap_frames(
-                frames.R[g], frames.top[g], frames.R[g + 1], frames.bottom[g + 1], fr
-            )
+        if self.has_gaps:
+            Rf, cf = frames.circles(self.circles)
+            rows, fr, g = self.gap_rows, self.fraction, self.gap
             # Ring points are (x, y, 0): only the first two columns of each rotation act;
             # the radius scale is interpolated across the gap like the centre.
-            sf = ((1.0 - fr) * frames.scale[g] + fr * frames.scale[g + 1])[inverse][:, None]
-            out[idx] = cf[inverse] + (Rf[inverse, :, 0] * x + Rf[inverse, :, 1] * y) * sf
+            sf = ((1.0 - fr) * frames.scale[g] + fr * frames.scale[g + 1])[self.gap_inverse]
+            Rp = Rf[rows]
+            ring = Rp[:, :, 0] * self.gap_x + Rp[:, :, 1] * self.gap_y
+            out[self.gap_idx] = cf[rows] + ring * sf[:, None]
             if rot is not None:
-                rot[idx] = Rf[inverse]
+                rot[self.gap_idx] = Rp
         if rot is not None:
             return out, rot
         return out

@@ -233,3 +233,62 @@ def test_mesh_distance_matches_brute_force() -> None:
         )
         < 1e-12
     )
+
+
+def _bent_poses(design, seed: int):
+    """Poses of the design bent and twisted a little at every segment (seeded)."""
+    rng = np.random.default_rng(seed)
+    n = len(design.segments)
+    R0 = Rotation.from_euler("xyz", rng.uniform(-40, 40, 3), degrees=True)
+    R = np.array(
+        [(R0 * Rotation.from_rotvec(rng.normal(size=3) * 0.15)).as_matrix() for _ in range(n)]
+    )
+    t = np.array([R0.apply([0.0, 0.0, s.center_height_mm]) for s in design.segments])
+    return R, t + [0.0, 0.0, 800.0] + rng.normal(size=(n, 3))
+
+
+def test_gap_frames_batch_equals_one_call_per_gap() -> None:
+    """All gaps at once give each gap's gap_frames and gap_twist (to float64 rounding)."""
+    from stent_instantiation.shape.graft_gap import gap_frames_batch, gap_twists
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        R = Rotation.random(5, random_state=trial).as_matrix()
+        top, bottom = rng.normal(size=(5, 3)) * 40, rng.normal(size=(5, 3)) * 40
+        fractions = [np.unique(rng.random(int(rng.integers(1, 7)))) for _ in range(4)]
+        gap = np.concatenate([np.full(len(f), g) for g, f in enumerate(fractions)])
+        Rb, cb = gap_frames_batch(
+            R[:-1], top[:-1], R[1:], bottom[1:], gap, np.concatenate(fractions)
+        )
+        twists = gap_twists(R[:-1], R[1:])
+        for g, f in enumerate(fractions):
+            Rg, cg = gap_frames(R[g], top[g], R[g + 1], bottom[g + 1], f)
+            np.testing.assert_allclose(Rb[gap == g], Rg, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(cb[gap == g], cg, rtol=0, atol=1e-11)
+            assert abs(twists[g] - gap_twist(R[g], R[g + 1])) < 1e-13
+
+
+def test_gap_vertices_follow_the_circles_of_gap_frames(design) -> None:
+    """Every graft vertex in a gap is C(f) + R(f) [s x, s y, 0] of its gap's gap_frames.
+
+    Independent of the builder's shared circle table: one gap_frames call per vertex's
+    gap and fraction, the radius scale interpolated linearly across the gap.
+    """
+    mesh = build_mesh(design, 4.0, 6.0, 4)
+    builder = ShapeBuilder(design, mesh, ShapeConfig(continuity=False))
+    R, t = _bent_poses(design, seed=11)
+    scale = np.array([1.0, 1.04, 0.97, 1.02, 1.0])
+    shape = builder.build(R, t, OK, scale)
+    half = np.array([s.height_mm / 2 for s in design.segments])
+    top = t + R[:, :, 2] * half[:, None]
+    bottom = t - R[:, :, 2] * half[:, None]
+    checked = 0
+    for g in range(len(design.segments) - 1):
+        idx, frac = _gap_rows(design, mesh.graft, g)
+        Rf, cf = gap_frames(R[g], top[g], R[g + 1], bottom[g + 1], frac)
+        s = (1 - frac) * scale[g] + frac * scale[g + 1]
+        local = mesh.graft.vertices[idx, :2] * s[:, None]
+        expected = cf + np.einsum("kij,kj->ki", Rf[:, :, :2], local)
+        np.testing.assert_allclose(shape.mesh.graft.vertices[idx], expected, rtol=0, atol=1e-9)
+        checked += len(idx)
+    assert checked > 0
