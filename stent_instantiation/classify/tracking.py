@@ -488,6 +488,31 @@ class StreamTracker:
             lost_frames=tr.lost_frames + 1 if lost else tr.lost_frames,
         )
 
+    def _predicted_all(self, tracks: tuple[SegmentTrack | None, ...]) -> list[SegmentTrack | None]:
+        """:meth:`_predicted` of every track (None stays None), the rotations in one batch."""
+        live = [tr for tr in tracks if tr is not None]
+        if not live:
+            return [None] * len(tracks)
+        d = self.config.velocity_damping
+        turn = so3.exp(np.stack([d * tr.angular_velocity_rad for tr in live]))
+        out: list[SegmentTrack | None] = []
+        k = 0
+        for tr in tracks:
+            if tr is None:
+                out.append(None)
+                continue
+            out.append(
+                replace(
+                    tr,
+                    R=turn[k] @ tr.R,
+                    t=tr.t + d * tr.velocity_mm,
+                    velocity_mm=d * tr.velocity_mm,
+                    angular_velocity_rad=d * tr.angular_velocity_rad,
+                )
+            )
+            k += 1
+        return out
+
     def _markers(self, index: np.ndarray, scale: np.ndarray) -> np.ndarray:
         """``(B, m, 3)`` the segments' design markers with their radial scales."""
         P = self._P[np.clip(index, 0, self._n - 1)].copy()
@@ -574,7 +599,7 @@ class StreamTracker:
 
     def _track(self, uv: np.ndarray, logp: np.ndarray | None) -> _Tracked:
         st, cfg = self.state, self.config
-        pred = [None if tr is None else self._predicted(tr) for tr in st.tracks]
+        pred = self._predicted_all(st.tracks)
         idx = np.array([i for i, p in enumerate(pred) if p is not None], dtype=np.int64)
         if len(idx) < max(1, math.ceil(cfg.lock_min_fraction * self._n)):
             return _Tracked.released("too few segments tracked")
@@ -587,6 +612,12 @@ class StreamTracker:
             return verdict
         tracks = list(st.tracks)
         found = {int(i): k for k, i in enumerate(idx) if verdict.evidence[int(i)].found}
+        # the turns since the last frame of the found segments, in one batch
+        turns = {}
+        if found:
+            keys = sorted(found)
+            logs = so3.log(np.stack([fit.R[found[i]] @ st.tracks[i].R.T for i in keys]))
+            turns = dict(zip(keys, logs, strict=True))
         for i, p in enumerate(pred):
             if p is None:
                 continue
@@ -599,8 +630,7 @@ class StreamTracker:
                     R=fit.R[k],
                     t=fit.t[k],
                     velocity_mm=a * (fit.t[k] - tr.t) + (1 - a) * tr.velocity_mm,
-                    angular_velocity_rad=a * so3.log(fit.R[k] @ tr.R.T)
-                    + (1 - a) * tr.angular_velocity_rad,
+                    angular_velocity_rad=a * turns[i] + (1 - a) * tr.angular_velocity_rad,
                     lost_frames=0,
                 )
             elif p.lost_frames + 1 > cfg.max_lost_frames:

@@ -149,6 +149,7 @@ class SegmentPoseNode(PipelineNode):
         self._jumps = 0
         self._tracker: StreamTracker | None = None
         self._tracker_key: tuple[Any, ...] | None = None
+        self._spare_tracker: tuple[tuple[Any, ...], StreamTracker] | None = None
         self._last_stamp_ns: int | None = None
         self._locks = 0
         self._releases = 0
@@ -192,8 +193,17 @@ class SegmentPoseNode(PipelineNode):
         self._last_stamp_ns = ns
         key = (id(self._design), _view_key(carm))
         if self._tracker is None or self._tracker_key != key:
-            self._tracker = StreamTracker(self._design, carm)
+            # A reset of the same design and view reuses the last tracker (its per-design
+            # constants: the pattern aliases' rigid motions, ~3 ms to build), forgetting the
+            # stream; a new design or view builds a new one.
+            spare = self._spare_tracker
+            if spare is not None and spare[0] == key:
+                self._tracker = spare[1]
+                self._tracker.reset()
+            else:
+                self._tracker = StreamTracker(self._design, carm)
             self._tracker_key = key
+            self._spare_tracker = (key, self._tracker)
         return self._tracker
 
     def _new_smoother(self, changes: Mapping[str, Any] | None = None) -> PoseSmoother:

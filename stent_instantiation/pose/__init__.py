@@ -18,7 +18,7 @@ given to the PnP solvers are normalised image coordinates (focal length 1, princ
 point 0). See ``docs/pose.md`` for the algorithms and their accuracy.
 
 ``rpnp`` (the function, a DESIGN.md contract) and the light modules are imported here;
-the names of ``radial_scale``, ``neighbour_prior`` (scipy.optimize) and ``smoothing``
+the names of ``radial_scale``, ``neighbour_prior`` and ``smoothing``
 are loaded on first use (PEP 562).
 """
 

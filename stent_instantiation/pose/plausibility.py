@@ -32,6 +32,13 @@ at SID 1195 mm, no marker outside the image, radial scales 0.85-1.11, lateral ce
 distance at most 1.40 D, 3D centre distance at least 0.35 D.
 
 Units: mm and pixels (DESIGN.md). Every function here is pure and works on arrays.
+
+Speed (issue #17: this runs on every frame): checks 1-3 and the pair distances of
+check 4 are first computed for all segments (pairs) at once; a segment or pair that
+passes every test by more than a relative ``_CLEAR`` margin is plausible without
+more ado, and only the others go through the one-at-a-time checks that write the
+reasons -- so a borderline value is still judged by exactly the per-segment arithmetic,
+and the results (verdicts and reasons) are those of the per-segment code alone.
 """
 
 from __future__ import annotations
@@ -191,7 +198,8 @@ def segment_plausibility(
     if not cfg.enabled:
         return Plausibility(np.ones(n, bool), tuple(reasons))
     band = radial_scale_band(scale_config or RadialScaleConfig(), cfg)
-    for i in np.flatnonzero(todo):
+    clear = _clearly_plausible(R, t, scale, P, carm, cfg, band)
+    for i in np.flatnonzero(todo & ~clear):
         reasons[i] = _own_reason(R[i], t[i], scale[i], P[i], carm, cfg, band)
     if neighbours:
         alive = [int(i) for i in np.flatnonzero(todo) if not reasons[i]]
@@ -227,6 +235,49 @@ def _checked_arrays(
             f"centre_heights_mm {heights.shape}"
         )
     return R, t, scale, P, heights
+
+
+#: A value farther than this (relative) inside every threshold passes without the
+#: one-at-a-time check (module docstring, "Speed"); rounding differences between the
+#: batched and the per-segment arithmetic are ~1e-15 relative.
+_CLEAR = 1e-9
+
+
+def _clearly_plausible(
+    R: np.ndarray,
+    t: np.ndarray,
+    scale: np.ndarray,
+    P: np.ndarray,
+    carm: CArm,
+    cfg: PlausibilityConfig,
+    band: tuple[float, float],
+) -> np.ndarray:
+    """``(n,)`` bool: segments that pass checks 1-3 by more than ``_CLEAR`` (a prefilter)."""
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        X = np.einsum(
+            "nij,nmj->nmi", R, P * np.stack([scale, scale, np.ones_like(scale)], 1)[:, None]
+        )
+        X += t[:, None]
+        z = X[..., 2]
+        lo_z, hi_z = cfg.depth_margin_mm, carm.source_to_detector_mm - cfg.depth_margin_mm
+        ok = (z.min(1) > lo_z + _CLEAR * abs(lo_z) + _CLEAR) & (
+            z.max(1) < hi_z - _CLEAR * abs(hi_z) - _CLEAR
+        )
+        width, height = carm.image_size_px
+        margin = cfg.fov_margin_fraction * max(width, height)
+        f = np.asarray(carm.f_px, dtype=float)
+        c = np.asarray(carm.principal_point_px, dtype=float)
+        uv = f * X[..., :2] / z[..., None] + c
+        low = -0.5 - margin
+        high = np.array([width, height], dtype=float) - 0.5 + margin
+        slack = _CLEAR * (np.abs(high) + abs(low) + 1.0)
+        ok &= np.all((uv > low + slack) & (uv < high - slack), axis=(1, 2))
+        lo_s, hi_s = band
+        ok &= (scale > lo_s * (1 + 1e-9) * (1 + _CLEAR)) & (
+            scale < hi_s * (1 - 1e-9) * (1 - _CLEAR)
+        )
+        ok &= np.isfinite(X).all(axis=(1, 2))
+    return ok
 
 
 def _own_reason(
@@ -293,14 +344,42 @@ def _pair_reason(ci: np.ndarray, cj: np.ndarray, spacing_mm: float, cfg: Plausib
     return ""
 
 
+def _clear_pairs(
+    t: np.ndarray, heights: np.ndarray, alive: list[int], cfg: PlausibilityConfig
+) -> dict[tuple[int, int], bool]:
+    """Per pair ``(i, j)`` of ``alive`` whether it passes check 4 by more than ``_CLEAR``."""
+    if len(alive) < 2:
+        return {}
+    a = np.asarray(alive)
+    ia, ja = np.triu_indices(len(a), 1)
+    i, j = a[ia], a[ja]
+    ci, cj = t[i], t[j]
+    d = cj - ci
+    ray = ci + cj
+    norm = np.linalg.norm(ray, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(norm[:, None] > 0, ray / np.where(norm > 0, norm, 1.0)[:, None], [0, 0, 1.0])
+        lateral = np.linalg.norm(d - u * np.einsum("ki,ki->k", u, d)[:, None], axis=1)
+        spacing = np.abs(heights[j] - heights[i])
+        dist = np.linalg.norm(d, axis=1)
+        ok = (lateral < cfg.neighbour_max_lateral * spacing * (1 - _CLEAR) - _CLEAR) & (
+            dist > cfg.neighbour_min_distance * spacing * (1 + _CLEAR) + _CLEAR
+        )
+    return {(int(p), int(q)): bool(k) for p, q, k in zip(i, j, ok, strict=True)}
+
+
 def _neighbour_reasons(
     t: np.ndarray, heights: np.ndarray, alive: list[int], cfg: PlausibilityConfig
 ) -> dict[int, str]:
     """Segments made implausible by their neighbours (check 4), with their reasons."""
     bad: dict[tuple[int, int], str] = {}
     good: set[tuple[int, int]] = set()
+    clear = _clear_pairs(t, heights, alive, cfg)
     for a, i in enumerate(alive):
         for j in alive[a + 1 :]:
+            if clear.get((i, j), False):
+                good.add((i, j))
+                continue
             why = _pair_reason(t[i], t[j], abs(float(heights[j] - heights[i])), cfg)
             if why:
                 bad[(i, j)] = why

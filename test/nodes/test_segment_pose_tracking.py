@@ -79,12 +79,18 @@ def test_a_gap_a_transition_and_a_new_design_reset_the_tracker(node) -> None:
     late = clouds[2]
     late.header.stamp.sec += 5  # a 5 s gap: a new stream
     node._process(late)
-    assert node._tracker is not first and node._locks == 2
+    # the stream is forgotten (the same design and view reuse the tracker object, reset):
+    # one frame seen since the reset, locked again on it
+    assert node._locks == 2
+    assert node._tracker.state.frame == 1 and node._tracker.state.locked_frames == 0
     node.on_transition()  # what activate / deactivate call
     assert node._tracker is None
     node._process(clouds[0])
+    assert node._tracker is first and node._tracker.state.frame == 1
     node.apply_parameters({"design_file": "fenestrated"})
     assert node._tracker is None
+    node._process(clouds[1])  # a new design (object): a new tracker for it
+    assert node._tracker is not first and node._tracker.design is node._design
 
 
 def test_shape_probabilities_travel_to_the_tracker(node) -> None:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation, Slerp
 
 from stent_instantiation.geometry.carm import load_carm, pixels_to_normalized, project_points
 from stent_instantiation.geometry.design import load_design
@@ -115,3 +118,114 @@ def test_a_segment_posed_from_its_neighbours_is_reported_ambiguous(straight) -> 
     # The exact frame itself: nothing is re-solved, every segment stays ok.
     result = Instantiator(design, carm).solve(uv[keep], known=labels)
     assert all(s.status == SegmentStatus.OK for s in result.segments)
+
+
+# Recorded inputs of check_weak_segments: three warm frames of the segment_pose node on
+# the simulated fenestrated stream at 3 fps (bench/pipeline_latency.py's, seed 0), three
+# of a thoracic stream at 15 fps (seed 3), with the node's real detections.
+RECORDED = Path(__file__).parent / "data" / "neighbour_prior_frames.npz"
+
+
+def _recorded() -> list[tuple]:
+    data = np.load(RECORDED)
+    keys = ("R", "t", "markers", "xy", "seen", "usable", "z", "f")
+    n = len({k.split("_")[0] for k in data.files})
+    return [tuple(data[f"{i}_{k}"] for k in keys) for i in range(n)]
+
+
+def _reference(R, t, P, xy, seen, usable, z, f):
+    """The check as it was written first: scipy's MINPACK LM, finite-difference Jacobian,
+    scipy rotations; here run to full convergence (tolerances 1e-15) for the optimum."""
+    cfg = NeighbourPriorConfig()
+    R, t = R.copy(), t.copy()
+    counts = seen.sum(1)
+    weak = usable & (counts <= cfg.max_markers) & (counts >= 4)
+    good = np.flatnonzero(usable & (counts > cfg.max_markers))
+    changed = np.zeros(len(R), bool)
+    k = (
+        f / cfg.marker_sigma_px,
+        np.degrees(1.0) / cfg.rotation_sigma_deg,
+        1 / cfg.position_sigma_mm,
+    )
+    for i in np.flatnonzero(weak):
+        below, above = good[good < i], good[good > i]
+        if len(below) and len(above):
+            j, h = below[-1], above[0]
+            w = (z[i] - z[j]) / (z[h] - z[j])
+            Rp = Slerp([0.0, 1.0], Rotation.from_matrix(R[[j, h]]))([w]).as_matrix()[0]
+            tp = (1 - w) * t[j] + w * t[h]
+        elif len(below) or len(above):
+            j = below[-1] if len(below) else above[0]
+            Rp, tp = R[j], t[j] + R[j][:, 2] * (z[i] - z[j])
+        else:
+            continue
+        Pi, mi = P[i][seen[i]], xy[i][seen[i]]
+
+        def res(x, Pi=Pi, mi=mi, Rp=Rp, tp=tp):
+            X = Pi @ (Rotation.from_rotvec(x[:3]).as_matrix() @ Rp).T + x[3:]
+            r = (X[:, :2] / X[:, 2:3] - mi) * k[0]
+            return np.concatenate([r.ravel(), x[:3] * k[1], (x[3:] - tp) * k[2]])
+
+        x_rpnp = np.concatenate([Rotation.from_matrix(R[i] @ Rp.T).as_rotvec(), t[i]])
+        rpnp = best = float(np.sum(res(x_rpnp) ** 2))
+        best_x = x_rpnp
+        if rpnp <= cfg.min_improvement:
+            continue
+        for x0 in (np.concatenate([np.zeros(3), tp]), x_rpnp):
+            sol = least_squares(res, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+            if float(np.sum(sol.fun**2)) < best:
+                best_x, best = sol.x, float(np.sum(sol.fun**2))
+        if best < rpnp - cfg.min_improvement:
+            R[i] = Rotation.from_rotvec(best_x[:3]).as_matrix() @ Rp
+            t[i] = best_x[3:]
+            changed[i] = True
+    return R, t, changed
+
+
+def test_recorded_frames_reach_the_optimum_of_the_finite_difference_solver() -> None:
+    # The batched analytic-Jacobian LM converges to the same minima as scipy's: same
+    # segments changed, poses within 1e-7 (rotation entries) and 1e-6 mm of the fully
+    # converged optimum (the first implementation, scipy's default tolerances, stopped
+    # up to 1.2e-6 / 3.2e-6 mm short of it on these frames).
+    frames = _recorded()
+    n_changed = 0
+    for R, t, P, xy, seen, usable, z, f in frames:
+        got_R, got_t, changed = check_weak_segments(R, t, P, xy, seen, usable, z, float(f))
+        ref_R, ref_t, ref_changed = _reference(R, t, P, xy, seen, usable, z, float(f))
+        np.testing.assert_array_equal(changed, ref_changed)
+        np.testing.assert_allclose(got_R, ref_R, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(got_t, ref_t, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(got_R[~changed], R[~changed])
+        n_changed += int(changed.sum())
+    assert n_changed >= 6  # the frames do exercise the re-solve
+
+
+def test_the_analytic_jacobian_matches_finite_differences() -> None:
+    from stent_instantiation.pose import neighbour_prior as npr
+
+    rng = np.random.default_rng(11)
+    B, q = 4, 4
+    Rp = Rotation.from_rotvec(rng.normal(size=(B, 3))).as_matrix()
+    x = np.concatenate(
+        [rng.normal(size=(B, 3)) * 0.3, rng.normal(size=(B, 3)) * 5 + [0, 0, 700]], 1
+    )
+    x[0, :3] = 0.0  # the small-angle series
+    c = np.full((B, q), 500.0)
+    c[1, 3] = 0.0  # a padded marker
+    pr = npr._Problems(
+        rng.normal(size=(B, q, 3)) * 10, c, rng.normal(size=(B, q, 2)) * 0.02, Rp,
+        x[:, 3:] + 1.0, 2.86, 0.2,
+    )  # fmt: skip
+
+    def residuals(x):
+        _, proj, _, _, _ = npr._markers(x, pr, False)
+        r = ((proj - pr.m) * pr.c[..., None]).reshape(B, -1)
+        return np.concatenate([r, npr._prior(x, pr)], axis=1)
+
+    r = residuals(x)
+    Jn = np.stack([(residuals(x + h) - residuals(x - h)) / 2e-6 for h in 1e-6 * np.eye(6)], axis=-1)
+    E, H, g = npr._linearise(x, pr)
+    np.testing.assert_allclose(E, np.sum(r * r, axis=1), rtol=1e-12)
+    np.testing.assert_allclose(npr._cost(x, pr), E, rtol=1e-12)
+    np.testing.assert_allclose(H, np.einsum("bki,bkj->bij", Jn, Jn), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(g, np.einsum("bki,bk->bi", Jn, r), rtol=1e-6, atol=1e-6)

@@ -121,3 +121,35 @@ def test_bad_input_names_the_field(graft, carm) -> None:
         PlausibilityConfig(depth_margin_mm=-1.0)
     with pytest.raises(PlausibilityError, match="neighbour_max_lateral"):
         PlausibilityConfig(neighbour_max_lateral=float("nan"))
+
+
+def test_the_batched_prefilter_gives_the_one_at_a_time_verdicts(graft, carm, monkeypatch) -> None:
+    # Random poses, many implausible in every way and many near the thresholds: the
+    # verdicts and reasons with the batched prefilter equal those of the per-segment
+    # checks alone (prefilter switched off).
+    import stent_instantiation.pose.plausibility as pl
+
+    P, heights = graft[0], graft[1]
+    n = len(P)
+    rng = np.random.default_rng(5)
+    cases = []
+    for k in range(400):
+        R = Rotation.from_rotvec(rng.normal(size=(n, 3)) * rng.choice([0.1, 1.0, 3.0])).as_matrix()
+        base = [0.0, 0.0, rng.choice([300.0, 700.0, 1100.0, 1190.0])] + rng.normal(size=3) * 50
+        t = base + np.outer(heights, [0.1, 0.2, 1.0]) * rng.choice([0.3, 1.0, 2.0])
+        t += rng.normal(size=(n, 3)) * rng.choice([1.0, 10.0, 40.0])
+        scale = np.exp(rng.normal(size=n) * rng.choice([0.01, 0.1, 0.3]))
+        if k % 7 == 0:
+            t[rng.integers(n)] = np.nan
+        cases.append((R, t, scale, rng.random(n) > 0.1))
+    fast = [pl.segment_plausibility(R, t, s, P, heights, carm, c) for R, t, s, c in cases]
+    monkeypatch.setattr(pl, "_clearly_plausible", lambda R, *a: np.zeros(len(R), bool))
+    monkeypatch.setattr(pl, "_clear_pairs", lambda *a: {})
+    slow = [pl.segment_plausibility(R, t, s, P, heights, carm, c) for R, t, s, c in cases]
+    for f, s in zip(fast, slow, strict=True):
+        assert f.reasons == s.reasons
+        np.testing.assert_array_equal(f.plausible, s.plausible)
+    reasons = [r for s in slow for r in s.reasons]
+    for kind in ("not finite", "depth", "projects", "radial scale", "centre"):
+        assert any(kind in r for r in reasons), kind
+    assert sum(not r for r in reasons) > 100
