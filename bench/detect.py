@@ -1,6 +1,6 @@
 """Benchmark: marker detection on one 512 x 512 frame (onnxruntime, CPU).
 
-Usage: .venv/bin/python bench/detect.py [--repeats N] [--threads T] [--seed S]
+Usage: .venv/bin/python bench/detect.py [--repeats N] [--threads T] [--seed S] [--stages-only]
 
 Times ``MarkerDetector.detect`` with the shipped model (the whole call: validation,
 normalisation, network, threshold, components, centres; and the network alone) on a
@@ -11,6 +11,12 @@ them) exported to ONNX and run in the same process through the same ``MarkerDete
 code with the same session options, and prints the ratio. The classical detector is
 timed too. The standard U-Net needs torch and onnx (the ``train`` extra); without them
 its row is skipped.
+
+A stage table follows for the shipped model: the p50 of each ``timings_ms`` stage of
+``detect()`` (``normalize``: checks, normalisation, contrast channel; ``network``;
+``extract``: thresholds, components, counting, splitting, centres) over the same runs,
+each also as a ratio to the ``network`` stage of the same calls, and the ratio of
+normalise + extract to it (issue #17: <= 0.25). ``--stages-only`` prints just that table.
 
 Then, when the shapes network is shipped (``models/marker_unet_shapes.onnx``, or
 ``--shapes-model``), both the shipped model and the shapes network are timed on one
@@ -97,6 +103,9 @@ def main() -> None:
     parser.add_argument(
         "--shapes-only", action="store_true", help="only the shapes network vs the shipped one"
     )
+    parser.add_argument(
+        "--stages-only", action="store_true", help="only the shipped model's stage table"
+    )
     args = parser.parse_args()
     carm = load_carm(resolve_carm(DEFAULT_CARM))
     if args.shapes_only:
@@ -117,9 +126,12 @@ def main() -> None:
         f"{os.cpu_count()} cores, onnxruntime intra-op threads {args.threads}, "
         f"{image.shape[1]} x {image.shape[0]} uint16 frame, {args.repeats} runs\n"
     )
+    shipped = MarkerDetector.load(intra_op_threads=args.threads, fallback=False)
+    if args.stages_only:
+        stage_table(shipped, image, carm, args.repeats)
+        return
     print("| detector | detect() p50 (ms) | p90 (ms) | network alone p50 (ms) |")
     print("|---|---|---|---|")
-    shipped = MarkerDetector.load(intra_op_threads=args.threads, fallback=False)
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         std_path = standard_unet_onnx(Path(tmp), shipped.channels)
@@ -136,6 +148,7 @@ def main() -> None:
                 f"| {name} | {np.median(total):.1f} | {np.percentile(total, 90):.1f} "
                 f"| {np.median(net):.1f} |"
             )
+    stage_table(shipped, image, carm, args.repeats)
     classical = ClassicalDetector()
     t = timeit(lambda: classical.detect(image, carm), args.repeats)
     print(f"| classical (top-hat) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} | - |")
@@ -151,6 +164,25 @@ def main() -> None:
         shapes_vs_plain(args, carm, shipped)
     else:
         print(f"\n(shapes network skipped: {args.shapes_model} not found)")
+
+
+def stage_table(det: MarkerDetector, image: np.ndarray, carm: object, repeats: int) -> None:
+    """Print the p50 of ``detect()``'s stages and their ratios to the network stage."""
+    for _ in range(5):
+        det.detect(image, carm)
+    stages: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for name, ms in det.detect(image, carm).timings_ms.items():
+            stages.setdefault(name, []).append(ms)
+    med = {name: float(np.median(v)) for name, v in stages.items()}
+    net = med["network"]
+    print(f"\nshipped model, detect() stages over {repeats} calls:\n")
+    print("| stage | p50 (ms) | / network |")
+    print("|---|---|---|")
+    for name, ms in med.items():
+        print(f"| {name} | {ms:.2f} | {ms / net:.2f} |")
+    around = med["normalize"] + med["extract"]
+    print(f"\nnormalize + extract = {around:.2f} ms = {around / net:.2f} x the network stage")
 
 
 def shapes_vs_plain(args: argparse.Namespace, carm: object, shipped: MarkerDetector) -> None:

@@ -11,6 +11,7 @@ frame meets them:
 - ``components``: connected components to centres, areas and scores, the counting and
   splitting rules (:func:`extract_markers`);
 - ``results``: :class:`Detections`;
+- ``workspace``: the arrays a detector reuses from frame to frame;
 - ``loading``: a detector by name (:func:`load_detector`), one image file
   (:func:`detect_file`).
 

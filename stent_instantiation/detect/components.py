@@ -10,10 +10,19 @@ its background-subtracted intensity times its probability (:func:`component_weig
 its score the mean probability, its area the pixel count. Pixels: ``(u, v)`` = (column,
 row), ``(0, 0)`` the centre of the top-left pixel; lengths in the options are pixels at
 the default pixel size (:meth:`ExtractOptions.scaled` for others).
+
+Cost (issue #17): one full-frame labelling pass (``cv2.connectedComponents``; OpenCV's
+statistics are left out, they cost ten times the labelling), then work on the mask's few
+hundred pixels: areas, centres and scores by ``np.bincount``, the density rule's grown
+region from a 16-bit label image, and the k-means splits of all merged components at
+once (:func:`_batched_kmeans`, hand-written for that batching; scikit-learn's k-means
+takes one point set per call). No full-frame numpy pass is left apart from the OpenCV
+filters of the density and peak rules.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -102,43 +111,6 @@ class ExtractOptions:
 
 
 # ---------------------------------------------------------------------- splitting
-
-
-def _weighted_kmeans(
-    rc: np.ndarray,
-    wt: np.ndarray,
-    k: int,
-    iterations: int,
-    init: np.ndarray | None = None,
-) -> np.ndarray:
-    """Owner ``(n,)`` in ``0..k-1`` of points ``rc (n, 2)`` with weights ``wt (n,)``.
-
-    Initialised at ``init (k, 2)`` (row, column) when given, else along the weighted
-    principal axis (centroid ± spread); then Lloyd iterations with weighted means.
-    """
-    w = np.maximum(wt, 1e-12)
-    if init is not None and len(init) == k:
-        centres = np.array(init, dtype=np.float64)
-    else:
-        mean = (rc * w[:, None]).sum(0) / w.sum()
-        d = rc - mean
-        cov = (d * w[:, None]).T @ d / w.sum()
-        evals, evecs = np.linalg.eigh(cov)
-        axis = evecs[:, -1] * math.sqrt(max(evals[-1], 1e-6))
-        offsets = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
-        centres = mean + offsets[:, None] * axis[None, :]
-    owner = np.zeros(len(rc), dtype=np.int64)
-    for iteration in range(iterations):
-        d2 = ((rc[:, None, :] - centres[None, :, :]) ** 2).sum(-1)
-        new = np.argmin(d2, axis=1)
-        if np.array_equal(new, owner) and iteration > 0:
-            break
-        owner = new
-        for j in range(k):
-            sel = owner == j
-            if sel.any():
-                centres[j] = (rc[sel] * w[sel, None]).sum(0) / w[sel].sum()
-    return owner
 
 
 def _dips(image: np.ndarray, a: np.ndarray, b: np.ndarray, level: float) -> bool:
@@ -230,6 +202,39 @@ def weight_peaks(
 # ---------------------------------------------------------------------- counting
 
 
+def _grown_sums(
+    labels: np.ndarray,
+    idx: np.ndarray,
+    lab: np.ndarray,
+    m: int,
+    values: np.ndarray,
+    margin: int,
+) -> np.ndarray:
+    """``(m + 1,)`` float64 sums of ``values (H, W)`` over each component grown by ``margin``.
+
+    The density's Gaussian tails reach past the mask, so a component's count is taken over
+    the component grown by ``margin`` px (a ``(2 margin + 1)`` square dilation of the
+    labels); a ring pixel goes to the highest neighbouring label, a labelled pixel keeps
+    its own. ``idx``, ``lab``: the flat indices of the labelled pixels and their labels.
+    The sums run over the grown pixels in row-major order, as a full-frame
+    ``np.bincount`` would. The dilation is OpenCV's on a 16-bit label image (exact; a
+    float32 one beyond 65535 labels).
+    """
+    shape = labels.shape
+    size = 2 * margin + 1
+    kernel = np.ones((size, size), np.uint8)
+    if m < 2**16:
+        small = np.zeros(shape, dtype=np.uint16)
+        small.ravel()[idx] = lab
+        grown = cv2.dilate(small, kernel)
+    else:
+        grown = cv2.dilate(labels.astype(np.float32), kernel)
+    sel = np.flatnonzero(grown > 0)  # numpy's nonzero is fastest on bool
+    own = labels.ravel()[sel]
+    region = np.where(own > 0, own, grown.ravel()[sel].astype(np.int32))
+    return np.bincount(region, weights=values.ravel()[sel].astype(np.float64), minlength=m + 1)
+
+
 def _marker_counts(
     labels: np.ndarray,
     idx: np.ndarray,
@@ -253,15 +258,7 @@ def _marker_counts(
     kmax = opts.max_markers_per_component
     splittable = area <= opts.max_split_area_px
     if density is not None:
-        # The density's Gaussian tails reach past the mask: count over the component
-        # grown by ``density_margin_px`` (ring pixels go to the highest neighbouring label).
-        size = 2 * opts.density_margin_px + 1
-        grown = cv2.dilate(labels.astype(np.float32), np.ones((size, size), np.uint8))
-        region = np.where(labels > 0, labels, grown.astype(np.int32)).ravel()
-        sel = np.flatnonzero(region)
-        total = np.bincount(
-            region[sel], weights=density.ravel()[sel].astype(np.float64), minlength=m + 1
-        )
+        total = _grown_sums(labels, idx, lab, m, density, opts.density_margin_px)
         k = np.clip(np.floor(total[1:] + opts.density_round), 1, kmax).astype(np.int64)
         return np.where(splittable, k, 1)
     if m < opts.min_components_for_ratio:
@@ -303,6 +300,80 @@ def _peak_counts(
     return peaks
 
 
+@functools.cache
+def _axis_offsets(k: int) -> np.ndarray:
+    """``(k,)`` starting positions along the principal axis, in spreads (-1 to 1)."""
+    out = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
+    out.setflags(write=False)
+    return out
+
+
+def _batched_kmeans(
+    rc: np.ndarray,
+    wt: np.ndarray,
+    group: np.ndarray,
+    ks: np.ndarray,
+    iterations: int,
+    inits: list[np.ndarray | None],
+) -> np.ndarray:
+    """Weighted k-means of several components at once: each point's cluster ``(n,)``.
+
+    ``rc (n, 2)``, ``wt (n,)``: the points (row, column) of all components and their
+    weights, ``group (n,)`` each point's component ``0..G-1``, ``ks (G,)`` the clusters
+    per component, ``inits`` the starting centres ``(k, 2)`` per component (None, or
+    another count: centroid ± spread along the weighted principal axis). Then Lloyd
+    iterations with weighted means (at most ``iterations``), a component's result being
+    where its owners stop changing; an emptied cluster keeps its centre. The sums of all
+    components are one ``np.bincount`` per coordinate instead of a Python loop per
+    component and cluster.
+    """
+    n_groups = len(ks)
+    kmax = int(ks.max())
+    w = np.maximum(wt, 1e-12)
+    centres = np.full((n_groups, kmax, 2), np.inf)
+    need = [g for g in range(n_groups) if inits[g] is None or len(inits[g]) != ks[g]]
+    if need:
+        wsum = np.bincount(group, weights=w, minlength=n_groups)
+        mean = (
+            np.stack(
+                [np.bincount(group, weights=w * rc[:, i], minlength=n_groups) for i in (0, 1)], 1
+            )
+            / wsum[:, None]
+        )
+        d = rc - mean[group]
+        cov = np.empty((n_groups, 2, 2))
+        for i, j in ((0, 0), (0, 1), (1, 1)):
+            cov[:, i, j] = cov[:, j, i] = (
+                np.bincount(group, weights=w * d[:, i] * d[:, j], minlength=n_groups) / wsum
+            )
+        evals, evecs = np.linalg.eigh(cov[need])
+        axes = evecs[:, :, -1] * np.sqrt(np.maximum(evals[:, -1], 1e-6))[:, None]
+        for g, axis in zip(need, axes, strict=True):
+            k = int(ks[g])
+            centres[g, :k] = mean[g] + _axis_offsets(k)[:, None] * axis[None, :]
+    for g in range(n_groups):
+        if g not in need:
+            centres[g, : ks[g]] = inits[g]
+    # A component whose owners did not change would get the same centres again: running
+    # every component until all have settled gives each one's own stopping result.
+    owner = np.zeros(len(rc), dtype=np.int64)
+    wr, wc = w * rc[:, 0], w * rc[:, 1]
+    slots = n_groups * kmax
+    flat = centres.reshape(-1, 2)  # a view
+    for iteration in range(iterations):
+        d2 = ((rc[:, None, :] - centres[group]) ** 2).sum(-1)
+        new = np.argmin(d2, axis=1)
+        if iteration > 0 and np.array_equal(new, owner):
+            break
+        owner = new
+        key = group * kmax + owner
+        sw = np.bincount(key, weights=w, minlength=slots)
+        upd = sw > 0
+        flat[upd, 0] = np.bincount(key, weights=wr, minlength=slots)[upd] / sw[upd]
+        flat[upd, 1] = np.bincount(key, weights=wc, minlength=slots)[upd] / sw[upd]
+    return owner
+
+
 def _split_merged(
     flat: np.ndarray,
     idx: np.ndarray,
@@ -312,54 +383,72 @@ def _split_merged(
     weights: np.ndarray,
     width: int,
     opts: ExtractOptions,
+    origin: tuple[int, int] = (0, 0),
 ) -> int:
     """Split each component holding several markers by a weighted k-means; the new label count.
 
     ``flat``: the ``(H * W,)`` labels, relabelled in place (the first part of component
-    ``c`` keeps ``c``, the others get labels after the last one); ``idx``, ``lab``: the
-    flat indices of the labelled pixels and their labels before the split; ``counts
-    (m,)``: markers per component; ``peaks``: k-means starting points per label;
-    ``width``: the image width (px). A component with fewer pixels than markers is left
-    whole.
+    ``c`` keeps ``c``, the others get labels after the last one, in component order);
+    ``idx``, ``lab``: the flat indices of the labelled pixels and their labels before the
+    split; ``counts (m,)``: markers per component; ``peaks``: k-means starting points per
+    label; ``width``: the image width (px). A component with fewer pixels than markers is
+    left whole. All components are split together (:func:`_batched_kmeans`), in the
+    coordinates of the frame: ``origin`` ``(row, column)`` is where these arrays sit in it.
     """
     m = len(counts)
-    order = np.argsort(lab, kind="stable")
-    starts = np.searchsorted(lab[order], np.arange(1, m + 2))
-    wflat = weights.ravel()
-    next_label = m + 1
-    for comp in np.flatnonzero(counts > 1):
-        sel = idx[order[starts[comp] : starts[comp + 1]]]
-        k = int(counts[comp])
-        if len(sel) < k:
-            continue
-        rc = np.column_stack([sel // width, sel % width]).astype(np.float64)
-        init = peaks.get(int(comp) + 1)
-        owner = _weighted_kmeans(rc, wflat[sel].astype(np.float64), k, opts.kmeans_iterations, init)
-        new = np.where(owner == 0, comp + 1, next_label + owner - 1).astype(np.int32)
-        flat[sel] = new
-        next_label += k - 1
-    return next_label - 1
+    area = np.bincount(lab, minlength=m + 1)[1:]
+    split = np.flatnonzero((counts > 1) & (area >= counts))  # components, 0-based
+    if len(split) == 0:
+        return m
+    slot = np.full(m + 1, -1, dtype=np.int64)
+    slot[split + 1] = np.arange(len(split))
+    group = slot[lab]
+    member = group >= 0
+    sel, group = idx[member], group[member]
+    ks = counts[split]
+    rc = np.column_stack([sel // width + origin[0], sel % width + origin[1]]).astype(np.float64)
+    shift = np.asarray(origin, dtype=np.float64)
+    inits = [None if (p := peaks.get(int(c) + 1)) is None else p + shift for c in split]
+    wt = weights.ravel()[sel].astype(np.float64)
+    owner = _batched_kmeans(rc, wt, group, ks, opts.kmeans_iterations, inits)
+    # the new labels of component split[g]'s parts 1..k-1 start at base[g]
+    base = m + 1 + np.concatenate([[0], np.cumsum(ks - 1)[:-1]])
+    comp = split[group] + 1
+    flat[sel] = np.where(owner == 0, comp, base[group] + owner - 1).astype(np.int32)
+    return int(m + (ks - 1).sum())
 
 
 # ---------------------------------------------------------------------- centres
 
 
-def _label_components(mask: np.ndarray, min_area_px: int) -> tuple[np.ndarray, np.ndarray]:
+def _label_components(
+    mask: np.ndarray, min_area_px: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The 8-connected components of ``mask`` of at least ``min_area_px`` pixels.
 
+    One ``cv2.connectedComponents`` pass over the frame (labels only: OpenCV's statistics
+    pass visits every background pixel and costs ten times the labelling); the areas come
+    from a ``np.bincount`` over the mask's pixels, and only those pixels are relabelled.
+
     Returns ``labels (H, W)`` int32 (0 background, ``1..m`` the kept components in
-    OpenCV's order) and their areas ``(m,)`` float64 (px).
+    OpenCV's order), their areas ``(m,)`` float64 (px), and the flat indices ``idx (n,)``
+    (row-major order) of the kept components' pixels with their labels ``lab (n,)``.
     """
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(
-        mask.astype(np.uint8, copy=False), connectivity=8, ltype=cv2.CV_32S
-    )
-    areas = stats[:, cv2.CC_STAT_AREA]
-    keep = np.zeros(n, dtype=bool)
-    keep[1:] = areas[1:] >= min_area_px
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    n, labels = cv2.connectedComponents(mask.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    flat = labels.ravel()  # a view
+    idx = np.flatnonzero(mask)  # numpy's nonzero is fastest on bool
+    raw = flat[idx]
+    areas = np.bincount(raw, minlength=n)
+    keep = areas >= min_area_px
+    keep[0] = False
     remap = np.zeros(n, dtype=np.int32)
     m = int(keep.sum())
     remap[keep] = np.arange(1, m + 1, dtype=np.int32)
-    return remap[labels], areas[keep].astype(np.float64)
+    lab = remap[raw]
+    flat[idx] = lab  # dropped components become background
+    kept = lab > 0
+    return labels, areas[keep].astype(np.float64), idx[kept], lab[kept]
 
 
 def _centres(
@@ -369,16 +458,18 @@ def _centres(
     width: int,
     weights: np.ndarray,
     probability: np.ndarray | None,
+    origin: tuple[int, int] = (0, 0),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weighted centres ``(N, 2)``, scores ``(N,)`` and areas ``(N,)`` of labels ``1..m``.
 
     ``idx``, ``lab``: the flat indices of the labelled pixels and their labels; ``width``:
-    the image width (px). A marker whose weights sum to 0 gets its unweighted centroid;
-    labels left without pixels are dropped.
+    the image width (px); ``origin``: ``(row, column)`` of these arrays in the frame, whose
+    pixels the centres are in. A marker whose weights sum to 0 gets its unweighted
+    centroid; labels left without pixels are dropped.
     """
     wt = weights.ravel()[idx].astype(np.float64)
-    u = (idx % width).astype(np.float64)
-    v = (idx // width).astype(np.float64)
+    u = (idx % width + origin[1]).astype(np.float64)
+    v = (idx // width + origin[0]).astype(np.float64)
     count = np.bincount(lab, minlength=m + 1)[1:]
     wsum = np.bincount(lab, weights=wt, minlength=m + 1)[1:]
     su = np.bincount(lab, weights=wt * u, minlength=m + 1)[1:]
@@ -422,20 +513,67 @@ def extract_markers(
         the marker's pixels), ``area (N,)`` int64 (px), ``labels (H, W)`` int32 (0
         background, ``k + 1`` for marker ``k``; split components are relabelled).
     """
+    return extract_marker_pixels(mask, weights, probability, density, options)[:4]
+
+
+def extract_marker_pixels(
+    mask: np.ndarray,
+    weights: np.ndarray,
+    probability: np.ndarray | None = None,
+    density: np.ndarray | None = None,
+    options: ExtractOptions | None = None,
+    origin: tuple[int, int] = (0, 0),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`extract_markers` and ``pixels (n,)`` int64: the labelled pixels' flat indices.
+
+    ``pixels`` is ``np.flatnonzero(labels)`` (row-major), known here without a pass over
+    the label image. Only one labelling pass is made; everything after it works on the
+    mask's pixels (a few hundred), apart from the OpenCV filters of the density and peak
+    rules.
+
+    ``origin``: ``(row, column)`` of the arrays in a larger frame when they are a crop of
+    it (:func:`seed_box`): the centres (and the k-means splits) are then in the frame's
+    pixels, computed as on the whole frame; ``labels`` and ``pixels`` stay the crop's.
+    """
     opts = options or ExtractOptions()
     width = mask.shape[1]
-    labels, area = _label_components(mask, opts.min_area_px)
+    labels, area, idx, lab = _label_components(mask, opts.min_area_px)
     m = len(area)
     if m == 0:
         empty = np.zeros((0,), dtype=np.float64)
-        return np.zeros((0, 2)), empty, np.zeros((0,), dtype=np.int64), labels
+        return np.zeros((0, 2)), empty, np.zeros((0,), dtype=np.int64), labels, idx
     flat = labels.ravel()  # a view: relabelling ``flat`` relabels ``labels``
-    idx = np.flatnonzero(flat)
-    lab = flat[idx]
     counts = _marker_counts(labels, idx, lab, m, area, weights, density, opts)
     peaks = _peak_counts(labels, weights, idx, area, counts, opts)
     if (counts > 1).any():
-        m = _split_merged(flat, idx, lab, counts, peaks, weights, width, opts)
+        m = _split_merged(flat, idx, lab, counts, peaks, weights, width, opts, origin)
         lab = flat[idx]
-    uv, score, count = _centres(idx, lab, m, width, weights, probability)
-    return uv, score, count, labels
+    uv, score, count = _centres(idx, lab, m, width, weights, probability, origin)
+    return uv, score, count, labels, idx
+
+
+def box_margin(opts: ExtractOptions) -> int:
+    """Pixels around the mask that :func:`extract_markers` reads with ``opts`` (px).
+
+    The density rule's growth, the peak rule's Gaussian (radius ``4 sigma``, OpenCV's
+    kernel for float images) and its 3 x 3 maxima, and 16 px more so that OpenCV's
+    vectorised filters treat every pixel read as in the whole frame (their scalar tails
+    and the crop's reflected border stay outside).
+    """
+    gauss = math.ceil(4.0 * opts.peak_sigma_px) if opts.peak_split else 0
+    return int(max(opts.density_margin_px, gauss + 1) + 16)
+
+
+def seed_box(mask: np.ndarray, margin: int) -> tuple[slice, slice]:
+    """``(rows, columns)`` slices of ``mask (H, W)``'s pixels' bounding box grown by ``margin``.
+
+    Clipped to the frame, the start rounded down to an even row and column, so that
+    OpenCV's labelling (2 x 2 blocks) numbers the components of the crop in the frame's
+    order. The whole frame for an empty mask.
+    """
+    h, w = mask.shape
+    x, y, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask, dtype=bool).view(np.uint8))
+    if bw == 0 or bh == 0:
+        return slice(0, h), slice(0, w)
+    y0, x0 = max(0, y - margin) & ~1, max(0, x - margin) & ~1
+    return slice(y0, min(h, y + bh + margin)), slice(x0, min(w, x + bw + margin))

@@ -10,7 +10,10 @@ Pipeline of :meth:`MarkerDetector.detect` (numpy, OpenCV and onnxruntime only; n
 3. ``mask = probability > threshold`` (the marker mask, what the IoU is measured on);
    the markers come from the components of ``probability > detection_threshold`` (both
    thresholds and the counting rule are in the model's metadata, chosen on validation
-   frames), by :func:`~stent_instantiation.detect.components.extract_markers`.
+   frames), by :func:`~stent_instantiation.detect.components.extract_markers`, run on
+   the seeds' bounding box only (``seed_box``: the same results as on the whole frame).
+   The network input and the background are written into arrays the detector keeps
+   between frames (:mod:`.workspace`).
 4. For the **shapes network** (a model with the output ``shape_logits_s2d``
    ``(1, 4 K, H / 2, W / 2)``, the shape logits before the network's pixel shuffle, and the
    metadata ``shape_names``), each marker's shape probabilities: the mean of the
@@ -41,8 +44,10 @@ import numpy as np
 from stent_instantiation.detect.classical import ClassicalDetector
 from stent_instantiation.detect.components import (
     ExtractOptions,
+    box_margin,
     component_weights,
-    extract_markers,
+    extract_marker_pixels,
+    seed_box,
 )
 from stent_instantiation.detect.preprocessing import (
     NORMALIZATION_ID,
@@ -59,6 +64,7 @@ from stent_instantiation.detect.resampling import (
     working_size,
 )
 from stent_instantiation.detect.results import Detections
+from stent_instantiation.detect.workspace import Workspace
 from stent_instantiation.errors import DetectionError
 from stent_instantiation.io.onnx_model import inference_session
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
@@ -150,6 +156,7 @@ def component_shape_probs(
     n: int,
     logits: bool = False,
     pixel_maps: np.ndarray | None = None,
+    pixels: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(n, K)`` mean shape probabilities over each marker's pixels.
 
@@ -164,12 +171,14 @@ def component_shape_probs(
         pixel_maps: instead of ``shape_maps`` (pass None there), the ``(K, n_pixels)``
             values of the labelled pixels in flat order (:func:`pixel_shape_logits` of
             ``np.flatnonzero(labels)``).
+        pixels: ``np.flatnonzero(labels)`` when the caller has it
+            (:func:`~stent_instantiation.detect.components.extract_marker_pixels`).
 
     Returns:
         float64 rows renormalised to sum to 1 (uniform for a marker without pixels).
     """
     flat = labels.ravel()
-    idx = np.flatnonzero(flat)
+    idx = np.flatnonzero(flat) if pixels is None else pixels
     lab = flat[idx]
     m = int(lab.max()) if lab.size else 0
     count = np.bincount(lab, minlength=m + 1)[1:]
@@ -266,6 +275,7 @@ class MarkerDetector:
         self.shape_names = _shape_names(meta, model_path) if has_shapes else ()
         if self.shape_names:
             self._outputs.append("shape_logits_s2d")
+        self._workspace = Workspace()
 
     @classmethod
     def load(
@@ -391,28 +401,47 @@ class MarkerDetector:
             DetectionError: a bad image (:func:`validate_image`), a size mismatch or an
                 unknown polarity.
         """
+        with self._workspace.borrow() as buffers:
+            return self._detect(image, carm, polarity, buffers)
+
+    def _detect(
+        self, image: np.ndarray, carm: Any | None, polarity: str, buffers: Workspace | None
+    ) -> Detections:
+        """:meth:`detect` with the input buffers of ``buffers`` (None: new arrays)."""
         watch = Stopwatch()
         start = time.perf_counter()
         with watch.stage("normalize"):
             arr = validate_image(image)
             check_image_size(arr, carm)
-            x = normalize_image(arr, polarity)
-            size = self.detection_size(x.shape, carm)
+            size = self.detection_size(arr.shape, carm)
+            inp = bg = None
+            if buffers is not None and self.channels == 2:
+                inp = buffers.get("input", (2, *size))
+                bg = buffers.get("background", size)
+            # Not resampled: normalised straight into the network input's channel 0.
+            direct = inp is not None and size == arr.shape
+            x = normalize_image(arr, polarity, out=inp[0] if direct else None)
             x, mm_per_px = resample(x, size, carm, self.mm_per_px, watch)
-            inputs, background = network_input(x, self.channels)
+            inputs, background = network_input(x, self.channels, out=inp, background=bg)
         prob, density, shape_maps = self.predict_maps(inputs)
         watch.lap("network")
         seeds = prob > self.detection_threshold
-        weights = component_weights(x, background, prob)
         opts = self.options.scaled(DEFAULT_MM_PER_PX / mm_per_px)
-        dens = density if self.count_by == "density" else None
-        uv, score, area, labels = extract_markers(seeds, weights, prob, dens, opts)
+        # The extraction reads only the seeds' bounding box (with the filters' margin).
+        box = seed_box(seeds, box_margin(opts))
+        origin = (box[0].start, box[1].start)
+        weights = component_weights(x[box], background[box], prob[box])
+        dens = density[box] if density is not None and self.count_by == "density" else None
+        uv, score, area, labels, pixels = extract_marker_pixels(
+            seeds[box], weights, prob[box], dens, opts, origin
+        )
         shape_probs = None
         if shape_maps is not None:
-            pixels = np.flatnonzero(labels)
-            logit = pixel_shape_logits(shape_maps, pixels, labels.shape[1])
+            width = labels.shape[1]
+            frame_px = (pixels // width + origin[0]) * seeds.shape[1] + pixels % width + origin[1]
+            logit = pixel_shape_logits(shape_maps, frame_px, seeds.shape[1])
             shape_probs = component_shape_probs(
-                labels, None, len(uv), logits=True, pixel_maps=logit
+                labels, None, len(uv), logits=True, pixel_maps=logit, pixels=pixels
             )
         uv, area = to_frame(uv, area, size, arr.shape)
         if size == arr.shape and self.threshold == self.detection_threshold:

@@ -7,6 +7,13 @@ Step 1 of both detectors: :func:`validate_image` (2-D, non-empty, finite, numeri
 then :func:`network_input`: channel 0 ``x``, channel 1 the local contrast of ``x`` (minus
 :func:`local_background`, a grey opening) in units of the estimated noise. The training
 code calls these very functions, so training and inference see identical inputs.
+
+Cost (issue #17): the percentiles by one sort of the sample (:func:`sample_percentiles`,
+hand-written because ``np.percentile`` of several percentiles partitions the sample at
+every neighbouring index, about three sorts' worth; same values), the medians by one
+``partition`` each, and the results written into arrays the detector reuses
+(``out=``, :mod:`.workspace`). The outputs are those of the earlier ``np.percentile`` /
+``np.median`` / ``np.stack`` code bit for bit (test/detect/test_fast_path.py).
 """
 
 from __future__ import annotations
@@ -85,7 +92,36 @@ def check_polarity(polarity: str) -> str:
     return polarity
 
 
-def normalize_image(image: np.ndarray, polarity: str = "bright") -> np.ndarray:
+def sample_percentiles(sample: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile(sample, q)`` (linear method) by one sort: ``(len(q),)`` float64.
+
+    Written out because ``np.percentile`` of several ``q`` partitions the sample at every
+    neighbouring index, which costs about three sorts of it (numpy 2.x); one SIMD sort and
+    the same interpolation give the same values, bit for bit (the tests compare them):
+    ``a + (b - a) * g``, or ``b - (b - a) * (1 - g)`` for ``g >= 0.5``, with ``a``, ``b``
+    the order statistics around the virtual index ``(n - 1) q / 100``, ``b - a`` in the
+    sample's dtype and the rest in float64. ``sample`` has no NaN.
+    """
+    s = np.sort(sample, axis=None)
+    n = s.size
+    virtual = (n - 1) * np.true_divide(np.asarray(q, dtype=np.float64), 100)
+    below = np.floor(virtual)
+    lo = below.astype(np.intp)
+    hi = lo + 1
+    top = virtual >= n - 1
+    lo[top] = hi[top] = n - 1
+    gamma = virtual - lo
+    a, b = s[lo], s[hi]
+    diff = b - a
+    out = a + diff * gamma
+    upper = gamma >= 0.5
+    out[upper] = (b - diff * (1 - gamma))[upper]
+    return out
+
+
+def normalize_image(
+    image: np.ndarray, polarity: str = "bright", out: np.ndarray | None = None
+) -> np.ndarray:
     """The frame normalised so that markers are bright: ``(H, W)`` float32.
 
     ``(I - p50) / (p99.5 - p0.5)`` (:data:`NORMALIZATION_ID`), with the sign flipped for a
@@ -101,44 +137,93 @@ def normalize_image(image: np.ndarray, polarity: str = "bright") -> np.ndarray:
     positive value in the sample (half a grey level of an integer image): zero and
     negative counts (offset-corrected noise) are taken as that.
 
+    ``out``: a ``(H, W)`` float32 array to write the result into (and return), reused
+    between frames; it must not overlap ``image``. None: a new array.
+
     Raises:
         DetectionError: an unknown ``polarity``; a transmission image without a positive
             value.
     """
+    return normalize_with_range(image, polarity, out)[0]
+
+
+def normalize_with_range(
+    image: np.ndarray, polarity: str = "bright", out: np.ndarray | None = None
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """:func:`normalize_image` and the frame's ``(p0.5, p99.5)`` of ``I[::4, ::4]``.
+
+    The percentiles are float64 in input units (of the image as given, before the ``-log`` of a
+    transmission image), what an ingest check of a usable dynamic range needs; for
+    ``"bright"`` and ``"dark"`` it is the normalisation's own (one percentile pass).
+    """
     check_polarity(polarity)
-    x = np.asarray(image, dtype=np.float32)
+    x = np.asarray(image)
     if polarity == "transmission":
-        sample = x[::4, ::4]
-        positive = sample[sample > 0]
+        raw = x[::4, ::4].astype(np.float32)
+        lo_in, hi_in = sample_percentiles(raw, (0.5, 99.5))
+        positive = raw[raw > 0]
         if positive.size == 0:
+            x = x.astype(np.float32, copy=False)
             raise DetectionError(
                 "a transmission image needs positive values (transmitted intensity), got "
                 f"none in {x.shape[1]} x {x.shape[0]} px (range {float(x.min()):g}.."
                 f"{float(x.max()):g})"
             )
-        x = np.log(np.maximum(x, np.float32(0.5 * float(positive.min()))))
+        floor = np.float32(0.5 * float(positive.min()))
+        x = np.log(np.maximum(x.astype(np.float32, copy=False), floor))
         np.negative(x, out=x)
-    lo, mid, hi = np.percentile(x[::4, ::4], [0.5, 50.0, 99.5])
+    sample = x[::4, ::4].astype(np.float32, copy=False)
+    lo, mid, hi = sample_percentiles(sample, (0.5, 50.0, 99.5))
+    if polarity != "transmission":
+        lo_in, hi_in = lo, hi
     scale = float(hi - lo)
     if not scale > 0.0:
         scale = 1.0
-    out = x - np.float32(mid)
+    if out is None:
+        out = np.empty(x.shape, dtype=np.float32)
+    # (x - mid) * s in float32, as (x.astype(float32) - float32(mid)) * float32(s)
+    np.subtract(x, np.float32(mid), out=out, dtype=np.float32, casting="unsafe")
     out *= np.float32((-1.0 if polarity == "dark" else 1.0) / scale)
-    return out
+    return out, (lo_in, hi_in)
 
 
-def local_background(image: np.ndarray, size_px: int = 11) -> np.ndarray:
+def local_background(
+    image: np.ndarray, size_px: int = 11, out: np.ndarray | None = None
+) -> np.ndarray:
     """The background under small bright objects: ``(H, W)`` float32.
 
     A grey opening with a ``size_px`` square (removes anything narrower than
-    ``size_px``), then a 5 x 5 box mean.
+    ``size_px``), then a 5 x 5 box mean. ``out``: a ``(H, W)`` float32 array to write
+    it into (reused between frames), not overlapping ``image``.
     """
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size_px, size_px))
-    opened = cv2.morphologyEx(image.astype(np.float32, copy=False), cv2.MORPH_OPEN, kernel)
-    return cv2.blur(opened, (5, 5))
+    src = image.astype(np.float32, copy=False)
+    if out is None:
+        opened = cv2.morphologyEx(src, cv2.MORPH_OPEN, kernel)
+        return cv2.blur(opened, (5, 5))
+    cv2.morphologyEx(src, cv2.MORPH_OPEN, kernel, dst=out)
+    return cv2.blur(out, (5, 5), dst=out)  # OpenCV's box filter works in place
 
 
-def network_input(normalized: np.ndarray, channels: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def _median(sample: np.ndarray) -> float:
+    """``float(np.median(sample))`` of a float array: one copy, partitioned in place."""
+    flat = sample.flatten()
+    n = flat.size
+    k = n // 2
+    if n % 2:
+        flat.partition(k)
+        return float(flat[k])
+    flat.partition((k - 1, k))
+    # np.median's mean of the two middle values, in the array's dtype
+    return float(np.mean(flat[k - 1 : k + 1]))
+
+
+def network_input(
+    normalized: np.ndarray,
+    channels: int = 2,
+    out: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The network's input ``(channels, H, W)`` float32 and the local background ``(H, W)``.
 
     Channel 0 is the normalised image (:func:`normalize_image`); channel 1 (when
@@ -148,16 +233,26 @@ def network_input(normalized: np.ndarray, channels: int = 2) -> tuple[np.ndarray
     scale-invariant; the network still sees the image itself for shape and context.
     The same function builds the training crops' input (on the full frame, before
     cropping) and the detector's input.
+
+    ``out`` ``(2, H, W)`` and ``background`` ``(H, W)``: float32 arrays to write the
+    results into (the detector reuses them between frames); ``normalized`` may be
+    ``out[0]`` itself (no copy then). None: new arrays.
     """
-    background = local_background(normalized)
+    background = local_background(normalized, out=background)
     if channels == 1:
         return normalized[None], background
-    contrast = normalized - background
-    sample = contrast[::4, ::4]
-    med = float(np.median(sample))
-    sigma = 1.4826 * float(np.median(np.abs(sample - med)))
+    if out is None:
+        out = np.empty((2, *normalized.shape), dtype=np.float32)
+    snr = out[1]
+    np.subtract(normalized, background, out=snr)  # the contrast
+    sample = snr[::4, ::4]
+    med = _median(sample)
+    dev = np.abs(sample - med)
+    sigma = 1.4826 * _median(dev)
     if not sigma > 0.0:
         sigma = 1.0
-    snr = contrast - np.float32(med)
+    snr -= np.float32(med)
     snr *= np.float32(CONTRAST_SCALE / sigma)
-    return np.stack([normalized, snr]), background
+    if normalized.ctypes.data != out[0].ctypes.data:  # not out[0] itself
+        out[0] = normalized
+    return out, background

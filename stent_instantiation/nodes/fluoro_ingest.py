@@ -62,6 +62,7 @@ from stent_instantiation.detect import (
     normalize_image,
     validate_image,
 )
+from stent_instantiation.detect.preprocessing import normalize_with_range, sample_percentiles
 from stent_instantiation.nodes.camera_info_sync import CameraInfoSync, HeldImage
 from stent_instantiation.nodes.carm_source import (
     GRAPH_CAMERA_INFO_TOPIC,
@@ -431,13 +432,19 @@ def ingest_image(
         )
     try:
         image = validate_image(image)
+        if polarity != "transmission":
+            # one percentile pass: the range checked is the normalisation's own
+            normalized, (lo, hi) = normalize_with_range(image, polarity)
+        else:
+            normalized = None
+            lo, hi = sample_percentiles(image[::4, ::4].astype(np.float32), (0.5, 99.5))
     except DetectionError as exc:
         raise FrameRejectedError(str(exc)) from exc
-    sample = image[::4, ::4].astype(np.float32)
-    lo, hi = np.percentile(sample, [0.5, 99.5])
     if not hi - lo > min_dynamic_range:
         raise FrameRejectedError(
             f"no usable contrast: p0.5..p99.5 = {lo:g}..{hi:g} (all black or constant frame, "
             f"t = {stamp_to_seconds(msg.header.stamp):.6f} s)"
         )
-    return normalize_image(image, polarity).astype(np.float32, copy=False)
+    if normalized is None:
+        normalized = normalize_image(image, polarity)
+    return normalized
