@@ -12,8 +12,9 @@ script's own options (``--params``, ``--lifecycle auto|manual``: bringup drives 
 transitions itself, so ``lifecycle:=manual`` leaves the nodes unconfigured for a
 lifecycle manager). The Node has no ``name``: a ``__node`` remapping would rename all
 four nodes of the process. The arguments are those of ``stent_instantiation.launch.py``
-(its helpers are reused), RViz and the Fast DDS profile too (one process needs no
-profile, but ``play`` or RViz in another process does, docs/ros.md).
+(its helpers are reused), RViz and the Fast DDS profile too (docs/ros.md, "Large images
+between processes": the graph's own process does not need it, a driver, ``play`` or RViz in
+another process exchanging images with it does).
 """
 
 import importlib.util

@@ -14,10 +14,12 @@ image's sibling as image_transport names it (``/carm/camera_info`` for
 parameter to false (the nodes wait, unconfigured, for a lifecycle manager); ``auto`` (the
 default) lets each configure and activate itself.
 
-Several processes on one host need the Fast DDS profile that docs/ros.md prescribes
-(``config/fastdds_large_messages.xml``: a 512 x 512 mono16 frame does not fit Fast DDS's
-default shared-memory segment); it is set here unless ``FASTRTPS_DEFAULT_PROFILES_FILE``
-is already set. The one-process graph is ``bringup.launch.py``. Arguments:
+Several processes exchanging 512 x 512 mono16 images need the Fast DDS profile of
+docs/ros.md, "Large images between processes" (``config/fastdds_large_images.xml``: such a
+frame does not fit Fast DDS's default shared-memory segment); it is set here, with a log
+line, unless ``FASTRTPS_DEFAULT_PROFILES_FILE``, ``FASTDDS_DEFAULT_PROFILES_FILE`` or
+``FASTDDS_BUILTIN_TRANSPORTS`` is already set (or ``RMW_IMPLEMENTATION`` names another
+middleware). The one-process graph is ``bringup.launch.py``. Arguments:
 ``ros2 launch stent_instantiation stent_instantiation.launch.py --show-args``.
 """
 
@@ -27,12 +29,13 @@ from ament_index_python.packages import get_package_share_directory
 from launch.actions import (
     DeclareLaunchArgument,
     GroupAction,
+    LogInfo,
     OpaqueFunction,
     SetEnvironmentVariable,
 )
 from launch.conditions import IfCondition
 from launch.launch_description import LaunchDescription
-from launch.substitutions import EnvironmentVariable, LaunchConfiguration
+from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node, PushRosNamespace
 
 PACKAGE = "stent_instantiation"
@@ -46,9 +49,18 @@ CAMERA_INFO = "fluoro/camera_info"
 LIFECYCLE_AUTOSTART = {"auto": True, "manual": False}
 #: Parameters of every node a launch argument may set (when not empty).
 FRAME_PARAMETERS = ("source_frame", "isocenter_frame", "hardware_id")
-#: docs/ros.md, "Several processes on one host": the variable and the shipped profile.
+#: docs/ros.md, "Large images between processes": the variable and the shipped profile
+#: (the same as ``stent_instantiation.nodes.bringup``'s, which this file cannot import).
 DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-DDS_PROFILE = os.path.join("config", "fastdds_large_messages.xml")
+DDS_PROFILE = os.path.join("config", "fastdds_large_images.xml")
+#: Any of these set (the user's own DDS configuration): the profile is not set.
+DDS_USER_VARIABLES = (
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_BUILTIN_TRANSPORTS",
+)
+#: RMW implementations the profile is for ("": unset, Jazzy's default Fast DDS).
+FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
 
 
 def launch_arguments(share: str) -> list[DeclareLaunchArgument]:
@@ -114,17 +126,32 @@ def launch_arguments(share: str) -> list[DeclareLaunchArgument]:
     ]
 
 
-def dds_environment(share: str) -> SetEnvironmentVariable:
-    """The Fast DDS profile of docs/ros.md, unless the user's environment sets one.
+def dds_environment(share: str) -> OpaqueFunction:
+    """The Fast DDS profile of docs/ros.md for the launched processes, with a log line.
 
-    Only this variable is set: docs/ros.md documents no other DDS setting for the graph
-    (``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` are the user's choice). Other
-    RMW implementations ignore it.
+    Set unless the user's environment has one of :data:`DDS_USER_VARIABLES` (their
+    value stays; the log line says the profile is not used) or names another RMW. Only
+    this variable is set (``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` are the
+    user's choice).
     """
-    return SetEnvironmentVariable(
-        DDS_PROFILE_VARIABLE,
-        EnvironmentVariable(DDS_PROFILE_VARIABLE, default_value=os.path.join(share, DDS_PROFILE)),
-    )
+    return OpaqueFunction(function=_dds_actions, args=[share])
+
+
+def _dds_actions(context, share: str) -> list:
+    env = context.environment
+    if env.get("RMW_IMPLEMENTATION", "") not in FASTDDS_RMWS:
+        return []
+    user = [name for name in DDS_USER_VARIABLES if env.get(name)]
+    if user:
+        return [LogInfo(msg=f"DDS: {user[0]} is set; the shipped large-image profile is not used")]
+    profile = os.path.join(share, DDS_PROFILE)
+    return [
+        SetEnvironmentVariable(DDS_PROFILE_VARIABLE, profile),
+        LogInfo(
+            msg=f"DDS: {DDS_PROFILE_VARIABLE}={profile} for the launched processes (large "
+            "images between processes, docs/ros.md; set it yourself to choose another)"
+        ),
+    ]
 
 
 def camera_info_sibling(image_topic: str) -> str:

@@ -8,6 +8,11 @@ stages of consecutive frames overlap), or on one ``MultiThreadedExecutor``
 as its own console script (``ros2 run stent_instantiation segment_pose --ros-args
 --params-file config/pipeline.yaml``); separate processes talk over DDS.
 
+DDS: before ROS starts, ``bringup`` and every node script point Fast DDS at the shipped
+large-image profile (``config/fastdds_large_images.xml``, :func:`set_dds_environment`)
+unless the user set a DDS configuration, and say so on stderr (docs/ros.md, "Large images
+between processes").
+
 The parameter file is a standard ROS 2 one (``/**:`` keys so remapped namespaces still
 match), applied through ``--ros-args --params-file``.
 
@@ -27,8 +32,10 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -66,6 +73,62 @@ NODE_CLASSES: dict[str, type[PipelineNode]] = {
     "segment_pose": SegmentPoseNode,
     "graft_mesh": GraftMeshNode,
 }
+
+
+#: docs/ros.md, "Large images between processes": the variable bringup and the node
+#: scripts set for their own process, and the shipped profile it names.
+DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+DDS_PROFILE_NAME = "fastdds_large_images.xml"
+#: Any of these set (the user's own DDS configuration): nothing is set.
+DDS_USER_VARIABLES = (
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_BUILTIN_TRANSPORTS",
+)
+#: RMW implementations the profile is for (unset: Jazzy's default, Fast DDS).
+FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+
+
+def dds_profile() -> Path:
+    """The shipped Fast DDS profile for large images (``config/fastdds_large_images.xml``)."""
+    return config_dir() / DDS_PROFILE_NAME
+
+
+def set_dds_environment(environ: Any = None) -> str | None:
+    """Point Fast DDS at the large-image profile in this process unless the user chose.
+
+    Must run before ``rclpy.init`` (Fast DDS reads the variable when it makes the first
+    participant). Sets :data:`DDS_PROFILE_VARIABLE` in ``environ`` (default
+    ``os.environ``) only when none of :data:`DDS_USER_VARIABLES` is set and the RMW is
+    Fast DDS. Returns the line to log (what was set, or why nothing was), None when
+    another RMW is in use.
+    """
+    env = os.environ if environ is None else environ
+    rmw = env.get("RMW_IMPLEMENTATION", "")
+    if rmw not in FASTDDS_RMWS:
+        return None
+    user = [name for name in DDS_USER_VARIABLES if env.get(name)]
+    if user and env[user[0]] == str(dds_profile()):  # set by the launch files
+        return f"DDS: {user[0]}={env[user[0]]} (the shipped large-image profile)"
+    if user:
+        return (
+            f"DDS: {user[0]} is set ({env[user[0]]}); the shipped large-image profile is not used"
+        )
+    env[DDS_PROFILE_VARIABLE] = str(dds_profile())
+    return (
+        f"DDS: {DDS_PROFILE_VARIABLE}={env[DDS_PROFILE_VARIABLE]} for this process (a 16 MiB "
+        "shared-memory segment for 512 x 512 mono16 images; set it, "
+        "FASTDDS_DEFAULT_PROFILES_FILE or FASTDDS_BUILTIN_TRANSPORTS yourself to choose; "
+        "a driver in another process needs it too: docs/ros.md)"
+    )
+
+
+def _init_ros_with_dds(args: Sequence[str], prog: str) -> None:
+    """:func:`set_dds_environment`, its log line on stderr, then ``init_ros(args)``."""
+    line = set_dds_environment()
+    if line:
+        print(f"{prog}: {line}", file=sys.stderr)
+    init_ros(args)
 
 
 def default_params_file() -> Path:
@@ -165,31 +228,58 @@ def drive_lifecycle(nodes: Sequence[PipelineNode], transitions: Sequence[str]) -
                 raise RuntimeError(message) from reason
 
 
+#: Executor kinds of :class:`PerNodeExecutors` (``bringup --node-executor``).
+NODE_EXECUTORS = ("single", "events")
+
+
+def make_node_executor(kind: str, context: Context | None = None) -> Any:
+    """A one-node executor: ``"single"`` (``SingleThreadedExecutor``) or ``"events"``.
+
+    ``"events"`` is ``rclpy.experimental.EventsExecutor`` (its wait loop in C++; docs/ros.md,
+    "Executors", has the measured comparison).
+
+    Raises:
+        ValueError: an unknown kind.
+    """
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    raise ValueError(f"node executor must be one of {', '.join(NODE_EXECUTORS)}, got {kind!r}")
+
+
 class PerNodeExecutors:
-    """One ``SingleThreadedExecutor`` per node, each spinning on its own thread.
+    """One single-node executor per node, each spinning on its own thread.
 
     The nodes' callbacks run in parallel as with a ``MultiThreadedExecutor`` (each node's
     callbacks stay serialised), but every thread blocks in its own wait set. rclpy 7.1's
     ``MultiThreadedExecutor`` re-polls its wait set while callbacks are running; with
     four busy nodes on two cores that polling holds the GIL and roughly doubled the
-    image-to-paths latency here (docs/ros.md, "Executors").
+    image-to-paths latency here (docs/ros.md, "Executors"). ``kind``: the executor of
+    each thread (:func:`make_node_executor`: ``"single"``, the default, or ``"events"``).
     """
 
-    def __init__(self, nodes: Sequence[Any], context: Context | None = None) -> None:
+    def __init__(
+        self, nodes: Sequence[Any], context: Context | None = None, kind: str = "single"
+    ) -> None:
         self._context = context
+        self.kind = kind
         self._executors = []
         for node in nodes:
-            ex = SingleThreadedExecutor(context=context)
+            ex = make_node_executor(kind, context)
             ex.add_node(node)
             self._executors.append(ex)
+        self._names = [n.get_name() for n in nodes]
         self._threads = [
-            threading.Thread(target=self._run, args=(ex,), daemon=True, name=f"spin-{n.get_name()}")
-            for ex, n in zip(self._executors, nodes, strict=True)
+            threading.Thread(target=self._run, args=(ex,), daemon=True, name=f"spin-{name}")
+            for ex, name in zip(self._executors, self._names, strict=True)
         ]
         self.error: BaseException | None = None
         self._stop = threading.Event()
 
-    def _run(self, executor: SingleThreadedExecutor) -> None:
+    def _run(self, executor: Any) -> None:
         ok = self._context.ok if self._context is not None else rclpy.ok
         try:
             while ok() and not self._stop.is_set():
@@ -218,6 +308,23 @@ class PerNodeExecutors:
         for t in self._threads:
             t.join(timeout_s)
 
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU time (s) each node's spinning thread has used so far, by node name.
+
+        The thread's own CPU clock (callbacks and the executor's waiting alike; not the
+        threads a callback hands work to, such as onnxruntime's). A thread not running
+        (not started, ended) is left out.
+        """
+        out = {}
+        for name, t in zip(self._names, self._threads, strict=True):
+            if t.ident is None or not t.is_alive():
+                continue
+            try:
+                out[name] = time.clock_gettime(time.pthread_getcpuclockid(t.ident))
+            except (OSError, ProcessLookupError):  # ended meanwhile
+                continue
+        return out
+
     def shutdown(self) -> None:
         """Shut the executors down (after the context, or the threads keep spinning)."""
         for ex in self._executors:
@@ -229,11 +336,13 @@ def spin(
     context: Context | None = None,
     threads: int = 4,
     executor: str = "per-node",
+    node_executor: str = "single",
 ) -> int:
     """Spin ``nodes`` until shutdown or Ctrl-C; returns 0 (or 130 on Ctrl-C).
 
-    ``executor``: ``"per-node"`` (:class:`PerNodeExecutors`, the default) or ``"multi"``
-    (one ``MultiThreadedExecutor`` with ``threads`` threads).
+    ``executor``: ``"per-node"`` (:class:`PerNodeExecutors`, the default, each thread's
+    executor of kind ``node_executor``) or ``"multi"`` (one ``MultiThreadedExecutor``
+    with ``threads`` threads).
     """
     try:
         if executor == "multi":
@@ -245,7 +354,7 @@ def spin(
             finally:
                 multi.shutdown()
         elif executor == "per-node":
-            per_node = PerNodeExecutors(nodes, context)
+            per_node = PerNodeExecutors(nodes, context, kind=node_executor)
             per_node.start()
             try:
                 while per_node.alive():
@@ -266,8 +375,11 @@ def spin(
 
 
 def run_bringup(args: argparse.Namespace) -> int:
-    """``stent-instantiation bringup``: the whole graph in this process."""
-    init_ros(ros_args(args.params, args.ros_args or ()))
+    """``stent-instantiation bringup``: the whole graph in this process.
+
+    Sets the large-image Fast DDS profile first unless the user chose (:func:`set_dds_environment`).
+    """
+    _init_ros_with_dds(ros_args(args.params, args.ros_args or ()), "bringup")
     lifecycle = getattr(args, "lifecycle", "auto")
     nodes: list[PipelineNode] = []
     try:
@@ -285,7 +397,12 @@ def run_bringup(args: argparse.Namespace) -> int:
         f"(parameters {args.params}); Ctrl-C stops",
         file=sys.stderr,
     )
-    return spin(nodes, threads=args.threads, executor=args.executor)
+    return spin(
+        nodes,
+        threads=args.threads,
+        executor=args.executor,
+        node_executor=getattr(args, "node_executor", "single"),
+    )
 
 
 def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
@@ -325,6 +442,13 @@ def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
         "MultiThreadedExecutor",
     )
     parser.add_argument(
+        "--node-executor",
+        choices=list(NODE_EXECUTORS),
+        default="single",
+        help="with --executor per-node, each thread's executor: single "
+        "(SingleThreadedExecutor, default) or events (rclpy.experimental.EventsExecutor)",
+    )
+    parser.add_argument(
         "--threads", type=int, default=4, help="MultiThreadedExecutor threads (default 4)"
     )
     parser.add_argument(
@@ -344,7 +468,7 @@ def _node_main(name: str, argv: Sequence[str] | None = None) -> int:
     debug, args = debug_requested(sys.argv if argv is None else argv)
 
     def command() -> int:
-        init_ros(args)
+        _init_ros_with_dds(args, name)
         try:
             nodes = create_pipeline(names=[name])
         except BaseException:

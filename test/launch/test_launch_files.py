@@ -44,6 +44,12 @@ ARGUMENTS = {
 }
 BRINGUP_EXECUTABLE = "stent_instantiation_bringup"
 DDS_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+#: The user's own DDS configuration: any of them set, the launch files set no profile.
+DDS_USER_VARIABLES = (
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_BUILTIN_TRANSPORTS",
+)
 #: Executables of other packages a launch file may start (faked only if package.xml
 #: declares the package).
 EXTERNAL_EXECUTABLES = {"rviz2": ("rviz2",)}
@@ -129,7 +135,9 @@ def standins(monkeypatch: pytest.MonkeyPatch, install: Install) -> Iterator[Any]
     saved = {name: sys.modules.pop(name) for name in list(sys.modules) if ours(name)}
     sys.path.insert(0, str(STANDINS))
     monkeypatch.setenv("AMENT_PREFIX_PATH", install.ament_prefix_path)
-    monkeypatch.delenv(DDS_VARIABLE, raising=False)
+    for name in DDS_USER_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.delenv("RMW_IMPLEMENTATION", raising=False)
     try:
         launch = importlib.import_module("launch")
         assert Path(launch.__file__).is_relative_to(STANDINS)
@@ -317,7 +325,7 @@ def test_every_file_named_is_installed_from_the_source_tree(
     assert named == {
         Path("config/pipeline.yaml"): "parameters",
         Path("config/stent_instantiation.rviz"): "rviz",
-        Path("config/fastdds_large_messages.xml"): "dds",
+        Path("config/fastdds_large_images.xml"): "dds",
     }
 
 
@@ -425,11 +433,39 @@ def test_the_dds_profile_is_set_unless_the_user_set_one(
     standins: Any, install: Install, name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = install.share / "launch" / name
-    profile = str(install.share / "config" / "fastdds_large_messages.xml")
+    profile = str(install.share / "config" / "fastdds_large_images.xml")
+    assert Path(profile).is_file()
     assert {p.env[DDS_VARIABLE] for p in run_launch(standins, path)} == {profile}
-    monkeypatch.setenv(DDS_VARIABLE, "/etc/site/dds_profile.xml")
-    processes = run_launch(standins, path)
-    assert {p.env[DDS_VARIABLE] for p in processes} == {"/etc/site/dds_profile.xml"}
+    assert (ROOT / "config" / "fastdds_large_images.xml").samefile(profile)
+    for variable, value in (
+        (DDS_VARIABLE, "/etc/site/dds_profile.xml"),
+        ("FASTDDS_DEFAULT_PROFILES_FILE", "/etc/site/dds_profile.xml"),
+        ("FASTDDS_BUILTIN_TRANSPORTS", "LARGE_DATA"),
+    ):
+        monkeypatch.setenv(variable, value)
+        for process in run_launch(standins, path):
+            assert process.env[variable] == value
+            assert process.env.get(DDS_VARIABLE) != profile, variable
+        monkeypatch.delenv(variable)
+    monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
+    assert all(DDS_VARIABLE not in p.env for p in run_launch(standins, path))
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_the_dds_choice_is_logged(standins: Any, install: Install, name: str) -> None:
+    from launch.actions import GroupAction, IncludeLaunchDescription
+    from launch.launch_description_sources import PythonLaunchDescriptionSource
+
+    path = install.share / "launch" / name
+    service = standins.LaunchService()
+    include = IncludeLaunchDescription(PythonLaunchDescriptionSource(str(path)))
+    service.include_launch_description(standins.LaunchDescription([GroupAction([include])]))
+    assert service.run() == 0
+    profile = str(install.share / "config" / "fastdds_large_images.xml")
+    assert [m for m in service.context.log if m.startswith("DDS:")] == [
+        f"DDS: {DDS_VARIABLE}={profile} for the launched processes (large images between "
+        "processes, docs/ros.md; set it yourself to choose another)"
+    ]
 
 
 def _docs_biplane_launch_file() -> str:

@@ -9,10 +9,14 @@ with its arrival time. Latency = arrival of a frame's ``stent/target_paths`` min
 publication of its image (both on this process's monotonic clock). Every topic is
 relative: with ``namespace="/cath1"`` the nodes and the harness's own node live in
 ``/cath1`` and the topics are ``/cath1/fluoro/...``, ``/cath1/stent/...``.
+
+Run as a module (:func:`drive_main`) it is a driver process for a graph running elsewhere
+(``test/nodes/test_two_process.py``).
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import defaultdict
@@ -102,6 +106,10 @@ class GraphHarness:
         ros_arguments: further ``--ros-args`` for the nodes (``-p name:=value``).
         record: which :class:`FrameOutputs` fields to subscribe (None: all); a benchmark
             records only ``target_paths`` (receiving a mesh costs this process time).
+        node_executor: each node thread's executor (``bringup.PerNodeExecutors`` kind:
+            ``"single"`` or ``"events"``).
+        measure_cpu: book the CPU time (``time.thread_time``, s) of every subscription and
+            timer callback of the nodes created here in :attr:`callback_cpu_s`, by node name.
     """
 
     def __init__(
@@ -114,6 +122,8 @@ class GraphHarness:
         record: Sequence[str] | None = None,
         namespace: str | None = None,
         context: Context | None = None,
+        node_executor: str = "single",
+        measure_cpu: bool = False,
     ) -> None:
         self._owns_context = context is None
         self.context = Context() if context is None else context
@@ -126,6 +136,10 @@ class GraphHarness:
         self.nodes: list[PipelineNode] = (
             [] if nodes == () else create_pipeline(self.context, names=nodes, namespace=namespace)
         )
+        self.callback_cpu_s: dict[str, float] = {n.get_name(): 0.0 for n in self.nodes}
+        if measure_cpu:
+            for node in self.nodes:
+                self._hook_cpu(node)
         self.frames: dict[Stamp, FrameOutputs] = defaultdict(FrameOutputs)
         self.diagnostics: list[DiagnosticArray] = []
         self._lock = threading.Lock()
@@ -171,8 +185,36 @@ class GraphHarness:
             )
         sink.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, deep)
         self._last_mesh_key: Stamp | None = None
-        self.executor = PerNodeExecutors([*self.nodes, sink], self.context)
+        self.executor = PerNodeExecutors([*self.nodes, sink], self.context, kind=node_executor)
         self.executor.start()
+
+    def _hook_cpu(self, node: PipelineNode) -> None:
+        """Wrap ``node``'s subscription and timer callbacks to book their thread CPU time.
+
+        Wraps the entities that exist now (the nodes are configured by the time the
+        harness has made them); a node configured again later is not measured.
+        """
+        name = node.get_name()
+        lock = threading.Lock()
+
+        def timed(callback: Any) -> Any:
+            def run(*args: Any) -> Any:
+                t0 = time.thread_time()
+                try:
+                    return callback(*args)
+                finally:
+                    dt = time.thread_time() - t0
+                    with lock:
+                        self.callback_cpu_s[name] += dt
+
+            return run
+
+        for entity in [*node.subscriptions, *node.timers]:
+            entity.callback = timed(entity.callback)
+
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU time (s) so far of each node's spinning thread (and the harness's own node)."""
+        return self.executor.thread_cpu_s()
 
     # ------------------------------------------------------------------ recording
     def _recorder(self, attr: str) -> Any:
@@ -207,6 +249,22 @@ class GraphHarness:
     def _on_diag(self, msg: DiagnosticArray) -> None:
         with self._lock:
             self.diagnostics.append(msg)
+
+    def node_counts(self) -> dict[str, dict[str, int]]:
+        """Each node's newest ``frames_in`` / ``dropped`` / ``rejected`` on ``/diagnostics``.
+
+        Keyed by the node's fully qualified name; works for nodes in other processes.
+        """
+        out: dict[str, dict[str, int]] = {}
+        with self._lock:
+            arrays = list(self.diagnostics)
+        for array in reversed(arrays):
+            for status in array.status:
+                values = {kv.key: kv.value for kv in status.values}
+                node = values.get("node")
+                if node and node not in out and "frames_in" in values:
+                    out[node] = {k: int(values[k]) for k in ("frames_in", "dropped", "rejected")}
+        return out
 
     # ------------------------------------------------------------------ feeding
     def wait_for_graph(self, timeout_s: float = 10.0) -> bool:
@@ -365,3 +423,91 @@ def read_bag_frames(path: str) -> list[BagFrame]:
         )
         for t in order
     ]
+
+
+def drive_main(argv: Sequence[str] | None = None) -> int:
+    """A driver process: simulated frames into a graph running elsewhere, results as JSON.
+
+    ``python -m stent_instantiation.nodes.tools.graph_run --frames 30 --fps 15
+    --domain-id 42 --json out.json``: renders ``--frames`` frames of the simulated stream,
+    waits for the graph (``stent_instantiation_bringup`` or the node scripts, same
+    domain), publishes the C-arm, ``--warmup`` frames of the stream (not counted: the
+    graph locks on to the stream) and the images (reliable) at ``--fps`` and writes each
+    frame's latency (ms, null: no target paths) and the nodes' counts from
+    ``/diagnostics`` (``frames_in``, ``dropped``, ``rejected`` during the run). The DDS
+    environment is this process's own (docs/ros.md, "Large images between processes").
+    Exit status 1 when the graph did not come up.
+    """
+    import argparse
+    import json
+    import sys
+
+    from msg_adapters import image_to_msg
+    from stent_instantiation.geometry.carm import load_carm
+    from stent_instantiation.geometry.design import load_design
+    from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+    from stent_instantiation.nodes.tools.bag_record import frame_stamp_ns
+    from stent_instantiation.sim.stream import FluoroStream
+
+    parser = argparse.ArgumentParser(description=drive_main.__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--fps", type=float, default=15.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--design", default="fenestrated")
+    parser.add_argument("--domain-id", type=int, required=True)
+    parser.add_argument(
+        "--warmup",
+        type=int,
+        default=5,
+        help="frames of the stream published first and not counted (the graph locks on)",
+    )
+    parser.add_argument("--timeout", type=float, default=60.0, help="for the graph to come up")
+    parser.add_argument("--json", required=True)
+    args = parser.parse_args(argv)
+    carm = load_carm(resolve_carm(DEFAULT_CARM))
+    stream = FluoroStream(
+        load_design(resolve_design(args.design)), carm, fps=args.fps, seed=args.seed
+    )
+    images = []
+    for k, sf in enumerate(stream.frames(args.warmup + args.frames)):
+        ns = frame_stamp_ns(k, args.fps)
+        images.append(image_to_msg(sf.frame.image, "mono16", (ns // 10**9, ns % 10**9)))
+    with GraphHarness(args.domain_id, nodes=(), record=("target_paths",)) as g:
+        if not g.wait_for_graph(args.timeout):
+            print("driver: the graph did not come up", file=sys.stderr)
+            return 1
+        g.publish_carm(json.dumps(carm.to_dict()))
+        if not g.prime(images[0], timeout_s=args.timeout):
+            print("driver: no frame came through the graph", file=sys.stderr)
+            return 1
+        warmup, images = images[: args.warmup], images[args.warmup :]
+        g.feed(warmup, rate_hz=args.fps)
+        g.settle(1.5)  # a diagnostics period: the counts after priming and warming up
+        before = g.node_counts()
+        g.feed(images, rate_hz=args.fps)
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end:
+            with g._lock:
+                done = all(g.frames[stamp_key(m.header)].target_paths is not None for m in images)
+            if done:
+                break
+            time.sleep(0.1)
+        g.settle(1.5)
+        after = g.node_counts()
+        latency = [g.frames[stamp_key(m.header)].latency_ms for m in images]
+    counts = {
+        node: {k: v - before.get(node, {}).get(k, 0) for k, v in c.items()}
+        for node, c in after.items()
+    }
+    result = {
+        "frames": len(images),
+        "latency_ms": [None if math.isnan(x) else x for x in latency],
+        "counts": counts,
+    }
+    with open(args.json, "w", encoding="utf-8") as f:
+        json.dump(result, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(drive_main())

@@ -90,6 +90,17 @@ class SetEnvironmentVariable(Action):
         context.environment[name] = perform_substitutions(context, self.value)
 
 
+class LogInfo(Action):
+    """Log ``msg`` at info level (stand-in: appended to the context's ``log``)."""
+
+    def __init__(self, *, msg: Any, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.msg = normalize_to_list_of_substitutions(msg)
+
+    def execute(self, context: Any) -> None:
+        context.log.append(perform_substitutions(context, self.msg))
+
+
 class PushLaunchConfigurations(Action):
     def execute(self, context: Any) -> None:
         context._push_launch_configurations()

@@ -40,6 +40,8 @@ class LaunchContext:
         self._environment_stack: list[dict[str, str]] = []
         #: Every process "started", in launch order (stand-in only).
         self.processes: list[ProcessRecord] = []
+        #: Every LogInfo message, in order (stand-in only).
+        self.log: list[str] = []
 
     @property
     def launch_configurations(self) -> dict[str, str]:
