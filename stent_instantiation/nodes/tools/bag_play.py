@@ -630,6 +630,12 @@ def run_play(args: argparse.Namespace) -> int:
     note = unchecked_note(verified.report)
     if note:
         print(f"play: warning: {note}", file=sys.stderr)
+    # A driver in its own process: the large-image profile, as bringup sets it (docs/ros.md).
+    from stent_instantiation.nodes.bringup import set_dds_environment
+
+    line = set_dds_environment()
+    if line:
+        print(f"play: {line}", file=sys.stderr)
     rclpy.init(domain_id=args.domain_id)
     player: BagPlayer | None = None
     status = 0
