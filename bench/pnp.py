@@ -6,8 +6,9 @@ Prints Markdown tables (docs/pose.md pastes them):
   90th percentile rotation error (degrees), median relative translation error, failure
   rate (rotation error > 10°, or no pose);
 * the acceptance targets of the RPnP issue, each marked met / NOT met;
-* single-call median time (µs) per method;
-* batched RPnP throughput at n = 5 beside a Python loop of cv2 SQPnP on the same problems;
+* single-call median time (µs) per method (the methods interleaved call by call);
+* batched RPnP throughput at n = 5 beside a Python loop of cv2 SQPnP on the same problems
+  (best of ``--repeats``, interleaved);
 * failure rate against marker-set non-planarity for unconstrained random marker sets.
 
 Problem sets (all random draws from ``--seed``):
@@ -270,26 +271,29 @@ def print_accuracy(args: argparse.Namespace, meths: dict[str, Solver], results: 
 
 
 def timing(args: argparse.Namespace, meths: dict[str, Solver]) -> dict:
+    """Median single-call time (µs) per method; the methods interleaved call by call."""
     out: dict = {}
     K = camera_matrix("stent")
     for n in args.n:
         rng = np.random.default_rng([args.seed, n, 7])
         P, uv, _, _ = make_problems("stent", rng, args.timing_calls, n, args.min_nonplanarity_mm)
         uv = uv + rng.normal(0.0, 0.5, uv.shape)
-        for name, solver in meths.items():
-            times = []
-            for b in range(len(P)):
+        times: dict[str, list[float]] = {name: [] for name in meths}
+        for b in range(len(P)):
+            for name, solver in meths.items():
                 t0 = time.perf_counter()
                 try:
                     solver(P[b], uv[b], K)
                 except (cv2.error, RuntimeError, ValueError):
                     pass
-                times.append(time.perf_counter() - t0)
-            out[n, name] = 1e6 * float(np.median(times))
+                times[name].append(time.perf_counter() - t0)
+        for name in meths:
+            out[n, name] = 1e6 * float(np.median(times[name]))
     return out
 
 
 def throughput(args: argparse.Namespace) -> dict:
+    """Problems/s at n = 5: best of ``--repeats``, the three runs interleaved per repeat."""
     out: dict = {}
     K = camera_matrix("stent")
     for B in args.batch:
@@ -297,20 +301,19 @@ def throughput(args: argparse.Namespace) -> dict:
         P, uv, _, _ = make_problems("stent", rng, B, 5, args.min_nonplanarity_mm)
         uv = uv + rng.normal(0.0, 0.5, uv.shape)
         xy = (uv - K[:2, 2]) / K[0, 0]
-        for refine in (True, False):
-            best = np.inf
-            for _ in range(args.repeats):
+        best = {True: np.inf, False: np.inf, "sqpnp": np.inf}
+        for _ in range(args.repeats):
+            for refine in (True, False):
                 t0 = time.perf_counter()
                 rpnp_batch(P, xy, refine=refine)
-                best = min(best, time.perf_counter() - t0)
-            out[B, "rpnp", refine] = B / best
-        best = np.inf
-        for _ in range(args.repeats):
+                best[refine] = min(best[refine], time.perf_counter() - t0)
             t0 = time.perf_counter()
             for b in range(B):
                 cv2.solvePnP(P[b], uv[b], K, None, flags=cv2.SOLVEPNP_SQPNP)
-            best = min(best, time.perf_counter() - t0)
-        out[B, "sqpnp"] = B / best
+            best["sqpnp"] = min(best["sqpnp"], time.perf_counter() - t0)
+        for refine in (True, False):
+            out[B, "rpnp", refine] = B / best[refine]
+        out[B, "sqpnp"] = B / best["sqpnp"]
     return out
 
 
@@ -447,19 +450,29 @@ def accuracy_targets(args: argparse.Namespace, results: dict) -> list[list[str]]
     return rows
 
 
+#: Issue #17's speed targets: batched throughput at least this multiple of a cv2
+#: SQPnP loop, one call at most this multiple of one SQPnP call.
+BATCH_SPEEDUP = 2.0
+SINGLE_SLOWDOWN = 5.0
+
+
 def speed_targets(args: argparse.Namespace, tim: dict, thr: dict) -> list[list[str]]:
     rows = []
     for B in args.batch:
-        row = [f"batched throughput n=5, B={B} >= cv2 SQPnP loop"]
+        row = [f"batched throughput n=5, B={B} >= {BATCH_SPEEDUP:g} × cv2 SQPnP loop"]
         for refine in (True, False):
             ratio = thr[B, "rpnp", refine] / thr[B, "sqpnp"]
-            row += [f"{ratio:.2f} ×", verdict(ratio >= 1.0)]
+            row += [f"{ratio:.2f} ×", verdict(ratio >= BATCH_SPEEDUP)]
         rows.append(row)
     if 5 in args.n:
-        row = ["single rpnp call (n=5, median) well under 0.5 ms"]
+        sq = tim[5, "cv2 SQPnP"]
+        row = [
+            f"single rpnp call (n=5, median) <= {SINGLE_SLOWDOWN:g} × one cv2 SQPnP call"
+            f" ({sq:.0f} µs)"
+        ]
         for v in VARIANTS:
             us = tim[5, v]
-            row += [f"{us:.0f} µs", verdict(us < 500)]
+            row += [f"{us:.0f} µs ({us / sq:.2f} ×)", verdict(us <= SINGLE_SLOWDOWN * sq)]
         rows.append(row)
     return rows
 

@@ -4,6 +4,10 @@ Every pose refinement of the package runs here: RPnP's step 9 (:mod:`.rpnp`, bat
 for the single-problem fast path), the classifier's warm start
 (:mod:`stent_instantiation.classify.poses`) and the radial-scale fit
 (:mod:`.radial_scale`). Rotations are updated through :func:`.so3.exp`.
+:func:`refine_one` is the same iteration for one rigid, unweighted problem on Python
+floats (RPnP's single call; see the comment above it for why it exists);
+:func:`refine_evaluated` is :func:`refine_poses` for rigid, unweighted problems whose
+start the caller has already projected (RPnP's batched step 9).
 
 **Problem.** ``B`` problems (a batch axis) of ``n`` points each. Problem ``b`` has a pose
 ``R_b, t_b`` and, optionally, a radial scale ``s_b = exp(l_b)``; its points in the camera
@@ -43,13 +47,22 @@ converge_atol`` (after it), or after ``iterations`` steps.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from stent_instantiation.pose import so3
 
-__all__ = ["LMOptions", "RefineResult", "ScalePrior", "project", "refine_poses"]
+__all__ = [
+    "LMOptions",
+    "RefineResult",
+    "ScalePrior",
+    "project",
+    "refine_evaluated",
+    "refine_one",
+    "refine_poses",
+]
 
 
 @dataclass(frozen=True)
@@ -298,12 +311,15 @@ class _Batch:
         c: np.ndarray | None,
         prior: ScalePrior | None,
         min_depth: float,
+        evaluated: tuple[np.ndarray, ...] | None = None,
     ) -> None:
         self.P, self.m, self.c = P, m, c
         self.ls = None if prior is None else np.array(prior.log_scale, dtype=float)
         self.gs = None if prior is None else float(prior.log_graft_scale)
         self.R, self.t = R, t
-        self.X, self.proj, self.r, self.cost, self.Q = _evaluate(R, t, P, m, c, self.ls, min_depth)
+        if evaluated is None:
+            evaluated = _evaluate(R, t, P, m, c, self.ls, min_depth)
+        self.X, self.proj, self.r, self.cost, self.Q = evaluated
         self.idx: np.ndarray | None = None  # None: every problem still active, in order
         self.out: list[np.ndarray] | None = None
 
@@ -466,6 +482,48 @@ def refine_poses(
     return RefineResult(*out, b.r, b.ls, b.gs, H)
 
 
+def refine_evaluated(
+    R: np.ndarray,
+    t: np.ndarray,
+    points_object: np.ndarray,
+    points_normalized: np.ndarray,
+    camera_points: np.ndarray,
+    projections: np.ndarray,
+    cost: np.ndarray,
+    options: LMOptions | None = None,
+) -> RefineResult:
+    """:func:`refine_poses` of rigid, unweighted problems whose start is already projected.
+
+    Args:
+        R: ``(B, 3, 3)`` initial rotations, object -> camera frame.
+        t: ``(B, 3)`` initial translations.
+        points_object: ``(B, n, 3)`` object points.
+        points_normalized: ``(B, n, 2)`` their observed normalised image coordinates.
+        camera_points: ``(B, n, 3)`` ``X`` of :func:`project` of the start.
+        projections: ``(B, n, 2)`` its ``π(X)``.
+        cost: ``(B,)`` ``Σ_j |π(X_j) - m_j|²`` of the start.
+        options: :class:`LMOptions` (default: RPnP's); ``min_depth`` must be 0.
+
+    Returns:
+        :class:`RefineResult`, that of :func:`refine_poses` bit for bit when the start's
+        arrays are computed as :func:`refine_poses` computes them (:func:`project`,
+        then the cost as ``einsum("bni,bni->b", r, r)`` of ``r = π(X) - m``); it saves
+        that evaluation where the caller has it (RPnP's step 8).
+
+    Raises:
+        ValueError: ``min_depth`` other than 0.
+    """
+    opts = options or _RPNP_OPTIONS
+    if opts.min_depth != 0.0:
+        raise ValueError("refine_evaluated: min_depth must be 0")
+    P = np.asarray(points_object, dtype=float)
+    m = np.asarray(points_normalized, dtype=float)
+    r = projections - m
+    b = _Batch(R, t, P, m, None, None, 0.0, (camera_points, projections, r, cost, None))
+    _iterate(b, None, opts)
+    return RefineResult(*b.outputs(R, t))
+
+
 _RPNP_OPTIONS = LMOptions()
 
 
@@ -593,3 +651,278 @@ def _step_coupled(b: _Batch, delta: np.ndarray, dg: float, cp: _Coupling, opts: 
             return rtol is None or old - new > rtol * old + opts.converge_atol
         step *= 0.5
     return False
+
+
+# ----------------------------------------------------------------------------- one problem
+#
+# refine_one is refine_poses for a single rigid, unweighted problem written on Python
+# floats: for n ~ 5 points NumPy's per-call overhead (about a microsecond per array
+# operation, some forty operations per iteration) costs several times the arithmetic,
+# so the same steps on floats are about four times faster. Same Jacobian, damping,
+# acceptance and stopping; the 6 × 6 normal equations are solved by a Cholesky
+# factorisation (SPD after the damping) instead of LU, which changes the step at the
+# rounding level only.
+
+
+def _cost_floats(R: list[list[float]], t: list[float], P: list, m: list) -> tuple:
+    """Camera points ``X (n, 3)``, residuals (flat, u v per point), cost, min depth."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    tx, ty, tz = t
+    X = []
+    res = []
+    cost = 0.0
+    zmin = np.inf
+    for (p0, p1, p2), (u, v) in zip(P, m, strict=True):
+        x = r00 * p0 + r01 * p1 + r02 * p2 + tx
+        y = r10 * p0 + r11 * p1 + r12 * p2 + ty
+        z = r20 * p0 + r21 * p1 + r22 * p2 + tz
+        du = x / z - u
+        dv = y / z - v
+        X.append((x, y, z))
+        res.append((du, dv))
+        cost += du * du + dv * dv
+        if not z >= zmin:
+            zmin = z
+    return X, res, cost, zmin
+
+
+def _cholesky_solve6(H: tuple[float, ...], b: list[float]) -> list[float] | None:
+    """``H x = b`` for a symmetric positive-definite 6 × 6 ``H`` (its lower triangle, by rows).
+
+    Cholesky ``H = L L^T`` written out (a loop costs three times more on floats);
+    None if a pivot is not positive (the caller then falls back to
+    :func:`refine_poses`).
+    """
+    (
+        h00,
+        h10,
+        h11,
+        h20,
+        h21,
+        h22,
+        h30,
+        h31,
+        h32,
+        h33,
+        h40,
+        h41,
+        h42,
+        h43,
+        h44,
+        h50,
+        h51,
+        h52,
+        h53,
+        h54,
+        h55,
+    ) = H
+    s = h00
+    if not s > 0.0:
+        return None
+    l00 = math.sqrt(s)
+    l10 = h10 / l00
+    s = h11 - l10 * l10
+    if not s > 0.0:
+        return None
+    l11 = math.sqrt(s)
+    l20 = h20 / l00
+    l21 = (h21 - l20 * l10) / l11
+    s = h22 - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return None
+    l22 = math.sqrt(s)
+    l30 = h30 / l00
+    l31 = (h31 - l30 * l10) / l11
+    l32 = (h32 - l30 * l20 - l31 * l21) / l22
+    s = h33 - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return None
+    l33 = math.sqrt(s)
+    l40 = h40 / l00
+    l41 = (h41 - l40 * l10) / l11
+    l42 = (h42 - l40 * l20 - l41 * l21) / l22
+    l43 = (h43 - l40 * l30 - l41 * l31 - l42 * l32) / l33
+    s = h44 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
+    if not s > 0.0:
+        return None
+    l44 = math.sqrt(s)
+    l50 = h50 / l00
+    l51 = (h51 - l50 * l10) / l11
+    l52 = (h52 - l50 * l20 - l51 * l21) / l22
+    l53 = (h53 - l50 * l30 - l51 * l31 - l52 * l32) / l33
+    l54 = (h54 - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / l44
+    s = h55 - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54
+    if not s > 0.0:
+        return None
+    l55 = math.sqrt(s)
+    b0, b1, b2, b3, b4, b5 = b
+    y0 = b0 / l00
+    y1 = (b1 - l10 * y0) / l11
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22
+    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    y4 = (b4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
+    y5 = (b5 - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) / l55
+    x5 = y5 / l55
+    x4 = (y4 - l54 * x5) / l44
+    x3 = (y3 - l43 * x4 - l53 * x5) / l33
+    x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5) / l00
+    return [x0, x1, x2, x3, x4, x5]
+
+
+def _exp_times(w: list[float], R: list[list[float]]) -> list[list[float]]:
+    """``so3.exp(w) @ R`` on floats (the same coefficients and small-angle rule)."""
+    w0, w1, w2 = w
+    theta2 = w0 * w0 + w1 * w1 + w2 * w2
+    theta = math.sqrt(theta2)
+    if theta < so3.SMALL_ANGLE_RAD:
+        a = 1.0 - theta2 / 6.0
+        b = 0.5 - theta2 / 24.0
+    else:
+        a = math.sin(theta) / theta
+        b = (1.0 - math.cos(theta)) / (theta * theta)
+    # I + a K + b K², K = [w]x, K² = w w^T - θ² I.
+    d = 1.0 - b * theta2
+    E = (
+        (d + b * w0 * w0, b * w0 * w1 - a * w2, b * w0 * w2 + a * w1),
+        (b * w1 * w0 + a * w2, d + b * w1 * w1, b * w1 * w2 - a * w0),
+        (b * w2 * w0 - a * w1, b * w2 * w1 + a * w0, d + b * w2 * w2),
+    )
+    cols = list(zip(*R, strict=True))
+    return [[e0 * c0 + e1 * c1 + e2 * c2 for c0, c1, c2 in cols] for e0, e1, e2 in E]
+
+
+def refine_one(
+    R: np.ndarray,
+    t: np.ndarray,
+    points_object: np.ndarray,
+    points_normalized: np.ndarray,
+    options: LMOptions | None = None,
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """:func:`refine_poses` for one rigid, unweighted problem, on Python floats.
+
+    Args:
+        R: ``(3, 3)`` initial rotation.
+        t: ``(3,)`` initial translation (mm).
+        points_object: ``(n, 3)`` object points.
+        points_normalized: ``(n, 2)`` normalised image points.
+        options: :class:`LMOptions` (default: RPnP's); ``min_depth`` and ``halvings``
+            must be 0.
+
+    Returns:
+        ``(R (3, 3), t (3,), cost)``, the result of :func:`refine_poses` on the batch of
+        one to rounding; None where the normal equations are not positive definite or
+        a value is not finite (then call :func:`refine_poses`, which handles them).
+
+    Raises:
+        ValueError: ``min_depth`` or ``halvings`` other than 0.
+    """
+    opts = options or _RPNP_OPTIONS
+    if opts.min_depth != 0.0 or opts.halvings != 0:
+        raise ValueError("refine_one: min_depth and halvings must be 0")
+    P = points_object.tolist()
+    m = points_normalized.tolist()
+    Rl = R.tolist()
+    tl = t.tolist()
+    try:
+        return _refine_floats(Rl, tl, P, m, opts)
+    except (ZeroDivisionError, OverflowError, ValueError):  # a zero depth, inf or NaN
+        return None
+
+
+def _refine_floats(Rl: list, tl: list, P: list, m: list, opts: LMOptions) -> tuple | None:
+    """The iterations of :func:`refine_one` (module section comment)."""
+    n = len(P)
+    X, res, cost, _ = _cost_floats(Rl, tl, P, m)
+    lam1 = 1.0 + opts.damping
+    mu = opts.damping_floor
+    for _ in range(opts.iterations):
+        if not math.isfinite(cost):
+            return None
+        tx, ty, tz = tl
+        h00 = h01 = h02 = h03 = h05 = h11 = h12 = h13 = h14 = h15 = 0.0
+        h22 = h23 = h24 = h25 = h33 = h35 = h44 = h45 = h55 = 0.0
+        h04 = 0.0
+        g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+        for (x, y, z), (ru, rv) in zip(X, res, strict=True):
+            iz = 1.0 / z
+            Yx, Yy, Yz = x - tx, y - ty, z - tz
+            px, py = x * iz * iz, y * iz * iz
+            # u row (a0, a1, a2, iz, 0, -px); v row (b0, b1, b2, 0, iz, -py).
+            a0 = -px * Yy
+            a1 = Yz * iz + px * Yx
+            a2 = -Yy * iz
+            b0 = -Yz * iz - py * Yy
+            b1 = py * Yx
+            b2 = Yx * iz
+            h00 += a0 * a0 + b0 * b0
+            h01 += a0 * a1 + b0 * b1
+            h02 += a0 * a2 + b0 * b2
+            h03 += a0 * iz
+            h04 += b0 * iz
+            h05 -= a0 * px + b0 * py
+            h11 += a1 * a1 + b1 * b1
+            h12 += a1 * a2 + b1 * b2
+            h13 += a1 * iz
+            h14 += b1 * iz
+            h15 -= a1 * px + b1 * py
+            h22 += a2 * a2 + b2 * b2
+            h23 += a2 * iz
+            h24 += b2 * iz
+            h25 -= a2 * px + b2 * py
+            h33 += iz * iz
+            h35 -= iz * px
+            h44 += iz * iz
+            h45 -= iz * py
+            h55 += px * px + py * py
+            g0 += a0 * ru + b0 * rv
+            g1 += a1 * ru + b1 * rv
+            g2 += a2 * ru + b2 * rv
+            g3 += iz * ru
+            g4 += iz * rv
+            g5 -= px * ru + py * rv
+        H = (
+            h00 * lam1 + mu,
+            h01,
+            h11 * lam1 + mu,
+            h02,
+            h12,
+            h22 * lam1 + mu,
+            h03,
+            h13,
+            h23,
+            h33 * lam1 + mu,
+            h04,
+            h14,
+            h24,
+            0.0,
+            h44 * lam1 + mu,
+            h05,
+            h15,
+            h25,
+            h35,
+            h45,
+            h55 * lam1 + mu,
+        )
+        g = [g0, g1, g2, g3, g4, g5]
+        d = _cholesky_solve6(H, [-gi for gi in g])
+        if d is None:
+            return None
+        if opts.stop_rtol is not None:
+            pred = -(g0 * d[0] + g1 * d[1] + g2 * d[2] + g3 * d[3] + g4 * d[4] + g5 * d[5])
+            if not pred > opts.stop_rtol * cost + n * opts.stop_atol:
+                break
+        R_new = _exp_times(d[:3], Rl)
+        t_new = [tl[0] + d[3], tl[1] + d[4], tl[2] + d[5]]
+        X_new, res_new, cost_new, zmin = _cost_floats(R_new, t_new, P, m)
+        lower = cost_new <= cost if opts.accept_ties else cost_new < cost
+        if not (lower and zmin > 0.0):
+            break
+        old = cost
+        Rl, tl, X, res, cost = R_new, t_new, X_new, res_new, cost_new
+        if opts.converge_rtol is not None and not (
+            old - cost > opts.converge_rtol * old + opts.converge_atol
+        ):
+            break
+    return np.array(Rl), np.array(tl), cost

@@ -57,8 +57,10 @@ derivation is Li et al. 2012 §3 with the P3P of Li & Xu 2011):
    step-6 pose, ``Z_j = (R_0 P_j + t_0)_z``, and the point is placed *on its observed
    ray* at that depth, ``X̂_j = Z_j [x_j, y_j, 1]``; then ``(R, t) = argmin Σ |X̂_j - R P_j -
    t|²`` over rotations (the SVD solution of
-   :mod:`~stent_instantiation.pose.rigid_align`, reflection excluded). This is RPnP's
-   output (``refine=False``).
+   :mod:`~stent_instantiation.pose.rigid_align`, reflection excluded; the batched path
+   takes the rotation as the polar factor of the cross-covariance by Newton's
+   iteration where that is well conditioned, the same ``U V^T`` without a LAPACK call
+   per problem). This is RPnP's output (``refine=False``).
 9. **Refinement (beyond the paper; on by default, ``refine=False`` turns it off).** A few
    damped Gauss-Newton (Levenberg-Marquardt with fixed damping 1e-6) steps minimising
    the same reprojection error over the six pose parameters, rotation as a
@@ -76,10 +78,16 @@ deterministic; negligible for the n <= 20 of marker sets). Steps 1-8 are written
 vectorised over problems (:mod:`~stent_instantiation.pose.rpnp_batched`, the path of
 :func:`rpnp_batch`) and on Python floats (:mod:`~stent_instantiation.pose.rpnp_scalar`),
 which ``rpnp`` runs for ``n <= SCALAR_MAX_POINTS`` (12), several times faster than NumPy
-for one small problem; step 9 is the same batched
-refinement on both paths. :func:`rpnp_each` solves a list of problems of varying ``n``
-the fastest way (the scalar path for a lone problem, one batch per ``n`` otherwise).
-The tests check that the paths agree.
+for one small problem; step 9 is :func:`~stent_instantiation.pose.refine.refine_poses`
+on the batched path and its float twin :func:`~stent_instantiation.pose.refine.refine_one`
+on the scalar one (same steps and stopping, about four times faster for one problem;
+the batched refinement where that declines a problem). The batched path hands step 8's
+projections to the refinement (:func:`~stent_instantiation.pose.refine.refine_evaluated`,
+which would otherwise recompute them) and takes the behind-camera test from step 8's
+depths (a refinement step is taken only if every point stays in front, so only a pose
+behind the camera before it is projected again). :func:`rpnp_each` solves a list
+of problems of varying ``n`` the fastest way (the scalar path for a lone problem, one
+batch per ``n`` otherwise). The tests check that the paths agree.
 
 Failure handling: :func:`rpnp` raises :class:`~stent_instantiation.errors.PoseError`
 naming the argument and the problem; :func:`rpnp_batch` and :func:`rpnp_each` return a
@@ -96,7 +104,13 @@ import numpy as np
 from stent_instantiation.errors import PoseError
 from stent_instantiation.pose import rpnp_batched as _rpnp_batched
 from stent_instantiation.pose import rpnp_scalar as _rpnp_scalar
-from stent_instantiation.pose.refine import LMOptions, project, refine_poses
+from stent_instantiation.pose.refine import (
+    LMOptions,
+    project,
+    refine_evaluated,
+    refine_one,
+    refine_poses,
+)
 from stent_instantiation.pose.solver_status import PnPStatus
 
 __all__ = [
@@ -157,16 +171,27 @@ def _refine_options(iterations: int) -> LMOptions:
 
 
 def _refined(
-    R: np.ndarray, t: np.ndarray, P: np.ndarray, m: np.ndarray, cost: np.ndarray, iterations: int
+    R: np.ndarray,
+    t: np.ndarray,
+    P: np.ndarray,
+    m: np.ndarray,
+    X: np.ndarray,
+    proj: np.ndarray,
+    cost: np.ndarray,
+    iterations: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step 9 on the problems with a finite cost (the package's one refinement)."""
+    """Step 9 on the problems with a finite cost (the package's one refinement).
+
+    ``X``, ``proj`` are step 8's camera points and projections (its start, already
+    evaluated: :func:`~stent_instantiation.pose.refine.refine_evaluated`).
+    """
     opts = _refine_options(iterations)
     sel = np.flatnonzero(np.isfinite(cost))
     if sel.size == len(cost):
-        res = refine_poses(R, t, P, m, options=opts)
+        res = refine_evaluated(R, t, P, m, X, proj, cost, options=opts)
         return res.R, res.t, res.cost
     if sel.size:
-        res = refine_poses(R[sel], t[sel], P[sel], m[sel], options=opts)
+        res = refine_evaluated(R[sel], t[sel], P[sel], m[sel], X[sel], proj[sel], cost[sel], opts)
         R[sel], t[sel], cost[sel] = res.R, res.t, res.cost
     return R, t, cost
 
@@ -193,12 +218,18 @@ def _solve_valid(
     if closed is None:
         status[:] = PnPStatus.NO_SOLUTION
         return np.full((B, 3, 3), np.nan), np.full((B, 3), np.nan), np.full(B, np.inf), status
-    P, m, R, t, cost = closed
+    P, m, R, t, X, proj, cost = closed
+    finite = np.isfinite(cost)
+    status[~finite] = PnPStatus.NO_SOLUTION
+    behind = ~(X[..., 2] > 0.0).all(axis=-1)  # at step 8's pose
     if refine and iterations > 0:
-        R, t, cost = _refined(R, t, P, m, cost, iterations)
-    status[~np.isfinite(cost)] = PnPStatus.NO_SOLUTION
-    Xf, _ = project(R, t, P)
-    behind = ~(Xf[..., 2] > 0.0).all(axis=-1)
+        R, t, cost = _refined(R, t, P, m, X, proj, cost, iterations)
+        # The refinement takes a step only if it keeps every point in front (z > 0): a
+        # pose in front stays so; one behind may have come out in front.
+        rows = np.flatnonzero(behind & finite)
+        if rows.size:
+            Xf, _ = project(R[rows], t[rows], P[rows])
+            behind[rows] = ~(Xf[..., 2] > 0.0).all(axis=-1)
     status[(status == PnPStatus.OK) & behind] = PnPStatus.BEHIND_CAMERA
     return R, t, cost, status
 
@@ -258,7 +289,7 @@ def _run(
     if B == 0:
         return RPnPBatchResult(R, t, rms, status)
     idx = None
-    if not finite_checked:
+    if not finite_checked and not (np.isfinite(P).all() and np.isfinite(m).all()):
         finite = np.isfinite(P).all(axis=(1, 2)) & np.isfinite(m).all(axis=(1, 2))
         if not finite.all():
             status[~finite] = PnPStatus.NON_FINITE
@@ -383,8 +414,8 @@ def _solve_one(
 
     Steps 1-8 run on Python floats for ``n <= SCALAR_MAX_POINTS`` (the vectorised path
     above that, or where the scalar one meets an exactly zero depth or length, or an
-    overflow: it has NaN semantics and reports the status); step 9 is the batched
-    refinement either way.
+    overflow: it has NaN semantics and reports the status); step 9 then runs on floats
+    too (:func:`refine_one`), or batched where that returns None.
     """
     if P.shape[0] > SCALAR_MAX_POINTS:
         return _solve_one_batched(P, m, refine, iterations)
@@ -400,11 +431,16 @@ def _solve_one(
         return _solve_one_batched(P, m, refine, iterations)
     if st == PnPStatus.NO_SOLUTION or not (refine and iterations > 0):
         return R, t, cost, st
-    with np.errstate(all="ignore"):
-        res = refine_poses(R[None], t[None], P[None], m[None], options=_refine_options(iterations))
-        front = bool((project(res.R, res.t, P[None])[0][..., 2] > 0.0).all())
+    opts = _refine_options(iterations)
+    one = refine_one(R, t, P, m, options=opts)
+    if one is None:  # not positive definite or not finite: the batched refinement
+        with np.errstate(all="ignore"):
+            res = refine_poses(R[None], t[None], P[None], m[None], options=opts)
+        one = res.R[0], res.t[0], float(res.cost[0])
+    R, t, cost = one
+    front = bool((P @ R[2] + t[2] > 0.0).all())
     st = PnPStatus.OK if front else PnPStatus.BEHIND_CAMERA
-    return res.R[0], res.t[0], float(res.cost[0]), st
+    return R, t, cost, st
 
 
 def _solve_one_batched(

@@ -4,8 +4,9 @@ For a handful of points NumPy's per-call overhead (about a microsecond per array
 operation) dominates; the same maths written on Python floats is several times faster
 for one problem. This is steps 1-8 of the algorithm of :mod:`stent_instantiation.pose.rpnp`,
 with the same formulas, tolerances and candidate selection (the step numbers are those
-of that module's docstring); step 9, the refinement, is the package's one batched
-:func:`~stent_instantiation.pose.refine.refine_poses`, which
+of that module's docstring); step 9, the refinement, is
+:func:`~stent_instantiation.pose.refine.refine_one` (the package's one refinement,
+:func:`~stent_instantiation.pose.refine.refine_poses`, on floats for one problem), which
 :func:`~stent_instantiation.pose.rpnp.rpnp` runs on this module's pose. ``rpnp`` uses it
 for ``n <= SCALAR_MAX_POINTS`` and the vectorised solver above that; the tests check
 that both agree.
@@ -112,39 +113,46 @@ def _cost(R: Mat, t: Vec, P: list[Vec], m: list[Vec]) -> tuple[float, bool]:
     return cost, front
 
 
-def _spread_ratio(C: Mat) -> tuple[float, float]:
-    """As ``rpnp._spread_ratio`` for one scatter matrix (2 × 2 or 3 × 3)."""
-    d = len(C)
-    tr = sum(C[i][i] for i in range(d))
-    fro = sum(C[i][j] * C[i][j] for i in range(d) for j in range(d))
-    e2 = max(0.5 * (tr * tr - fro), 0.0)
-    return math.sqrt(e2) / (tr if tr > 0.0 else 1.0), tr
-
-
 def degenerate(
     P: list[Vec], m: list[Vec], rtol: float, coincident_rtol: float
 ) -> tuple[bool, bool]:
     """Object / image degeneracy tests of ``rpnp._degenerate`` for one problem."""
     n = len(P)
-    mu = [sum(p[k] for p in P) / n for k in range(3)]
-    C = [[0.0] * 3 for _ in range(3)]
-    for p in P:
-        d = (p[0] - mu[0], p[1] - mu[1], p[2] - mu[2])
-        for i in range(3):
-            for j in range(3):
-                C[i][j] += d[i] * d[j]
-    ratio, tr = _spread_ratio(C)
-    size = max(abs(mu[0]), abs(mu[1]), abs(mu[2]), 1.0)
+    mu0 = mu1 = mu2 = 0.0
+    for p0, p1, p2 in P:
+        mu0 += p0
+        mu1 += p1
+        mu2 += p2
+    mu0, mu1, mu2 = mu0 / n, mu1 / n, mu2 / n
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for p0, p1, p2 in P:
+        d0, d1, d2 = p0 - mu0, p1 - mu1, p2 - mu2
+        c00 += d0 * d0
+        c01 += d0 * d1
+        c02 += d0 * d2
+        c11 += d1 * d1
+        c12 += d1 * d2
+        c22 += d2 * d2
+    tr = c00 + c11 + c22
+    fro = c00 * c00 + c11 * c11 + c22 * c22 + 2.0 * (c01 * c01 + c02 * c02 + c12 * c12)
+    ratio = math.sqrt(max(0.5 * (tr * tr - fro), 0.0)) / (tr if tr > 0.0 else 1.0)
+    size = max(abs(mu0), abs(mu1), abs(mu2), 1.0)
     lim = coincident_rtol * size
     obj = ratio <= rtol or tr <= n * lim * lim
-    mu2 = [sum(q[0] for q in m) / n, sum(q[1] for q in m) / n]
-    C2 = [[0.0, 0.0], [0.0, 0.0]]
-    for q in m:
-        d2 = (q[0] - mu2[0], q[1] - mu2[1])
-        for i in range(2):
-            for j in range(2):
-                C2[i][j] += d2[i] * d2[j]
-    ratio, tr = _spread_ratio(C2)
+    u0 = u1 = 0.0
+    for q0, q1 in m:
+        u0 += q0
+        u1 += q1
+    u0, u1 = u0 / n, u1 / n
+    c00 = c01 = c11 = 0.0
+    for q0, q1 in m:
+        d0, d1 = q0 - u0, q1 - u1
+        c00 += d0 * d0
+        c01 += d0 * d1
+        c11 += d1 * d1
+    tr = c00 + c11
+    fro = c00 * c00 + c11 * c11 + 2.0 * c01 * c01
+    ratio = math.sqrt(max(0.5 * (tr * tr - fro), 0.0)) / (tr if tr > 0.0 else 1.0)
     img = ratio <= rtol or tr <= n * coincident_rtol * coincident_rtol
     return obj, img
 
