@@ -28,6 +28,11 @@ a ratio to its p50. The per-frame CPU table (``--processes 1``) books each node'
 callbacks (``time.thread_time`` around each subscription and timer callback), each node's
 spinning thread, and the rest of the process (onnxruntime's worker thread, DDS), and
 compares everything but the network with the network's own CPU time per frame.
+
+The machine's reference: a standard U-Net (4 levels, 16-32-64-128, random weights;
+``bench/detect.py``'s) run the same way on 15 of the same inputs, before and after the
+graph, so that figures from different machines compare (needs torch and onnx, the
+``train`` extra, which ``make test`` installs; skipped without them).
 """
 
 from __future__ import annotations
@@ -107,6 +112,30 @@ def network_reference(images: list[np.ndarray], carm: Any, params: dict[str, Any
     session = make_session(det.model_path, threads, spinning)
     outputs = [o.name for o in session.get_outputs()]
     return session, outputs, recorder.feeds
+
+
+def standard_reference(params: dict[str, Any], feeds: list[dict]) -> Any:
+    """The standard U-Net as a session made like the node's and its feeds, or None.
+
+    None (with a line on stderr) when torch / onnx are missing.
+    """
+    from stent_instantiation.detect.onnx_backend import make_session
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from detect import standard_unet_onnx  # bench/detect.py, beside this file
+
+    channels = int(next(iter(feeds[0].values())).shape[1])
+    folder = Path(tempfile.mkdtemp(prefix="standard_unet_"))
+    path = standard_unet_onnx(folder, channels)
+    if path is None:
+        print("(standard U-Net reference skipped: torch and onnx not installed)", file=sys.stderr)
+        return None
+    threads = int(params.get("intra_op_threads", 2))
+    session = make_session(path, threads, bool(params.get("onnx_spinning", False)))
+    name = session.get_inputs()[0].name
+    outputs = [o.name for o in session.get_outputs()]
+    step = max(1, len(feeds) // 15)  # 15 frames each time: it is ~15 x slower than the network
+    return session, outputs, [{name: next(iter(f.values()))} for f in feeds[::step]]
 
 
 def time_network(session: Any, outputs: list[str], feeds: list[dict]) -> np.ndarray:
@@ -219,7 +248,9 @@ def main() -> int:
     params_file = default_params_file()
     seg_params = node_params(params_file, "marker_segmentation")
     session, outputs, feeds = network_reference(arrays, carm, seg_params)
+    standard = standard_reference(seg_params, feeds)
     net_before = time_network(session, outputs, feeds)
+    std_times = [time_network(*standard)] if standard else []
 
     overrides = tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False)
     with overrides:
@@ -237,6 +268,9 @@ def main() -> int:
     finally:
         os.unlink(overrides.name)
     net_after = time_network(session, outputs, feeds)
+    if standard:
+        std_times.append(time_network(*standard))
+    args.standard_ms = float(np.median(np.concatenate(std_times)[:, 0])) if std_times else None
     report(args, run, net_before, net_after, load1)
     return 0
 
@@ -419,8 +453,15 @@ def report(args: Any, run: dict, net_before: np.ndarray, net_after: np.ndarray, 
         "\nreference: the network alone (same session options, same frames' inputs): p50 "
         f"{np.median(net_before[:, 0]):.1f} ms before the graph run, "
         f"{np.median(net_after[:, 0]):.1f} ms after; p50 of both {ref:.1f} ms (CPU "
-        f"{net_cpu:.1f} ms per run)\n"
+        f"{net_cpu:.1f} ms per run)"
     )
+    if args.standard_ms is not None:
+        print(
+            "machine reference: a standard U-Net 16-32-64-128 (same session options, same "
+            f"inputs, before and after): p50 {args.standard_ms:.1f} ms = "
+            f"{args.standard_ms / ref:.2f} x the network"
+        )
+    print()
     lost = len(lat) - int(got.sum())
     why = ""
     if run.get("arrived") is not None:
@@ -469,6 +510,7 @@ def report(args: Any, run: dict, net_before: np.ndarray, net_after: np.ndarray, 
                     "latency_ms": {"p50": p50, "p95": p95, "p99": p99},
                     "network_p50_ms": ref,
                     "network_cpu_ms": net_cpu,
+                    "standard_unet_p50_ms": args.standard_ms,
                     "lost": lost,
                     "arrived": run.get("arrived"),
                     "dropped": run["dropped"],
