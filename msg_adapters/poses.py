@@ -23,10 +23,15 @@ Failed segments in a ``PoseArray`` (segment poses, ``stent/segment_poses``), by 
 of norm below :data:`MIN_QUATERNION_NORM` is failed, and comes back as NaN ``R`` and
 ``t`` with ``valid = False``; with ``pose_index`` (the index map) it returns one pose per
 segment, the segments left out failed.
+
+A frame's few rotations are converted on Python floats (:func:`_quaternions_small`,
+the same arithmetic as the batched numpy path, bit for bit): at ``n = 5`` numpy's stacking
+of Shepperd's candidates cost more than the conversion (issue #17).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal, NamedTuple
 
@@ -101,6 +106,50 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(Rn)):
         raise PoseConversionError("R: contains non-finite values")
     _check_rotations(Rn, "R")
+    return _unit_quaternions(Rn).reshape(*lead, 4)
+
+
+def _unit_quaternions(Rn: np.ndarray) -> np.ndarray:
+    """:func:`rotation_to_quaternion` of finite, checked rotations ``(n, 3, 3)``: ``(n, 4)``."""
+    q = _quaternions_small(Rn) if len(Rn) <= _SMALL_BATCH else _quaternions_batched(Rn)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q
+
+
+#: Up to this many rotations, Shepperd's candidates are picked on Python floats.
+_SMALL_BATCH = 16
+
+
+def _quaternions_small(Rn: np.ndarray) -> np.ndarray:
+    """:func:`_quaternions_batched` row by row on Python floats (bit for bit the same).
+
+    Why: a frame's few segment poses; numpy's stacking of four candidates per row costs
+    far more than the arithmetic (issue #17). The same operations in the same order
+    (IEEE double arithmetic, correctly rounded square roots), the first largest
+    diagonal entry picked as ``np.argmax`` does.
+    """
+    out = []
+    for (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) in Rn.tolist():
+        trace = r00 + r11 + r22
+        diag = (trace, r00, r11, r22)
+        k = max(range(4), key=diag.__getitem__)
+        s = 2.0 * math.sqrt(max(1.0 + 2.0 * diag[k] - trace, 1e-300))
+        big = 0.25 * s * s
+        if k == 0:
+            c = (r21 - r12, r02 - r20, r10 - r01, big)
+        elif k == 1:
+            c = (big, r01 + r10, r02 + r20, r21 - r12)
+        elif k == 2:
+            c = (r01 + r10, big, r12 + r21, r02 - r20)
+        else:
+            c = (r02 + r20, r12 + r21, big, r10 - r01)
+        out.append([c[0] / s, c[1] / s, c[2] / s, c[3] / s])
+    return np.array(out, dtype=np.float64).reshape(len(Rn), 4)
+
+
+def _quaternions_batched(Rn: np.ndarray) -> np.ndarray:
+    """Shepperd's unnormalised quaternions ``(n, 4)`` of rotations ``Rn (n, 3, 3)``."""
     r00, r11, r22 = Rn[:, 0, 0], Rn[:, 1, 1], Rn[:, 2, 2]
     trace = r00 + r11 + r22
     diag = np.stack([trace, r00, r11, r22], axis=1)  # (n, 4)
@@ -123,10 +172,7 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )  # (n, 4 choices, 4)
-    q = cand[np.arange(len(k)), k] / s[:, None]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1.0
-    return q.reshape(*lead, 4)
+    return cand[np.arange(len(k)), k] / s[:, None]
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
@@ -271,8 +317,9 @@ def poses_to_msg(
     ok = _ok_mask(R, t, valid)
     quats = np.full((len(R), 4), np.nan)
     if np.any(ok):
-        _check_rotations(R[ok], "R", np.flatnonzero(ok))
-        quats[ok] = rotation_to_quaternion(R[ok])
+        Rok = R[ok]  # finite (_ok_mask)
+        _check_rotations(Rok, "R", np.flatnonzero(ok))
+        quats[ok] = _unit_quaternions(Rok)
     positions = mm_to_m(t)
     if failed == "omit":
         positions, quats = positions[ok], quats[ok]

@@ -323,6 +323,7 @@ class StreamTracker:
             [_rigid_alias(self._P[i], a) for a in self._aliases] for i in range(self._n)
         ]
         self._spacing = np.diff([s.center_height_mm for s in design.segments])
+        self._markers_memo: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.state = TrackState(tracks=(None,) * self._n)
 
     # ------------------------------------------------------------------ state
@@ -501,22 +502,35 @@ class StreamTracker:
             if tr is None:
                 out.append(None)
                 continue
-            out.append(
-                replace(
-                    tr,
-                    R=turn[k] @ tr.R,
-                    t=tr.t + d * tr.velocity_mm,
-                    velocity_mm=d * tr.velocity_mm,
-                    angular_velocity_rad=d * tr.angular_velocity_rad,
+            out.append(  # the constructor, not dataclasses.replace: ~5x cheaper per call
+                SegmentTrack(
+                    tr.index,
+                    turn[k] @ tr.R,
+                    tr.t + d * tr.velocity_mm,
+                    tr.radial_scale,
+                    d * tr.velocity_mm,
+                    d * tr.angular_velocity_rad,
+                    tr.lost_frames,
                 )
             )
             k += 1
         return out
 
     def _markers(self, index: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        """``(B, m, 3)`` the segments' design markers with their radial scales."""
+        """``(B, m, 3)`` the segments' design markers with their radial scales (read-only).
+
+        A frame asks for the same segments' markers four or five times (association,
+        local search, aliases, verification): the last answer is kept, keyed by the
+        identity of ``index`` and ``scale`` (arrays a frame creates once and never
+        changes; the key holds them, so their ids cannot be reused meanwhile).
+        """
+        memo = self._markers_memo
+        if memo is not None and memo[0] is index and memo[1] is scale:
+            return memo[2]
         P = self._P[np.clip(index, 0, self._n - 1)].copy()
         P[..., :2] *= np.asarray(scale, float)[:, None, None]
+        P.flags.writeable = False
+        self._markers_memo = (index, scale, P)
         return P
 
     def _project(self, R: np.ndarray, t: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -537,14 +551,16 @@ class StreamTracker:
             d[:, used] = np.inf
         rows, cols = np.nonzero(d <= gate)
         order = np.argsort(d[rows, cols], kind="stable")
-        taken_r = np.zeros(B * m, bool)
-        taken_c = np.zeros(len(uv), bool)
-        for k in order:
-            r, c = rows[k], cols[k]
+        taken_r = [False] * (B * m)
+        taken_c = [False] * len(uv)
+        flat = det.reshape(-1)
+        rows_l, cols_l = rows.tolist(), cols.tolist()
+        for k in order.tolist():  # Python lists: this loop runs per candidate pair
+            r, c = rows_l[k], cols_l[k]
             if taken_r[r] or taken_c[c]:
                 continue
             taken_r[r] = taken_c[c] = True
-            det.reshape(-1)[r] = c
+            flat[r] = c
         return det
 
     def _refit(
@@ -625,13 +641,14 @@ class StreamTracker:
                 k = found[i]
                 tr = st.tracks[i]
                 a = cfg.velocity_gain
-                tracks[i] = replace(
-                    p,
-                    R=fit.R[k],
-                    t=fit.t[k],
-                    velocity_mm=a * (fit.t[k] - tr.t) + (1 - a) * tr.velocity_mm,
-                    angular_velocity_rad=a * turns[i] + (1 - a) * tr.angular_velocity_rad,
-                    lost_frames=0,
+                tracks[i] = SegmentTrack(
+                    p.index,
+                    fit.R[k],
+                    fit.t[k],
+                    p.radial_scale,
+                    a * (fit.t[k] - tr.t) + (1 - a) * tr.velocity_mm,
+                    a * turns[i] + (1 - a) * tr.angular_velocity_rad,
+                    0,
                 )
             elif p.lost_frames + 1 > cfg.max_lost_frames:
                 tracks[i] = None

@@ -153,6 +153,7 @@ class SegmentPoseNode(PipelineNode):
         self._last_stamp_ns: int | None = None
         self._locks = 0
         self._releases = 0
+        self._config_cache: tuple[bool, InstantiatorConfig] | None = None
         super().__init__("segment_pose", PARAMS, **kwargs)
 
     def configure(self) -> None:
@@ -162,6 +163,7 @@ class SegmentPoseNode(PipelineNode):
         self._reset_tracking()
         self._smoother = self._new_smoother()
         self.carm_source = CArmSource(self, self._on_view_change)
+        self._prepare_tracker()
         self._pub_status = self.output(DiagnosticArray, "stent/segment_status", RELIABLE_QOS)
         self._pub_labeled = self.output(PointCloud2, "stent/markers_2d_labeled", RELIABLE_QOS)
         self._pub_poses = self.output(PoseArray, "stent/segment_poses", RELIABLE_QOS)
@@ -182,6 +184,23 @@ class SegmentPoseNode(PipelineNode):
         self._tracker = None
         self._tracker_key = None
         self._last_stamp_ns = None
+
+    def _prepare_tracker(self) -> None:
+        """Build the tracker of the design and the C-arm file's view now, not on a frame.
+
+        Its per-design constants (the pattern model with its aliases, ~60-80 ms once per
+        design, shared with the cold classification, and the aliases' rigid motions) would
+        otherwise be built inside the first frame's callback. It is kept as the spare
+        that :meth:`_tracker_for` takes for that design and view; a view that differs
+        (e.g. intrinsics from CameraInfo) builds its own tracker on its first frame, which
+        then finds the pattern model already built.
+        """
+        if self._design is None or getattr(self, "carm_source", None) is None:
+            return
+        carm = self.carm_source.carm
+        key = (id(self._design), _view_key(carm))
+        if self._spare_tracker is None or self._spare_tracker[0] != key:
+            self._spare_tracker = (key, StreamTracker(self._design, carm))
 
     def _tracker_for(self, carm: Any, stamp: Any) -> StreamTracker:
         """The stream's tracker (a new one for a new design or view, or after a gap)."""
@@ -229,6 +248,8 @@ class SegmentPoseNode(PipelineNode):
             self._reset_tracking()
         if "carm_file" in values:
             self.carm_source.set_file(values["carm_file"])
+        if {"design_file", "carm_file"} & set(values):
+            self._prepare_tracker()
         if {"design_file", "smoothing_window", "jump_threshold_mm", "jump_threshold_deg"} & set(
             values
         ):
@@ -245,6 +266,7 @@ class SegmentPoseNode(PipelineNode):
         self._smoother.reset()
         self._previous = None
         self._reset_tracking()
+        self._prepare_tracker()
 
     def diagnostic_values(self) -> dict[str, Any]:
         """Design, C-arm updates, jumps and the running count of each segment status."""
@@ -258,6 +280,18 @@ class SegmentPoseNode(PipelineNode):
             **{f"segments_{k}": v for k, v in self._status_counts.items()},
         }
 
+    def _config(self) -> InstantiatorConfig:
+        """The pose stage's options, built once per ``radial_scale`` value (frozen).
+
+        Building and validating them on every frame cost ~0.1 ms.
+        """
+        enabled = bool(self.param("radial_scale"))
+        cached = self._config_cache
+        if cached is None or cached[0] != enabled:
+            cached = (enabled, InstantiatorConfig(radial_scale=RadialScaleConfig(enabled=enabled)))
+            self._config_cache = cached
+        return cached[1]
+
     def _on_markers(self, msg: PointCloud2) -> None:
         self.run_frame(msg.header.stamp, lambda: self._process(msg))
 
@@ -268,9 +302,7 @@ class SegmentPoseNode(PipelineNode):
             raise FrameRejectedError(str(exc)) from exc
         known = np.column_stack([markers.segment, markers.type])
         carm = self.carm_source.carm_at(msg.header.stamp)
-        config = InstantiatorConfig(
-            radial_scale=RadialScaleConfig(enabled=self.param("radial_scale"))
-        )
+        config = self._config()
         scores = None if np.all(np.isnan(markers.score)) else np.nan_to_num(markers.score, nan=0.0)
         labelled = bool(np.any(known >= 0))
         extra = {} if markers.shape_probs is None else {"shape_probs": markers.shape_probs}

@@ -37,6 +37,10 @@ left Jacobian of SO(3); the prior's rows are constant) and
 starts and decision rule; it converges further than scipy's default tolerances did: on
 recorded frames its minima lie within 1e-8 (rotation entries) and 1e-7 mm of the fully
 converged optimum, scipy's within 1.2e-6 and 3.2e-6 mm (test/pose/test_neighbour_prior.py).
+A frame has one or two weak segments (two to four problems): there even batched numpy
+is mostly per-call overhead, so up to :data:`_FLOATS_MAX_PROBLEMS` problems run the same
+iteration on Python floats, one problem at a time (:func:`_minimise_small`; ~0.25x the
+batched minimiser's time on recorded frames, minima equal to 1e-8 rad / 1e-7 mm).
 """
 
 from __future__ import annotations
@@ -253,6 +257,296 @@ def _minimise(x: np.ndarray, pr: _Problems, max_nfev: int) -> tuple[np.ndarray, 
 
 _EYE6 = np.eye(6)
 
+#: Problems up to this many are minimised on Python floats (:func:`_minimise_floats`).
+_FLOATS_MAX_PROBLEMS = 6
+
+
+def _linearise_floats(x: list[float], pr: tuple) -> tuple[float, tuple[float, ...], list[float]]:
+    """:func:`_linearise` of one problem on Python floats: ``(cost, H, g (6,))``.
+
+    ``pr = (P, c, m, Rp, tp, k_rot, k_pos)`` as nested lists (one problem of
+    :class:`_Problems`, padding left out); ``H`` as its lower triangle by rows. A marker
+    row ``a`` of ``A`` (``u`` or ``v``) has the rotation Jacobian
+    ``-a^T [Q]x J_l = (Q x a)^T J_l``: the cross products are summed over the markers
+    first and multiplied by ``J_l`` once.
+    """
+    P, c, m, Rp, tp, k_rot, k_pos = pr
+    w0, w1, w2, t0, t1, t2 = x
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    th = math.sqrt(th2)
+    if th >= so3.SMALL_ANGLE_RAD:
+        sn = math.sin(th)
+        a = sn / th
+        b = (1.0 - math.cos(th)) / th2
+        cc = (th - sn) / (th2 * th)
+    else:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+        cc = 1.0 / 6.0 - th2 / 120.0
+    # [w]x² = w w^T - θ² I
+    k00, k11, k22 = w0 * w0 - th2, w1 * w1 - th2, w2 * w2 - th2
+    k01, k02, k12 = w0 * w1, w0 * w2, w1 * w2
+    E = (
+        (1.0 + b * k00, -a * w2 + b * k01, a * w1 + b * k02),
+        (a * w2 + b * k01, 1.0 + b * k11, -a * w0 + b * k12),
+        (-a * w1 + b * k02, a * w0 + b * k12, 1.0 + b * k22),
+    )
+    J = (
+        (1.0 + cc * k00, -b * w2 + cc * k01, b * w1 + cc * k02),
+        (b * w2 + cc * k01, 1.0 + cc * k11, -b * w0 + cc * k12),
+        (-b * w1 + cc * k02, b * w0 + cc * k12, 1.0 + cc * k22),
+    )
+    cols = list(zip(*Rp, strict=True))
+    ER = [[e0 * q0 + e1 * q1 + e2 * q2 for q0, q1, q2 in cols] for e0, e1, e2 in E]
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = ER
+    # sums over the marker rows: C = Σ v v^T, D = Σ v a^T (v = Q x a), T = Σ a a^T, and
+    # Σ v r, Σ a r; a = (s, 0, nu) for u, (0, s, nv) for v
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    d00 = d01 = d02 = d10 = d11 = d12 = d20 = d21 = d22 = 0.0
+    tt00 = tt02 = tt11 = tt12 = tt22 = 0.0
+    gv0 = gv1 = gv2 = ga0 = ga1 = ga2 = 0.0
+    cost = 0.0
+    for (p0, p1, p2), ci, (mu, mv) in zip(P, c, m, strict=True):
+        qx = r00 * p0 + r01 * p1 + r02 * p2
+        qy = r10 * p0 + r11 * p1 + r12 * p2
+        qz = r20 * p0 + r21 * p1 + r22 * p2
+        z = qz + t2
+        front = z > _MIN_DEPTH_MM
+        if not front:
+            z = _MIN_DEPTH_MM
+        pu = (qx + t0) / z
+        pv = (qy + t1) / z
+        s = ci / z
+        nu = -s * pu if front else 0.0
+        nv = -s * pv if front else 0.0
+        ru = (pu - mu) * ci
+        rv = (pv - mv) * ci
+        cost += ru * ru + rv * rv
+        # v_u = Q x (s, 0, nu), v_v = Q x (0, s, nv)
+        u0, u1, u2 = qy * nu, qz * s - qx * nu, -qy * s
+        v0, v1, v2 = qy * nv - qz * s, -qx * nv, qx * s
+        c00 += u0 * u0 + v0 * v0
+        c01 += u0 * u1 + v0 * v1
+        c02 += u0 * u2 + v0 * v2
+        c11 += u1 * u1 + v1 * v1
+        c12 += u1 * u2 + v1 * v2
+        c22 += u2 * u2 + v2 * v2
+        d00 += u0 * s
+        d01 += v0 * s
+        d02 += u0 * nu + v0 * nv
+        d10 += u1 * s
+        d11 += v1 * s
+        d12 += u1 * nu + v1 * nv
+        d20 += u2 * s
+        d21 += v2 * s
+        d22 += u2 * nu + v2 * nv
+        ss = s * s
+        tt00 += ss
+        tt02 += s * nu
+        tt11 += ss
+        tt12 += s * nv
+        tt22 += nu * nu + nv * nv
+        gv0 += u0 * ru + v0 * rv
+        gv1 += u1 * ru + v1 * rv
+        gv2 += u2 * ru + v2 * rv
+        ga0 += s * ru
+        ga1 += s * rv
+        ga2 += nu * ru + nv * rv
+    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = J
+    # C J_l, then H_ww = J_l^T (C J_l), H_wt = J_l^T D, g_w = J_l^T Σ v r
+    e00 = c00 * j00 + c01 * j10 + c02 * j20
+    e01 = c00 * j01 + c01 * j11 + c02 * j21
+    e02 = c00 * j02 + c01 * j12 + c02 * j22
+    e10 = c01 * j00 + c11 * j10 + c12 * j20
+    e11 = c01 * j01 + c11 * j11 + c12 * j21
+    e12 = c01 * j02 + c11 * j12 + c12 * j22
+    e20 = c02 * j00 + c12 * j10 + c22 * j20
+    e21 = c02 * j01 + c12 * j11 + c22 * j21
+    e22 = c02 * j02 + c12 * j12 + c22 * j22
+    h00 = j00 * e00 + j10 * e10 + j20 * e20
+    h01 = j00 * e01 + j10 * e11 + j20 * e21
+    h02 = j00 * e02 + j10 * e12 + j20 * e22
+    h11 = j01 * e01 + j11 * e11 + j21 * e21
+    h12 = j01 * e02 + j11 * e12 + j21 * e22
+    h22 = j02 * e02 + j12 * e12 + j22 * e22
+    h03 = j00 * d00 + j10 * d10 + j20 * d20
+    h04 = j00 * d01 + j10 * d11 + j20 * d21
+    h05 = j00 * d02 + j10 * d12 + j20 * d22
+    h13 = j01 * d00 + j11 * d10 + j21 * d20
+    h14 = j01 * d01 + j11 * d11 + j21 * d21
+    h15 = j01 * d02 + j11 * d12 + j21 * d22
+    h23 = j02 * d00 + j12 * d10 + j22 * d20
+    h24 = j02 * d01 + j12 * d11 + j22 * d21
+    h25 = j02 * d02 + j12 * d12 + j22 * d22
+    p = (k_rot * w0, k_rot * w1, k_rot * w2, k_pos * (t0 - tp[0]), k_pos * (t1 - tp[1]))
+    p = (*p, k_pos * (t2 - tp[2]))
+    kr, kp = k_rot * k_rot, k_pos * k_pos
+    # the lower triangle by rows, the prior's k² on the diagonal
+    H = (
+        h00 + kr,
+        h01, h11 + kr,
+        h02, h12, h22 + kr,
+        h03, h13, h23, tt00 + kp,
+        h04, h14, h24, 0.0, tt11 + kp,
+        h05, h15, h25, tt02, tt12, tt22 + kp,
+    )  # fmt: skip
+    g = [
+        j00 * gv0 + j10 * gv1 + j20 * gv2,
+        j01 * gv0 + j11 * gv1 + j21 * gv2,
+        j02 * gv0 + j12 * gv1 + j22 * gv2,
+        ga0,
+        ga1,
+        ga2,
+    ]
+    kk = (k_rot, k_rot, k_rot, k_pos, k_pos, k_pos)
+    for i in range(6):
+        g[i] += kk[i] * p[i]
+        cost += p[i] * p[i]
+    return cost, H, g
+
+
+def _solve6(H: tuple[float, ...], lam: float, g: list[float]) -> list[float] | None:
+    """``(H + λ diag(H)) d = -g`` by Cholesky, written out; None if a pivot is not positive.
+
+    ``H`` the lower triangle of the symmetric ``6 x 6`` matrix by rows (21 values).
+    """
+    f = 1.0 + lam
+    (
+        h00,
+        h10,
+        h11,
+        h20,
+        h21,
+        h22,
+        h30,
+        h31,
+        h32,
+        h33,
+        h40,
+        h41,
+        h42,
+        h43,
+        h44,
+        h50,
+        h51,
+        h52,
+        h53,
+        h54,
+        h55,
+    ) = H
+    s = h00 * f
+    if not s > 0.0:
+        return None
+    l00 = math.sqrt(s)
+    l10 = h10 / l00
+    s = h11 * f - l10 * l10
+    if not s > 0.0:
+        return None
+    l11 = math.sqrt(s)
+    l20 = h20 / l00
+    l21 = (h21 - l20 * l10) / l11
+    s = h22 * f - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return None
+    l22 = math.sqrt(s)
+    l30 = h30 / l00
+    l31 = (h31 - l30 * l10) / l11
+    l32 = (h32 - l30 * l20 - l31 * l21) / l22
+    s = h33 * f - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return None
+    l33 = math.sqrt(s)
+    l40 = h40 / l00
+    l41 = (h41 - l40 * l10) / l11
+    l42 = (h42 - l40 * l20 - l41 * l21) / l22
+    l43 = (h43 - l40 * l30 - l41 * l31 - l42 * l32) / l33
+    s = h44 * f - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
+    if not s > 0.0:
+        return None
+    l44 = math.sqrt(s)
+    l50 = h50 / l00
+    l51 = (h51 - l50 * l10) / l11
+    l52 = (h52 - l50 * l20 - l51 * l21) / l22
+    l53 = (h53 - l50 * l30 - l51 * l31 - l52 * l32) / l33
+    l54 = (h54 - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / l44
+    s = h55 * f - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54
+    if not s > 0.0:
+        return None
+    l55 = math.sqrt(s)
+    g0, g1, g2, g3, g4, g5 = g
+    y0 = (-g0) / l00
+    y1 = (-g1 - l10 * y0) / l11
+    y2 = (-g2 - l20 * y0 - l21 * y1) / l22
+    y3 = (-g3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    y4 = (-g4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
+    y5 = (-g5 - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) / l55
+    d5 = y5 / l55
+    d4 = (y4 - l54 * d5) / l44
+    d3 = (y3 - l43 * d4 - l53 * d5) / l33
+    d2 = (y2 - l32 * d3 - l42 * d4 - l52 * d5) / l22
+    d1 = (y1 - l21 * d2 - l31 * d3 - l41 * d4 - l51 * d5) / l11
+    d0 = (y0 - l10 * d1 - l20 * d2 - l30 * d3 - l40 * d4 - l50 * d5) / l00
+    return [d0, d1, d2, d3, d4, d5]
+
+
+def _minimise_floats(x0: list[float], pr: tuple, max_nfev: int) -> tuple[list[float], float] | None:
+    """:func:`_minimise` of one problem on Python floats: ``(x (6,), cost)`` or None.
+
+    The same steps and stopping rules; Cholesky instead of LU for the damped system and
+    the sums in another order (equal to rounding). None where a damped system is not
+    positive definite (the caller then runs :func:`_minimise`).
+    """
+    x = list(x0)
+    E, H, g = _linearise_floats(x, pr)
+    if not math.isfinite(E):
+        return x, E
+    lam = _LAMBDA0
+    for _ in range(max_nfev - 1):
+        delta = _solve6(H, lam, g)
+        if delta is None:
+            return None
+        xn = [xi + di for xi, di in zip(x, delta, strict=True)]
+        En, Hn, gn = _linearise_floats(xn, pr)
+        ok = En < E
+        tiny = all(abs(di) <= _STEP_TOL * (abs(xi) + 1.0) for xi, di in zip(x, delta, strict=True))
+        flat = ok and E - En <= _COST_RTOL * E
+        if ok:
+            x, E, H, g = xn, En, Hn, gn
+            lam *= 0.1
+        else:
+            lam *= 10.0
+        if tiny or flat or lam > _LAMBDA_MAX:
+            break
+    return x, E
+
+
+def _minimise_small(x: np.ndarray, pr: _Problems, max_nfev: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_minimise`, on Python floats problem by problem for a few problems.
+
+    Why: a frame has one or two weak segments, two starts each; at ``B = 2-4`` numpy's
+    per-call overhead is nearly all of :func:`_minimise`'s time (issue #17), a float
+    iteration of one problem costs a fraction of a batched one. Same algorithm; results
+    equal to rounding (test/pose/test_neighbour_prior.py).
+    """
+    if len(x) > _FLOATS_MAX_PROBLEMS:
+        return _minimise(x, pr, max_nfev)
+    xs, Es = [], []
+    try:
+        for b in range(len(x)):
+            on = pr.c[b] != 0.0
+            one = (
+                pr.P[b][on].tolist(), pr.c[b][on].tolist(), pr.m[b][on].tolist(),
+                pr.Rp[b].tolist(), pr.tp[b].tolist(), float(pr.k_rot), float(pr.k_pos),
+            )  # fmt: skip
+            out = _minimise_floats(x[b].tolist(), one, max_nfev)
+            if out is None:
+                return _minimise(x, pr, max_nfev)
+            xs.append(out[0])
+            Es.append(out[1])
+    except (ZeroDivisionError, OverflowError, ValueError):  # inf or NaN met
+        return _minimise(x, pr, max_nfev)
+    return np.array(xs, dtype=float).reshape(len(x), 6), np.array(Es, dtype=float)
+
 
 def check_weak_segments(
     R: np.ndarray,
@@ -334,7 +628,7 @@ def check_weak_segments(
     k = len(go)
     # two starts per segment, solved together: the prediction (w = 0, tp), the RPnP pose
     x0 = np.concatenate([np.concatenate([np.zeros((k, 3)), pr.tp[go]], axis=1), x_rpnp[go]])
-    x, cost = _minimise(x0, pr.take(np.concatenate([go, go])), 10 * cfg.iterations)
+    x, cost = _minimise_small(x0, pr.take(np.concatenate([go, go])), 10 * cfg.iterations)
     for j, g in enumerate(go):
         best_x, best_cost = x_rpnp[g], rpnp_cost[g]
         for c, xs in ((cost[j], x[j]), (cost[k + j], x[k + j])):

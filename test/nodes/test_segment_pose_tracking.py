@@ -105,3 +105,21 @@ def test_tracking_off_classifies_every_frame(node) -> None:
     for cloud in _clouds(2):
         node._process(cloud)
     assert node._tracker is None
+
+
+def test_the_tracker_and_pattern_model_are_built_at_configure(node) -> None:
+    from stent_instantiation.classify import pattern
+
+    # configure built the tracker of the design and the C-arm file's view, and with it
+    # the design's pattern model (shared with the cold classification): the first frame
+    # does not pay for them
+    _, spare = node._spare_tracker
+    assert spare.design is node._design and not spare.state.locked
+    assert pattern._MODEL_CACHE[id(node._design)][0] is node._design
+    node._process(next(_clouds(1)))
+    assert node._tracker is spare
+    # a new design (object) gets its own at once, before any frame
+    node.apply_parameters({"design_file": "fenestrated"})
+    assert node._spare_tracker[1] is not spare
+    assert node._spare_tracker[1].design is node._design
+    assert pattern._MODEL_CACHE[id(node._design)][0] is node._design

@@ -229,3 +229,68 @@ def test_the_analytic_jacobian_matches_finite_differences() -> None:
     np.testing.assert_allclose(npr._cost(x, pr), E, rtol=1e-12)
     np.testing.assert_allclose(H, np.einsum("bki,bkj->bij", Jn, Jn), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(g, np.einsum("bki,bk->bi", Jn, r), rtol=1e-6, atol=1e-6)
+
+
+def test_the_float_minimiser_reaches_the_batched_minima() -> None:
+    # A frame's few re-solves run on Python floats (_minimise_small); the batched numpy
+    # LM is the same algorithm: same minima to far below the tolerances of the poses
+    # (1e-6 mm, 1e-6 deg), and a rounding-level difference in the costs.
+    from stent_instantiation.pose import neighbour_prior as npr
+
+    captured = []
+    small = npr._minimise_small
+
+    def spy(x, pr, max_nfev):
+        captured.append((x.copy(), pr, max_nfev))
+        return small(x, pr, max_nfev)
+
+    npr._minimise_small = spy
+    try:
+        for R, t, P, xy, seen, usable, z, f in _recorded():
+            check_weak_segments(R, t, P, xy, seen, usable, z, float(f))
+    finally:
+        npr._minimise_small = small
+    assert len(captured) >= 6 and all(len(x) <= npr._FLOATS_MAX_PROBLEMS for x, _, _ in captured)
+    for x0, pr, max_nfev in captured:
+        x_f, E_f = small(x0, pr, max_nfev)
+        x_b, E_b = npr._minimise(x0, pr, max_nfev)
+        np.testing.assert_allclose(E_f, E_b, rtol=1e-12)
+        np.testing.assert_allclose(x_f[:, :3], x_b[:, :3], rtol=0, atol=1e-8)  # rad
+        np.testing.assert_allclose(x_f[:, 3:], x_b[:, 3:], rtol=0, atol=1e-7)  # mm
+        # one float linearisation is the batched one to rounding
+        for b in range(len(x0)):
+            on = pr.c[b] != 0
+            one = (
+                pr.P[b][on].tolist(), pr.c[b][on].tolist(), pr.m[b][on].tolist(),
+                pr.Rp[b].tolist(), pr.tp[b].tolist(), pr.k_rot, pr.k_pos,
+            )  # fmt: skip
+            E1, H1, g1 = npr._linearise_floats(x0[b].tolist(), one)
+            E, H, g = npr._linearise(x0[b : b + 1], pr.take(np.array([b])))
+            np.testing.assert_allclose(E1, E[0], rtol=1e-12)
+            np.testing.assert_allclose(H1, H[0][np.tril_indices(6)], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(g1, g[0], rtol=1e-9, atol=1e-9)
+
+
+def test_the_float_minimiser_on_a_bad_start_and_on_many_problems() -> None:
+    from stent_instantiation.pose import neighbour_prior as npr
+
+    rng = np.random.default_rng(5)
+    B, q = 2, 4
+    pr = npr._Problems(
+        rng.normal(size=(B, q, 3)) * 10, np.full((B, q), 500.0), rng.normal(size=(B, q, 2)) * 0.02,
+        np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.array([[0.0, 0.0, 700.0]] * B), 2.86, 0.2,
+    )  # fmt: skip
+    x0 = np.array([[0.1, 0.0, 0.0, 0.0, 0.0, 700.0], [np.nan, 0, 0, 0, 0, 700.0]])
+    # a NaN start: the batched minimiser's answer (the problem is not moved)
+    x_f, E_f = npr._minimise_small(x0, pr, 100)
+    x_b, E_b = npr._minimise(x0, pr, 100)
+    np.testing.assert_array_equal(np.isnan(E_f), np.isnan(E_b))
+    np.testing.assert_allclose(x_f[0], x_b[0], atol=1e-7)
+    assert np.isnan(x_f[1, 0]) and np.isnan(E_f[1])
+    # more problems than the float path takes: the batched minimiser, bit for bit
+    many = npr._FLOATS_MAX_PROBLEMS + 1
+    rows = np.zeros(many, dtype=np.int64)
+    x_m, E_m = npr._minimise_small(np.repeat(x0[:1], many, 0), pr.take(rows), 100)
+    x_mb, E_mb = npr._minimise(np.repeat(x0[:1], many, 0), pr.take(rows), 100)
+    np.testing.assert_array_equal(x_m, x_mb)
+    np.testing.assert_array_equal(E_m, E_mb)
