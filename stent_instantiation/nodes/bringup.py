@@ -124,11 +124,15 @@ def set_dds_environment(environ: Any = None) -> str | None:
 
 
 def _init_ros_with_dds(args: Sequence[str], prog: str) -> None:
-    """:func:`set_dds_environment`, its log line on stderr, then ``init_ros(args)``."""
+    """:func:`set_dds_environment`, ``init_ros(args)``, then its line as a ROS INFO log.
+
+    The line goes through the ROS logger (console and log files, like the nodes' own
+    lines), not onto ``sys.stderr``, which stays for the one-line errors of the script.
+    """
     line = set_dds_environment()
-    if line:
-        print(f"{prog}: {line}", file=sys.stderr)
     init_ros(args)
+    if line:
+        rclpy.logging.get_logger(prog).info(line)
 
 
 def default_params_file() -> Path:

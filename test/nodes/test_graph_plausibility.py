@@ -165,7 +165,7 @@ def test_a_good_frame_publishes_the_paths_solve_gives(pose_graph, bag_frame) -> 
     mesh_node = g.nodes[1]
     rejected, frames_out = mesh_node.stats.rejected, mesh_node.stats.frames_out
     pub.publish(markers_to_cloud(markers, (41, 0), XRAY_SOURCE_FRAME))
-    assert wait_for(lambda: g.frames[(41, 0)].centerline is not None), mesh_node.stats
+    assert wait_for(lambda: g.has_paths((41, 0))), mesh_node.stats
     assert wait_for(lambda: mesh_node.stats.frames_out == frames_out + 1), mesh_node.stats
     assert mesh_node.stats.rejected == rejected
     out = g.frames[(41, 0)]

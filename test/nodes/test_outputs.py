@@ -82,8 +82,8 @@ def push_markers(g: GraphHarness, pub, frame, stamp, drop=()) -> None:
     cloud = markers_to_cloud(true_markers(frame, drop), stamp, XRAY_SOURCE_FRAME)
     pub.publish(cloud)
     key = stamp_key(cloud.header)
-    # The centreline is graft_mesh's last output of a frame.
-    assert wait_for(lambda: g.frames[key].centerline is not None), g.nodes[0].stats
+    # The centreline and the target paths: topics of their own, in no fixed order.
+    assert wait_for(lambda: g.has_paths(key)), g.nodes[0].stats
 
 
 def assert_finite(msg: PoseArray) -> None:

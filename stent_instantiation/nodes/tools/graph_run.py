@@ -126,6 +126,7 @@ class GraphHarness:
         measure_cpu: bool = False,
     ) -> None:
         self._owns_context = context is None
+        self.target_names = tuple(target_names)
         self.context = Context() if context is None else context
         if self._owns_context:
             rclpy.init(
@@ -267,6 +268,19 @@ class GraphHarness:
         return out
 
     # ------------------------------------------------------------------ feeding
+    def has_paths(self, key: Stamp) -> bool:
+        """Whether frame ``key``'s centreline and every recorded target path arrived.
+
+        Each path is a topic of its own: DDS does not keep their order across topics, so
+        the centreline (published last) may arrive before a target path.
+        """
+        out = self.frames.get(key)
+        return (
+            out is not None
+            and out.centerline is not None
+            and all(name in out.targets for name in self.target_names)
+        )
+
     def wait_for_graph(self, timeout_s: float = 10.0) -> bool:
         """Wait until the graph is connected; returns whether it is within ``timeout_s``.
 
