@@ -52,6 +52,7 @@ import numpy as np
 
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.pose import so3
+from stent_instantiation.pose.cholesky6 import solve_spd6
 
 
 class NeighbourPriorError(StentInstantiationError):
@@ -406,87 +407,18 @@ def _linearise_floats(x: list[float], pr: tuple) -> tuple[float, tuple[float, ..
 
 
 def _solve6(H: tuple[float, ...], lam: float, g: list[float]) -> list[float] | None:
-    """``(H + λ diag(H)) d = -g`` by Cholesky, written out; None if a pivot is not positive.
+    """``(H + λ diag(H)) d = -g`` (:func:`~stent_instantiation.pose.cholesky6.solve_spd6`).
 
-    ``H`` the lower triangle of the symmetric ``6 x 6`` matrix by rows (21 values).
+    ``H`` the lower triangle of the symmetric ``6 x 6`` matrix by rows (21 values); None
+    if a pivot is not positive.
     """
     f = 1.0 + lam
-    (
-        h00,
-        h10,
-        h11,
-        h20,
-        h21,
-        h22,
-        h30,
-        h31,
-        h32,
-        h33,
-        h40,
-        h41,
-        h42,
-        h43,
-        h44,
-        h50,
-        h51,
-        h52,
-        h53,
-        h54,
-        h55,
-    ) = H
-    s = h00 * f
-    if not s > 0.0:
-        return None
-    l00 = math.sqrt(s)
-    l10 = h10 / l00
-    s = h11 * f - l10 * l10
-    if not s > 0.0:
-        return None
-    l11 = math.sqrt(s)
-    l20 = h20 / l00
-    l21 = (h21 - l20 * l10) / l11
-    s = h22 * f - l20 * l20 - l21 * l21
-    if not s > 0.0:
-        return None
-    l22 = math.sqrt(s)
-    l30 = h30 / l00
-    l31 = (h31 - l30 * l10) / l11
-    l32 = (h32 - l30 * l20 - l31 * l21) / l22
-    s = h33 * f - l30 * l30 - l31 * l31 - l32 * l32
-    if not s > 0.0:
-        return None
-    l33 = math.sqrt(s)
-    l40 = h40 / l00
-    l41 = (h41 - l40 * l10) / l11
-    l42 = (h42 - l40 * l20 - l41 * l21) / l22
-    l43 = (h43 - l40 * l30 - l41 * l31 - l42 * l32) / l33
-    s = h44 * f - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
-    if not s > 0.0:
-        return None
-    l44 = math.sqrt(s)
-    l50 = h50 / l00
-    l51 = (h51 - l50 * l10) / l11
-    l52 = (h52 - l50 * l20 - l51 * l21) / l22
-    l53 = (h53 - l50 * l30 - l51 * l31 - l52 * l32) / l33
-    l54 = (h54 - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / l44
-    s = h55 * f - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54
-    if not s > 0.0:
-        return None
-    l55 = math.sqrt(s)
-    g0, g1, g2, g3, g4, g5 = g
-    y0 = (-g0) / l00
-    y1 = (-g1 - l10 * y0) / l11
-    y2 = (-g2 - l20 * y0 - l21 * y1) / l22
-    y3 = (-g3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
-    y4 = (-g4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
-    y5 = (-g5 - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) / l55
-    d5 = y5 / l55
-    d4 = (y4 - l54 * d5) / l44
-    d3 = (y3 - l43 * d4 - l53 * d5) / l33
-    d2 = (y2 - l32 * d3 - l42 * d4 - l52 * d5) / l22
-    d1 = (y1 - l21 * d2 - l31 * d3 - l41 * d4 - l51 * d5) / l11
-    d0 = (y0 - l10 * d1 - l20 * d2 - l30 * d3 - l40 * d4 - l50 * d5) / l00
-    return [d0, d1, d2, d3, d4, d5]
+    damped = tuple(h * f if k in _DIAGONAL6 else h for k, h in enumerate(H))
+    return solve_spd6(damped, [-gi for gi in g])
+
+
+#: Positions of the diagonal in a 6 x 6 lower triangle stored by rows.
+_DIAGONAL6 = frozenset((0, 2, 5, 9, 14, 20))
 
 
 def _minimise_floats(x0: list[float], pr: tuple, max_nfev: int) -> tuple[list[float], float] | None:
