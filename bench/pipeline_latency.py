@@ -38,6 +38,7 @@ graph, so that figures from different machines compare (needs torch and onnx, th
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import subprocess
@@ -286,12 +287,14 @@ def run_one_process(args: Any, params_file: Path, ros: list, images: list, carm:
         record=("target_paths",),
         node_executor=args.node_executor,
         measure_cpu=True,
+        keep_messages=False,
     ) as g:
         if not g.wait_for_graph():
             raise SystemExit("the graph did not come up")
         g.publish_carm(json.dumps(carm.to_dict()))
         if not g.prime(images[0], timeout_s=60.0):
             raise SystemExit("no frame came through the graph while priming")
+        gc.freeze()  # as bringup does once its nodes are up (docs/ros.md, "Latency")
         g.feed(args.warm_images, rate_hz=args.fps)
         g.settle(0.5)
         cb0, th0 = dict(g.callback_cpu_s), g.thread_cpu_s()
@@ -358,7 +361,10 @@ def run_two_processes(
     log = tempfile.TemporaryFile("w+")
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        with GraphHarness(args.domain_id, nodes=(), record=("target_paths",)) as g:
+        with GraphHarness(
+            args.domain_id, nodes=(), record=("target_paths",), keep_messages=False
+        ) as g:
+            gc.freeze()  # as bringup does once its nodes are up (docs/ros.md, "Latency")
             if not g.wait_for_graph(timeout_s=60.0):
                 raise SystemExit("the graph process did not come up")
             g.publish_carm(json.dumps(carm.to_dict()))

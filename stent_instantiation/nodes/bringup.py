@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import gc
 import os
 import sys
 import threading
@@ -346,8 +347,11 @@ def spin(
 
     ``executor``: ``"per-node"`` (:class:`PerNodeExecutors`, the default, each thread's
     executor of kind ``node_executor``) or ``"multi"`` (one ``MultiThreadedExecutor``
-    with ``threads`` threads).
+    with ``threads`` threads). Start-up's objects (modules, models, designs) are moved
+    into the permanent generation first (``gc.freeze``): a full garbage collection during
+    the stream then scans only what the frames make (docs/ros.md, "Latency").
     """
+    gc.freeze()
     try:
         if executor == "multi":
             multi = MultiThreadedExecutor(num_threads=threads, context=context)

@@ -30,6 +30,7 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rclpy.context import Context
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, PointCloud2
 from shape_msgs.msg import Mesh
 from std_msgs.msg import String
@@ -69,6 +70,10 @@ class FrameOutputs:
     wires: MarkerArray | None = None
     targets: dict[str, Path] = field(default_factory=dict)
     arrivals: dict[str, float] = field(default_factory=dict)
+
+    def came(self, attr: str) -> bool:
+        """Whether the output ``attr`` (a field name) arrived, kept or not."""
+        return attr in self.arrivals
 
     @property
     def latency_ms(self) -> float:
@@ -110,6 +115,12 @@ class GraphHarness:
             ``"single"`` or ``"events"``).
         measure_cpu: book the CPU time (``time.thread_time``, s) of every subscription and
             timer callback of the nodes created here in :attr:`callback_cpu_s`, by node name.
+        keep_messages: keep every recorded message in :attr:`frames` (the tests read
+            them). False (a benchmark): the recorded topics are taken as serialised bytes
+            and only their arrival times are kept (stamps read from the CDR), so that
+            this process neither deserialises them nor keeps a growing heap of message
+            objects, whose full garbage collections (100-160 ms at 300 frames, measured)
+            would show up as latency.
     """
 
     def __init__(
@@ -124,6 +135,7 @@ class GraphHarness:
         context: Context | None = None,
         node_executor: str = "single",
         measure_cpu: bool = False,
+        keep_messages: bool = True,
     ) -> None:
         self._owns_context = context is None
         self.target_names = tuple(target_names)
@@ -169,7 +181,12 @@ class GraphHarness:
         )
         for msg_type, topic, attr, qos in subs:
             if record is None or attr in record:
-                sink.create_subscription(msg_type, topic, self._recorder(attr), qos)
+                if keep_messages:
+                    sink.create_subscription(msg_type, topic, self._recorder(attr), qos)
+                else:
+                    sink.create_subscription(
+                        msg_type, topic, self._raw_recorder(attr, msg_type), qos, raw=True
+                    )
         for name in target_names:
             from stent_instantiation.nodes.graft_mesh import topic_name
 
@@ -229,6 +246,31 @@ class GraphHarness:
                 out.arrivals[attr] = now
                 if attr == "mesh":
                     self._last_mesh_key = key
+                if attr == "target_paths":
+                    out.target_paths_at = now
+                    self._done.notify_all()
+
+        return record
+
+    def _raw_recorder(self, attr: str, msg_type: Any) -> Any:
+        """Book the arrival of serialised messages of ``attr`` (``keep_messages=False``)."""
+        # The stamp's place in little-endian CDR: after the 4-byte encapsulation; a
+        # MarkerArray's first marker (graft_mesh sends DELETEALL first) after its count.
+        at = 8 if msg_type is MarkerArray else 4
+
+        def record(data: bytes) -> None:
+            now = time.monotonic()
+            if data[:2] == b"\x00\x01" and len(data) >= at + 8:
+                key = (
+                    int.from_bytes(data[at : at + 4], "little", signed=True),
+                    int.from_bytes(data[at + 4 : at + 8], "little"),
+                )
+            else:  # not little-endian CDR (or too short): read it the slow way
+                msg = deserialize_message(data, msg_type)
+                key = stamp_key(msg.markers[0].header if hasattr(msg, "markers") else msg.header)
+            with self._done:
+                out = self.frames[key]
+                out.arrivals[attr] = now
                 if attr == "target_paths":
                     out.target_paths_at = now
                     self._done.notify_all()
@@ -314,7 +356,7 @@ class GraphHarness:
             msg.header.stamp.sec, msg.header.stamp.nanosec = 0, k
             self.feed([msg], timeout_s=1.0)
             with self._lock:
-                came = self.frames[(0, k)].target_paths is not None
+                came = self.frames[(0, k)].came("target_paths")
             if came:
                 break
         self.settle(0.3)
@@ -358,7 +400,7 @@ class GraphHarness:
             elif period is None:
                 t_end = time.monotonic() + timeout_s
                 with self._done:
-                    while self.frames[key].target_paths is None and time.monotonic() < t_end:
+                    while not self.frames[key].came("target_paths") and time.monotonic() < t_end:
                         self._done.wait(timeout=0.05)
 
     def settle(self, seconds: float = 0.5) -> None:
@@ -453,6 +495,7 @@ def drive_main(argv: Sequence[str] | None = None) -> int:
     Exit status 1 when the graph did not come up.
     """
     import argparse
+    import gc
     import json
     import sys
 
@@ -486,7 +529,8 @@ def drive_main(argv: Sequence[str] | None = None) -> int:
     for k, sf in enumerate(stream.frames(args.warmup + args.frames)):
         ns = frame_stamp_ns(k, args.fps)
         images.append(image_to_msg(sf.frame.image, "mono16", (ns // 10**9, ns % 10**9)))
-    with GraphHarness(args.domain_id, nodes=(), record=("target_paths",)) as g:
+    with GraphHarness(args.domain_id, nodes=(), record=("target_paths",), keep_messages=False) as g:
+        gc.freeze()  # the frames and start-up objects: not scanned by full collections
         if not g.wait_for_graph(args.timeout):
             print("driver: the graph did not come up", file=sys.stderr)
             return 1
@@ -502,7 +546,7 @@ def drive_main(argv: Sequence[str] | None = None) -> int:
         t_end = time.monotonic() + 30.0
         while time.monotonic() < t_end:
             with g._lock:
-                done = all(g.frames[stamp_key(m.header)].target_paths is not None for m in images)
+                done = all(g.frames[stamp_key(m.header)].came("target_paths") for m in images)
             if done:
                 break
             time.sleep(0.1)
