@@ -79,6 +79,7 @@ def one_process_run(bag_frames):
         g.publish_carm(bag_frames[0].carm_json)
         g.settle(0.3)
         g.feed([f.image for f in bag_frames])
+        assert g.wait_for_paths([f.image for f in bag_frames], also=("mesh",))
         g.settle(0.5)
         for node in g.nodes:
             node.publish_diagnostics()
@@ -283,6 +284,7 @@ def test_isocenter_output_frame(bag_frames) -> None:
         g.publish_carm(bag_frames[0].carm_json)
         g.settle(0.3)
         g.feed([f.image for f in bag_frames[:4]])
+        assert g.wait_for_paths([f.image for f in bag_frames[:4]], also=("mesh",))
         g.settle(0.5)
         frames = dict(g.frames)
     check_against_truth(

@@ -403,6 +403,28 @@ class GraphHarness:
                     while not self.frames[key].came("target_paths") and time.monotonic() < t_end:
                         self._done.wait(timeout=0.05)
 
+    def wait_for_paths(
+        self, images: Iterable[Image], also: Sequence[str] = (), timeout_s: float = 30.0
+    ) -> bool:
+        """Wait until every image's paths arrived (:meth:`has_paths`), at most ``timeout_s``.
+
+        ``also``: further :class:`FrameOutputs` fields to wait for (``"mesh"`` when the
+        mesh is published every frame). Returns whether they all came. For a test that
+        reads each frame's outputs: a fixed :meth:`settle` is too short on a loaded machine.
+        """
+        keys = [stamp_key(m.header) for m in images]
+        t_end = time.monotonic() + timeout_s
+
+        def complete(key: Stamp) -> bool:
+            return self.has_paths(key) and all(self.frames[key].came(a) for a in also)
+
+        with self._done:
+            while not all(complete(k) for k in keys):
+                if time.monotonic() >= t_end:
+                    return False
+                self._done.wait(timeout=0.05)
+        return True
+
     def settle(self, seconds: float = 0.5) -> None:
         """Let late messages arrive."""
         time.sleep(seconds)
