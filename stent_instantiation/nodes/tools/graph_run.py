@@ -53,6 +53,11 @@ def stamp_key(header: Any) -> Stamp:
     return (int(header.stamp.sec), int(header.stamp.nanosec))
 
 
+def _message_key(msg: Any) -> Stamp:
+    """A recorded message's frame: its header's stamp (a MarkerArray: its first marker's)."""
+    return stamp_key(msg.markers[0].header if hasattr(msg, "markers") else msg.header)
+
+
 @dataclass
 class FrameOutputs:
     """What the graph published for one image stamp (None: nothing)."""
@@ -64,7 +69,6 @@ class FrameOutputs:
     poses: PoseArray | None = None
     centerline: Path | None = None
     target_paths: MarkerArray | None = None
-    target_paths_at: float = float("nan")
     mesh: Marker | None = None
     mesh_shape: Mesh | None = None
     wires: MarkerArray | None = None
@@ -78,7 +82,7 @@ class FrameOutputs:
     @property
     def latency_ms(self) -> float:
         """Image publication to target-path arrival (ms), NaN without output."""
-        return (self.target_paths_at - self.published_at) * 1e3
+        return (self.arrivals.get("target_paths", math.nan) - self.published_at) * 1e3
 
     def segment_poses(self) -> SegmentPoses:
         """One pose per segment: the PoseArray through its statuses' ``pose_index`` map.
@@ -235,20 +239,21 @@ class GraphHarness:
         return self.executor.thread_cpu_s()
 
     # ------------------------------------------------------------------ recording
+    def _book(self, key: Stamp, attr: str, now: float, msg: Any = None) -> None:
+        """Record the arrival of ``attr`` for frame ``key`` (and the message, if kept)."""
+        with self._done:
+            out = self.frames[key]
+            out.arrivals[attr] = now
+            if msg is not None:
+                setattr(out, attr, msg)
+            if attr == "mesh":
+                self._last_mesh_key = key
+            if attr == "target_paths":
+                self._done.notify_all()
+
     def _recorder(self, attr: str) -> Any:
         def record(msg: Any) -> None:
-            now = time.monotonic()
-            # A MarkerArray has no header: its markers carry the stamp (DELETEALL first).
-            key = stamp_key(msg.markers[0].header if hasattr(msg, "markers") else msg.header)
-            with self._done:
-                out = self.frames[key]
-                setattr(out, attr, msg)
-                out.arrivals[attr] = now
-                if attr == "mesh":
-                    self._last_mesh_key = key
-                if attr == "target_paths":
-                    out.target_paths_at = now
-                    self._done.notify_all()
+            self._book(_message_key(msg), attr, time.monotonic(), msg)
 
         return record
 
@@ -266,14 +271,8 @@ class GraphHarness:
                     int.from_bytes(data[at + 4 : at + 8], "little"),
                 )
             else:  # not little-endian CDR (or too short): read it the slow way
-                msg = deserialize_message(data, msg_type)
-                key = stamp_key(msg.markers[0].header if hasattr(msg, "markers") else msg.header)
-            with self._done:
-                out = self.frames[key]
-                out.arrivals[attr] = now
-                if attr == "target_paths":
-                    out.target_paths_at = now
-                    self._done.notify_all()
+                key = _message_key(deserialize_message(data, msg_type))
+            self._book(key, attr, now)
 
         return record
 
