@@ -29,6 +29,8 @@ IO_LOW_MODULES = {
     "image_headers",
     "images",
     "onnx_model",
+    "file_hash",
+    "registry_wheel",
     "__init__",
 }
 IO_LOW = {"io.low"}
