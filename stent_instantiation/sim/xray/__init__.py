@@ -13,27 +13,29 @@ One frame is formed as (docs/xray-physics.md has the physics, constants and sour
 and an optional iodine map, evaluated at pixel centres: they are smooth), ``<·>`` is the
 mean over the pixel's supersample rays (and over the sub-exposure shifts under motion),
 ``L_m`` the analytic chord length of each ray through the solids of material ``m``
-(marker boxes, wire and catheter tubes), ``μ_m(E)`` from :mod:`.materials`.
+(marker boxes and balls, wire and catheter tubes), ``μ_m(E)`` from :mod:`.materials`.
 
 Geometry is in the X-ray source (camera) frame of :mod:`stent_instantiation.geometry.carm`, mm:
 origin at the focal spot, z toward the detector, pixel ``(u, v)`` = (column, row) with
 ``(0, 0)`` the centre of the top-left pixel. A ray through image point ``(u, v)`` has the
 direction ``((u − cu) / fx, (v − cv) / fy, 1)``.
 
-Speed: every primitive (a box, or one straight piece of a tube) is evaluated only in a
-small pixel window around its projection. Windows of the same padded size form a batch;
-within a batch every quantity the chord needs (slab numerators and denominators, the
-cylinder quadratic's coefficients, ``|d|²``) is a polynomial of degree <= 2 in the sample's
-pixel offset, so one float32 product (``np.einsum``) of per-primitive coefficients with a
-fixed monomial table evaluates them all, and the chords follow in a few dozen vector
-operations. Pixels a marker box can reach get ``marker_supersample²`` rays, other object
-pixels ``supersample²``. Chord lengths of all primitives are summed per supersample ray
-(so overlaps are exact) before the exponential.
+Speed: every primitive (a box, a ball, or one straight piece of a tube) is evaluated only
+in a small pixel window around its projection. Windows of the same padded size form a
+batch; within a batch every quantity the chord needs (slab numerators and denominators,
+the sphere and cylinder quadratics' coefficients, ``|d|²``) is a polynomial of degree
+<= 2 in the sample's pixel offset, so one float32 product (``np.einsum``) of
+per-primitive coefficients with a fixed monomial table evaluates them all, and the
+chords follow in a few dozen vector operations. Pixels a marker (box, ball, labelled tube
+piece) can reach get ``marker_supersample²`` rays, other object pixels ``supersample²``.
+Chord lengths of all primitives are summed per supersample ray (so overlaps are exact)
+before the exponential.
 
 Modules, in the order a frame passes through them:
 
-- :mod:`.primitives`: the solids (:class:`Boxes`, :class:`Tubes`) and their exact float64
-  chords (:func:`box_chords`, :func:`tube_chords`, :func:`pixel_rays`);
+- :mod:`.primitives`: the solids (:class:`Boxes`, :class:`Balls`, :class:`Tubes`) and
+  their exact float64 chords (:func:`box_chords`, :func:`ball_chords`,
+  :func:`tube_chords`, :func:`pixel_rays`);
 - :mod:`.params`: the acquisition and detector parameters (:class:`XrayParams`);
 - :mod:`.sampling`: supersample patterns and motion sub-exposures
   (:func:`supersample_offsets`, :func:`motion_shifts_from_velocity`);
@@ -52,8 +54,10 @@ from __future__ import annotations
 from stent_instantiation.sim.xray.params import XrayParams
 from stent_instantiation.sim.xray.primitives import (
     BackgroundLike,
+    Balls,
     Boxes,
     Tubes,
+    ball_chords,
     box_chords,
     pixel_rays,
     tube_chords,
@@ -66,10 +70,12 @@ from stent_instantiation.sim.xray.sampling import (
 
 __all__ = [
     "BackgroundLike",
+    "Balls",
     "Boxes",
     "RenderResult",
     "Tubes",
     "XrayParams",
+    "ball_chords",
     "box_chords",
     "motion_shifts_from_velocity",
     "pixel_rays",

@@ -5,10 +5,11 @@ pixel: coefficient vectors ``(n, 6)`` over ``[1, p, q, p², pq, q²]``. With the
 ray direction ``d0 = (xr, yr, 1)``: ``d = d0 + (p / fx, q / fy, 0)``, and the ray's offset
 from the primitive centre ``c`` at the centre's depth, ``g = cz d − c``, is
 ``(g0x + cz p / fx, g0y + cz q / fy, 0)``. A point of the ray is ``c + g + s d`` (``s``:
-depth beyond ``cz``, mm). :func:`_box_coefficients` and :func:`_tube_coefficients` build
-the coefficients of the slab and cylinder quantities; :func:`_box_kernel` and
-:func:`_tube_kernel` turn their values at every sample into chord lengths (mm), in a few
-dozen vector operations, so that overlapping primitives sum exactly per ray.
+depth beyond ``cz``, mm). :func:`_box_coefficients`, :func:`_ball_coefficients` and
+:func:`_tube_coefficients` build the coefficients of the slab, sphere and cylinder
+quantities; :func:`_box_kernel`, :func:`_ball_kernel` and :func:`_tube_kernel` turn their
+values at every sample into chord lengths (mm), in a few dozen vector operations, so that
+overlapping primitives sum exactly per ray.
 """
 
 from __future__ import annotations
@@ -113,6 +114,24 @@ def _box_coefficients(
     return P.dd()[:, None, :], aff
 
 
+def _ball_coefficients(P: _Poly, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients of the sphere quantities of balls (radii ``r (n,)``, mm).
+
+    The ray point ``c + g + s d`` is inside the ball where ``|g + s d|² <= r²``, i.e.
+    ``A s² + 2 B s + C <= 0``.
+
+    Returns:
+        ``(quad (n, 3, 6), aff (n, 0, 6))``: quadratic ``A = |d|²``, ``B = g·d`` and
+        ``C = |g|² − r²``; no affine quantities.
+    """
+    quad = np.empty((P.n, 3, 6))
+    quad[:, 0] = P.dd()
+    quad[:, 1] = P.gd()
+    quad[:, 2] = P.gg()
+    quad[:, 2, 0] -= r * r
+    return quad, np.empty((P.n, 0, 6))
+
+
 def _tube_coefficients(
     P: _Poly, e: np.ndarray, hl: np.ndarray, ns: np.ndarray, ne: np.ndarray, r: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -163,6 +182,22 @@ def _box_kernel(Qa: np.ndarray, Qq: np.ndarray) -> np.ndarray:
     L = np.subtract(hi, lo, out=hi)
     np.maximum(L, 0.0, out=L)
     L *= np.sqrt(Qq[:, 0])
+    return L
+
+
+def _ball_kernel(Qq: np.ndarray) -> np.ndarray:
+    """Chords ``(n, K)`` mm of balls: ``Qq (n, 3, K)`` = A, B, C of the sphere.
+
+    The root interval of ``A s² + 2 B s + C`` has length ``2 sqrt(B² − A C) / A`` in
+    ``s``; times ``|d| = sqrt(A)`` that is ``2 sqrt(B² − A C) / sqrt(A)`` mm.
+    """
+    A, B, C = Qq[:, 0], Qq[:, 1], Qq[:, 2]
+    disc = B * B
+    disc -= A * C
+    np.maximum(disc, 0.0, out=disc)
+    disc /= A
+    L = np.sqrt(disc, out=disc)
+    L *= np.float32(2.0)
     return L
 
 

@@ -1,10 +1,11 @@
-"""The object stage of a frame: trace the boxes and tubes, their transmission and labels.
+"""The object stage of a frame: trace the boxes, balls and tubes, their transmission and labels.
 
-Pixels that a box window reaches ("marker pixels", space A) get ``marker_supersample²``
-rays per pixel for every object there (the boxes and the tube pieces crossing them); all
-other pixels that a tube reaches (space B) get ``supersample²``. Chords of all
-primitives are summed per ray (so overlaps are exact) before the exponential; the label
-mask holds, per marker pixel, the box with the largest pixel-averaged chord.
+Pixels that a marker window reaches (a box, a ball or a labelled tube piece: "marker
+pixels", space A) get ``marker_supersample²`` rays per pixel for every object there (the
+markers and the tube pieces crossing them); all other pixels that a tube reaches (space
+B) get ``supersample²``. Chords of all primitives are summed per ray (so overlaps are
+exact) before the exponential; the label mask holds, per marker pixel, the marker with
+the largest pixel-averaged chord.
 """
 
 from __future__ import annotations
@@ -17,13 +18,14 @@ import numpy as np
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.sim.materials import mu_per_mm
 from stent_instantiation.sim.xray.params import XrayParams
-from stent_instantiation.sim.xray.primitives import Boxes, Tubes
+from stent_instantiation.sim.xray.primitives import Balls, Boxes, Tubes
 from stent_instantiation.sim.xray.sampling import _midpoint, _motion_samples, supersample_offsets
 from stent_instantiation.sim.xray.windows import (
     _chords_batches,
     _Group,
     _group_pixels,
     _merge_sets,
+    _prepare_balls,
     _prepare_boxes,
     _prepare_tubes,
     _Set,
@@ -75,7 +77,7 @@ class _Space:
 
 
 class _LabelSink:
-    """Per marker pixel: the largest pixel-averaged box chord and that box's label."""
+    """Per marker pixel: the largest pixel-averaged marker chord and that marker's label."""
 
     def __init__(self, n: int):
         self.n = n
@@ -161,13 +163,14 @@ def _ray_samples(params: XrayParams, shifts: np.ndarray | None) -> _Samples:
 class _Plan:
     """The windows of a frame's primitives and the two ray spaces they write to.
 
-    ``box_groups`` and ``hi_tube_groups`` (the tube windows' marker pixels) are traced in
-    space A, ``tube_groups`` in space B, ``label_groups`` (motion only) at the exposure
-    midpoint for the label mask.
+    ``marker_groups`` (the labelled sets: boxes, balls, labelled tubes) and
+    ``hi_tube_groups`` (the other tube windows' marker pixels) are traced in space A,
+    ``tube_groups`` in space B, ``label_groups`` (motion only) at the exposure midpoint for
+    the label mask.
     """
 
     sets: list[_Set]
-    box_groups: list[tuple[_Set, _Group]]
+    marker_groups: list[tuple[_Set, _Group]]
     hi_tube_groups: list[tuple[_Set, _Group]]
     tube_groups: list[tuple[_Set, _Group]]
     label_groups: list[tuple[_Set, _Group]]
@@ -175,29 +178,33 @@ class _Plan:
     space_b: _Space
 
 
-def _plan(carm: CArm, boxes: Sequence[Boxes], tubes: Sequence[Tubes], samples: _Samples) -> _Plan:
+def _plan(
+    carm: CArm,
+    boxes: Sequence[Boxes],
+    tubes: Sequence[Tubes],
+    samples: _Samples,
+    balls: Sequence[Balls] = (),
+) -> _Plan:
     """Windows of every primitive, the marker (A) and other object (B) pixels."""
     H, W = carm.height, carm.width
     lo_shift, hi_shift = samples.lo_shift, samples.hi_shift
     sets = [_prepare_boxes(carm, b) for b in boxes if len(b)]
     sets += [_prepare_tubes(carm, t) for t in tubes if len(t)]
+    sets += [_prepare_balls(carm, b) for b in balls if len(b)]
     sets = _merge_sets(sets)
-    box_groups = [
-        (st, g) for st in sets if st.kind == "box" for g in _windows(carm, st, lo_shift, hi_shift)
-    ]
+    marked = [st for st in sets if st.labels is not None]
+    marker_groups = [(st, g) for st in marked for g in _windows(carm, st, lo_shift, hi_shift)]
     tube_groups = [
-        (st, g) for st in sets if st.kind == "tube" for g in _windows(carm, st, lo_shift, hi_shift)
+        (st, g) for st in sets if st.labels is None for g in _windows(carm, st, lo_shift, hi_shift)
     ]
     label_groups: list[tuple[_Set, _Group]] = []
     if samples.mid is not None:
         mid = samples.mid
-        label_groups = [
-            (st, g) for st in sets if st.kind == "box" for g in _windows(carm, st, mid, mid)
-        ]
+        label_groups = [(st, g) for st in marked for g in _windows(carm, st, mid, mid)]
     raw: dict[int, np.ndarray] = {}
     mark_a = np.zeros(H * W + 1, dtype=bool)
     mark_b = np.zeros(H * W + 1, dtype=bool)
-    for _, g in box_groups + label_groups:
+    for _, g in marker_groups + label_groups:
         raw[id(g)] = _group_pixels(g, W, H)
         mark_a[raw[id(g)]] = True
     for _, g in tube_groups:
@@ -218,22 +225,22 @@ def _plan(carm: CArm, boxes: Sequence[Boxes], tubes: Sequence[Tubes], samples: _
                 ga = _Group(g.prim[sel], g.u0[sel], g.v0[sel], g.wu, g.wv, g.quad[sel], g.aff[sel])
                 ga.cidx = space_a.cmap[pix[sel]]
                 hi_tube_groups.append((st, ga))
-    for _, g in box_groups + label_groups:
+    for _, g in marker_groups + label_groups:
         g.cidx = space_a.cmap[raw[id(g)]]
-    return _Plan(sets, box_groups, hi_tube_groups, tube_groups, label_groups, space_a, space_b)
+    return _Plan(sets, marker_groups, hi_tube_groups, tube_groups, label_groups, space_a, space_b)
 
 
 def _trace(plan: _Plan, samples: _Samples, moving: bool) -> _LabelSink:
-    """Add every window's chords to its space; the label mask's box chords to the sink."""
+    """Add every window's chords to its space; the label mask's marker chords to the sink."""
     labels = _LabelSink(plan.space_a.n)
     for space, sub_now, items in (
-        (plan.space_a, samples.hi, plan.box_groups + plan.hi_tube_groups),
+        (plan.space_a, samples.hi, plan.marker_groups + plan.hi_tube_groups),
         (plan.space_b, samples.lo, plan.tube_groups),
     ):
         for st, g in items:
             for rows, L in _chords_batches(st, g, sub_now):
                 space.add(st.material, g, rows, L)
-                if st.kind == "box" and not moving:
+                if st.labels is not None and not moving:
                     labels.add(st, g, rows, L, space.n_sub)
     for st, g in plan.label_groups:
         for rows, L in _chords_batches(st, g, samples.sub_mid):
@@ -284,8 +291,9 @@ def _render_objects(
     trans: list[np.ndarray | None],
     p_rel: np.ndarray,
     watch: Stopwatch,
+    balls: Sequence[Balls] = (),
 ) -> _Objects:
-    """Trace the boxes and tubes and write the object pixels of ``p_rel`` (in place).
+    """Trace the boxes, balls and tubes and write the object pixels of ``p_rel`` (in place).
 
     Args:
         carm: the C-arm (image size, intrinsics).
@@ -297,13 +305,14 @@ def _render_objects(
         p_rel: ``(H, W)`` float32 relative primary transmission of the background, whose
             object pixels are overwritten.
         watch: books the stages ``windows``, ``chords`` and ``transmission``.
+        balls: ball sets, X-ray source frame, mm.
 
     Returns:
         The path lengths per material, the label mask and the marker chords.
     """
     H, W = carm.height, carm.width
     samples = _ray_samples(params, shifts)
-    plan = _plan(carm, boxes, tubes, samples)
+    plan = _plan(carm, boxes, tubes, samples, balls)
     watch.lap("windows")
     labels = _trace(plan, samples, shifts is not None)
     watch.lap("chords")

@@ -1,12 +1,12 @@
 """The solids the X-ray renderer traces, and their exact chords (float64 reference).
 
-:class:`Boxes` (marker boxes) and :class:`Tubes` (wire, catheter: straight cylinder
-pieces with mitred cut planes) are the analytic primitives of a scene, in the X-ray
-source frame of :mod:`stent_instantiation.geometry.carm`, mm. :func:`box_chords` and
-:func:`tube_chords` give the length (mm) of any ray's part inside one primitive in
-float64, ray by ray: the reference the batched float32 renderer
-(:mod:`.chord_kernels`) is tested against. :class:`BackgroundLike` is what the renderer
-needs of a patient background.
+:class:`Boxes` (marker boxes), :class:`Balls` (spherical markers) and :class:`Tubes`
+(wire, catheter: straight cylinder pieces with mitred cut planes) are the analytic
+primitives of a scene, in the X-ray source frame of :mod:`stent_instantiation.geometry.carm`,
+mm. :func:`box_chords`, :func:`ball_chords` and :func:`tube_chords` give the length (mm)
+of any ray's part inside one primitive in float64, ray by ray: the reference the batched
+float32 renderer (:mod:`.chord_kernels`) is tested against. :class:`BackgroundLike` is
+what the renderer needs of a patient background.
 """
 
 from __future__ import annotations
@@ -43,6 +43,21 @@ def _array(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     return a
 
 
+def _labels(value: Any, m: int, name: str) -> np.ndarray:
+    """Read-only int32 labels ``(m,)`` >= 1 of ``value`` (``None``: ``1 .. m``)."""
+    if value is None:
+        lab = np.arange(1, m + 1, dtype=np.int32)
+    else:
+        raw = np.asarray(value)
+        if raw.shape != (m,) or not np.issubdtype(raw.dtype, np.integer):
+            raise _Error(f"{name} must be ({m},) integers, got {raw.dtype} {raw.shape}")
+        lab = raw.astype(np.int32)
+        if np.any(lab < 1):
+            raise _Error(f"{name} must be >= 1 (0 is the background), got {int(lab.min())}")
+    lab.setflags(write=False)
+    return lab
+
+
 @dataclass(frozen=True, eq=False)
 class Boxes:
     """Solid rectangular boxes of one material (markers), X-ray source frame, mm.
@@ -75,16 +90,7 @@ class Boxes:
         err = np.abs(ax @ ax.transpose(0, 2, 1) - np.eye(3)).max(initial=0.0)
         if err > 1e-6:
             raise _Error(f"Boxes.axes rows must be orthonormal (max error {err:.2e})")
-        if self.labels is None:
-            lab = np.arange(1, m + 1, dtype=np.int32)
-        else:
-            raw = np.asarray(self.labels)
-            if raw.shape != (m,) or not np.issubdtype(raw.dtype, np.integer):
-                raise _Error(f"Boxes.labels must be ({m},) integers, got {raw.dtype} {raw.shape}")
-            lab = raw.astype(np.int32)
-            if np.any(lab < 1):
-                raise _Error("Boxes.labels must be >= 1 (0 is the background)")
-        lab.setflags(write=False)
+        lab = _labels(self.labels, m, "Boxes.labels")
         get_material(self.material)
         # Every corner in front of the source.
         zmin = c[:, 2] - np.abs(ax[:, :, 2] * h).sum(axis=1) if m else np.zeros(0)
@@ -132,6 +138,55 @@ class Boxes:
 
 
 @dataclass(frozen=True, eq=False)
+class Balls:
+    """Solid balls (spherical markers) of one material, X-ray source frame, mm.
+
+    A ray at distance ``δ`` from a ball's centre crosses it over the chord
+    ``2 · sqrt(r² − δ²)`` (0 for ``δ >= r``).
+
+    Attributes:
+        centers: ``(m, 3)`` ball centres, mm.
+        radius_mm: one radius (float) or ``(m,)`` radii, mm (> 0); stored as ``(m,)``.
+        material: a name in :data:`~stent_instantiation.sim.materials.MATERIALS`.
+        labels: ``(m,)`` int labels >= 1 for :attr:`RenderResult.label_mask`;
+            default ``1 .. m``.
+    """
+
+    centers: np.ndarray
+    radius_mm: np.ndarray | float
+    material: str = "gold"
+    labels: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        c = _array(self.centers, (-1, 3), "Balls.centers")
+        m = c.shape[0]
+        r = np.array(self.radius_mm, dtype=float)
+        if r.shape not in ((), (m,)) or not np.all(np.isfinite(r) & (r > 0)):
+            raise _Error(f"Balls.radius_mm must be > 0 (a float or ({m},)), got {self.radius_mm!r}")
+        r = np.array(np.broadcast_to(r, (m,)))
+        r.setflags(write=False)
+        lab = _labels(self.labels, m, "Balls.labels")
+        get_material(self.material)
+        zmin = c[:, 2] - r
+        if np.any(zmin <= 0):
+            raise _Error(
+                f"Balls: ball {int(np.argmin(zmin))} reaches z = {zmin.min():g} mm, at or "
+                "behind the X-ray source (z must be > 0)"
+            )
+        object.__setattr__(self, "centers", c)
+        object.__setattr__(self, "radius_mm", r)
+        object.__setattr__(self, "labels", lab)
+
+    def __len__(self) -> int:
+        return self.centers.shape[0]
+
+    @property
+    def volumes_mm3(self) -> np.ndarray:
+        """``(m,)`` volume of every ball, mm³."""
+        return 4.0 / 3.0 * math.pi * np.asarray(self.radius_mm) ** 3
+
+
+@dataclass(frozen=True, eq=False)
 class Tubes:
     """Straight solid (or hollow) cylinder pieces of one radius and material, mm.
 
@@ -151,6 +206,10 @@ class Tubes:
         inner_radius_mm: lumen radius (0 = solid), mm, < ``radius_mm``.
         start_normals, end_normals: ``(k, 3)`` cut plane normals; ``None`` = the piece
             axis (perpendicular cuts).
+        labels: ``(k,)`` int labels >= 1 of the pieces for
+            :attr:`RenderResult.label_mask` (cylindrical markers), or ``None`` (default:
+            wires and catheters, not in the label mask). Labelled pieces are traced like
+            marker boxes (``marker_supersample²`` rays per pixel).
     """
 
     starts: np.ndarray
@@ -160,6 +219,7 @@ class Tubes:
     inner_radius_mm: float = 0.0
     start_normals: np.ndarray | None = None
     end_normals: np.ndarray | None = None
+    labels: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         a = _array(self.starts, (-1, 3), "Tubes.starts")
@@ -206,6 +266,8 @@ class Tubes:
         object.__setattr__(self, "inner_radius_mm", ri)
         object.__setattr__(self, "start_normals", normals[0])
         object.__setattr__(self, "end_normals", normals[1])
+        if self.labels is not None:
+            object.__setattr__(self, "labels", _labels(self.labels, k, "Tubes.labels"))
 
     def __len__(self) -> int:
         return self.starts.shape[0]
@@ -436,6 +498,32 @@ def box_chords(
     lo = np.fmax(np.fmax.reduce(np.fmin(t1, t2), axis=1), 0.0)
     hi = np.fmin.reduce(np.fmax(t1, t2), axis=1)
     return np.maximum(hi - lo, 0.0) * np.linalg.norm(d, axis=1)
+
+
+def ball_chords(
+    dirs: np.ndarray,
+    balls: Balls,
+    index: np.ndarray | None = None,
+    *,
+    origins: np.ndarray | None = None,
+) -> np.ndarray:
+    """Chord length (mm) of each ray through one ball (float64 reference).
+
+    Arguments as for :func:`box_chords`. The ray ``o + t d`` meets the sphere where
+    ``|d|² t² + 2 (q·d) t + |q|² − r² = 0`` (``q = o − c``); the chord is the part of
+    that root interval with ``t >= 0``, times ``|d|``.
+
+    Returns:
+        ``(N,)`` length of the part of each ray inside its ball, mm.
+    """
+    d, idx, o = _ray_inputs(dirs, index, len(balls), origins)
+    q = o - balls.centers[idx]
+    r = np.asarray(balls.radius_mm)[idx]
+    A = np.einsum("ij,ij->i", d, d)
+    B = np.einsum("ij,ij->i", q, d)
+    C = np.einsum("ij,ij->i", q, q) - r * r
+    lo, hi = _cylinder_interval(A, B, C)
+    return np.maximum(hi - np.maximum(lo, 0.0), 0.0) * np.sqrt(A)
 
 
 def _cylinder_interval(

@@ -23,7 +23,7 @@ from stent_instantiation.sim.xray.detector import (
 )
 from stent_instantiation.sim.xray.objects import _render_objects
 from stent_instantiation.sim.xray.params import XrayParams
-from stent_instantiation.sim.xray.primitives import BackgroundLike, Boxes, Tubes, _Error
+from stent_instantiation.sim.xray.primitives import BackgroundLike, Balls, Boxes, Tubes, _Error
 from stent_instantiation.sim.xray.sampling import _shift_mean
 from stent_instantiation.stopwatch import Stopwatch
 
@@ -38,10 +38,11 @@ class RenderResult:
             brighter = more attenuation.
         attenuation: float64 noise-free attenuation ``−ln(I / n0)`` after scatter and
             detector blur.
-        label_mask: int32; at each pixel the label of the box with the largest
-            pixel-averaged chord, where that chord is > 0 (any supersample ray hits);
-            0 elsewhere. Under motion: at the exposure-midpoint position.
-        marker_chord_mm: float32 pixel-averaged chord (mm) of that box (0 elsewhere).
+        label_mask: int32; at each pixel the label of the marker (box, ball or labelled
+            tube piece) with the largest pixel-averaged chord, where that chord is > 0
+            (any supersample ray hits); 0 elsewhere. Under motion: at the
+            exposure-midpoint position.
+        marker_chord_mm: float32 pixel-averaged chord (mm) of that marker (0 elsewhere).
         primary: float32 expected primary quanta (before noise and blur).
         scatter: float32 expected scatter quanta.
         counts: float32 detected quanta with quantum noise, before the detector blur
@@ -131,14 +132,19 @@ def _motion_shifts(motion_shifts_px: np.ndarray | None) -> np.ndarray | None:
     return shifts
 
 
-def _check_objects(boxes: Sequence[Boxes], tubes: Sequence[Tubes]) -> None:
-    """Raise unless ``boxes`` holds only :class:`Boxes` and ``tubes`` only :class:`Tubes`."""
+def _check_objects(
+    boxes: Sequence[Boxes], tubes: Sequence[Tubes], balls: Sequence[Balls] = ()
+) -> None:
+    """Raise unless ``boxes``, ``tubes`` and ``balls`` hold only their own class."""
     for b in boxes:
         if not isinstance(b, Boxes):
             raise _Error(f"boxes must hold Boxes, got {type(b).__name__}")
     for t in tubes:
         if not isinstance(t, Tubes):
             raise _Error(f"tubes must hold Tubes, got {type(t).__name__}")
+    for s in balls:
+        if not isinstance(s, Balls):
+            raise _Error(f"balls must hold Balls, got {type(s).__name__}")
 
 
 def _relative_primary(
@@ -163,13 +169,15 @@ def render(
     params: XrayParams | None = None,
     rng: np.random.Generator | None = None,
     motion_shifts_px: np.ndarray | None = None,
+    balls: Sequence[Balls] = (),
 ) -> RenderResult:
     """Render one fluoroscopy frame (the model: :mod:`stent_instantiation.sim.xray`).
 
     Args:
         carm: the C-arm (image size, intrinsics); objects are in its X-ray source frame.
         boxes: box sets (markers), X-ray source frame, mm.
-        tubes: tube sets (stent wires, catheters), X-ray source frame, mm.
+        tubes: tube sets (stent wires, catheters; labelled tubes: cylindrical markers),
+            X-ray source frame, mm.
         background: object with ``water_mm`` and ``bone_mm`` ``(H, W)`` path length maps
             (mm); ``None`` = air (and then no scatter).
         iodine_mm: ``(H, W)`` path length (mm) through contrast-filled blood at
@@ -185,6 +193,8 @@ def render(
             background's shift-average multiplies the objects' shift-average (exact for a
             background that is smooth over the motion range). The label mask is at the
             exposure midpoint (the middle shift, or the mean of the two middle ones).
+        balls: ball sets (spherical markers), X-ray source frame, mm; traced and
+            labelled like the boxes.
 
     Returns:
         The :class:`RenderResult`.
@@ -195,13 +205,13 @@ def render(
     energies = params.spectrum.energies_kev
     weights = params.spectrum.weights.astype(np.float32)
     shifts = _motion_shifts(motion_shifts_px)
-    _check_objects(boxes, tubes)
+    _check_objects(boxes, tubes, balls)
 
     # Relative primary transmission p_rel = Σ_E w_E B_E <T_objects,E>.
     trans = _background_transmission((H, W), energies, background, iodine_mm, params, shifts)
     p_rel = _relative_primary(trans, (H, W), weights)
     watch.lap("background")
-    obj = _render_objects(carm, boxes, tubes, params, shifts, trans, p_rel, watch)
+    obj = _render_objects(carm, boxes, tubes, params, shifts, trans, p_rel, watch, balls)
 
     # Dose (fixed N0 or automatic exposure control) and scatter.
     n0 = _flat_field_quanta(p_rel, params)

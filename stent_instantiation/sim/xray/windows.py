@@ -1,6 +1,6 @@
 """Batching of the primitives into pixel windows, and the chords of one window batch.
 
-Every primitive (a box, or one straight piece of a tube) is evaluated only in a small
+Every primitive (a box, a ball, or one straight piece of a tube) is evaluated only in a small
 pixel window around its projection (:func:`_windows`). Windows of the same padded size
 (:data:`_SIZES`; larger primitives are tiled in windows of 32 px) form a group: within a
 group every quantity the chord needs is a polynomial of degree <= 2 in the sample's pixel
@@ -19,13 +19,15 @@ import numpy as np
 
 from stent_instantiation.geometry.carm import CArm
 from stent_instantiation.sim.xray.chord_kernels import (
+    _ball_coefficients,
+    _ball_kernel,
     _box_coefficients,
     _box_kernel,
     _Poly,
     _tube_coefficients,
     _tube_kernel,
 )
-from stent_instantiation.sim.xray.primitives import Boxes, Tubes
+from stent_instantiation.sim.xray.primitives import Balls, Boxes, Tubes
 
 #: Padded window sizes (pixels per side); larger primitives are split into tiles of 32.
 _SIZES = np.array([1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32])
@@ -36,20 +38,24 @@ _BATCH_SAMPLES = 1 << 17
 
 @dataclass
 class _Set:
-    """One primitive set prepared for rendering (float64, per primitive)."""
+    """One primitive set prepared for rendering (float64, per primitive).
 
-    kind: str  # "box" or "tube"
+    A set with ``labels`` (boxes, balls, labelled tubes) is a marker set: traced in the
+    marker pixels and written to the label mask.
+    """
+
+    kind: str  # "box", "ball" or "tube"
     material: str
     center: np.ndarray  # (m, 3)
     bbox: np.ndarray  # (m, 4) umin, umax, vmin, vmax (pixels, static)
     axes: np.ndarray | None = None  # box (m, 3, 3)
     half: np.ndarray | None = None  # box (m, 3)
-    labels: np.ndarray | None = None  # box (m,)
+    labels: np.ndarray | None = None  # box, ball, labelled tube (m,)
     e: np.ndarray | None = None  # tube axis (m, 3)
     hl: np.ndarray | None = None  # tube half length (m,)
     ns: np.ndarray | None = None  # tube start normal (m, 3)
     ne: np.ndarray | None = None  # tube end normal (m, 3)
-    r: np.ndarray | None = None  # tube outer radius (m,)
+    r: np.ndarray | None = None  # tube outer radius, ball radius (m,)
     ri: np.ndarray | None = None  # tube inner radius (m,)
 
 
@@ -107,16 +113,41 @@ def _prepare_tubes(carm: CArm, t: Tubes) -> _Set:
         ne=t.end_normals,
         r=np.full(len(t), r),
         ri=np.full(len(t), t.inner_radius_mm),
+        labels=t.labels,
     )
 
 
+def _tangent_slopes(c: np.ndarray, r: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest ``x_axis / z`` over balls (centres ``c (m, 3)``, radii ``(m,)``).
+
+    The planes ``x_axis = k z`` tangent to a ball: ``(c_a − k c_z)² = r² (1 + k²)``.
+    """
+    ca, cz = c[:, axis], c[:, 2]
+    a = cz * cz - r * r  # > 0: every ball is in front of the source
+    root = r * np.sqrt(np.maximum(ca * ca + a, 0.0))
+    return (ca * cz - root) / a, (ca * cz + root) / a
+
+
+def _prepare_balls(carm: CArm, b: Balls) -> _Set:
+    fx, fy = carm.f_px
+    cu, cv = carm.principal_point_px
+    r = np.asarray(b.radius_mm)
+    ulo, uhi = _tangent_slopes(b.centers, r, 0)
+    vlo, vhi = _tangent_slopes(b.centers, r, 1)
+    pad = 1e-3  # px, float rounding
+    bbox = np.column_stack(
+        [fx * ulo + cu - pad, fx * uhi + cu + pad, fy * vlo + cv - pad, fy * vhi + cv + pad]
+    )
+    return _Set("ball", b.material, b.centers, bbox, r=r, labels=b.labels)
+
+
 def _merge_sets(sets: Sequence[_Set]) -> list[_Set]:
-    """Concatenate sets of the same kind and material (fewer, larger batches)."""
-    by_key: dict[tuple[str, str], list[_Set]] = {}
+    """Concatenate sets of the same kind, material and labelling (fewer, larger batches)."""
+    by_key: dict[tuple[str, str, bool], list[_Set]] = {}
     for st in sets:
-        by_key.setdefault((st.kind, st.material), []).append(st)
+        by_key.setdefault((st.kind, st.material, st.labels is None), []).append(st)
     out = []
-    for (kind, material), items in by_key.items():
+    for (kind, material, _), items in by_key.items():
         if len(items) == 1:
             out.append(items[0])
             continue
@@ -199,6 +230,9 @@ def _windows(carm: CArm, st: _Set, shift_lo: np.ndarray, shift_hi: np.ndarray) -
     if st.kind == "box":
         assert st.axes is not None and st.half is not None
         quad, aff = _box_coefficients(P, st.axes[prim], st.half[prim])
+    elif st.kind == "ball":
+        assert st.r is not None
+        quad, aff = _ball_coefficients(P, st.r[prim])
     else:
         assert st.e is not None and st.hl is not None and st.ns is not None
         assert st.ne is not None and st.r is not None
@@ -275,6 +309,9 @@ def _chords_batches(st: _Set, g: _Group, sub: np.ndarray) -> list[tuple[np.ndarr
         # einsum, not matmul: BLAS worker threads spin and starve the caller on a busy
         # machine, and these products are small.
         Qq = np.einsum("im,mk->ik", g.quad[rows].reshape(-1, 6), M).reshape(nb, -1, K)
+        if st.kind == "ball":
+            out.append((rows, _ball_kernel(Qq)))
+            continue
         Qa = np.einsum("im,mk->ik", g.aff[rows].reshape(-1, 3), M[:3]).reshape(nb, -1, K)
         if st.kind == "box":
             L = _box_kernel(Qa, Qq)
