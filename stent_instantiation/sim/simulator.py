@@ -31,8 +31,16 @@ from stent_instantiation.geometry.marker_shapes import shape_parts
 from stent_instantiation.geometry.mesh import StentGraftMesh, build_mesh, export_mesh
 from stent_instantiation.progress import progress
 from stent_instantiation.sim import xray
+from stent_instantiation.sim.anatomy_texture import TextureOptions, add_anatomy_texture, vary_window
 from stent_instantiation.sim.background import Background, BackgroundBank
+from stent_instantiation.sim.clutter import (
+    ClutterOptions,
+    SceneClutter,
+    apply_detector_artefacts,
+    draw_scene_clutter,
+)
 from stent_instantiation.sim.procedural import procedural_background
+from stent_instantiation.sim.radiograph_bank import RadiographBank
 from stent_instantiation.sim.scene import (
     CATHETER_RADIUS_MM,
     DISTRACTOR_SIZE_MM,
@@ -45,6 +53,12 @@ from stent_instantiation.sim.scene import (
 DISTRACTOR_LABEL_BASE = 1000
 #: Format version of the per-frame JSON.
 FRAME_FORMAT_VERSION = 1
+#: What :attr:`RenderOptions.marker_form` may be.
+MARKER_FORMS = ("design", "sphere", "cylinder")
+#: What :attr:`RenderOptions.background` may be: the CT bank, procedural anatomy, none,
+#: or a real radiograph (:mod:`stent_instantiation.sim.radiograph_bank`: held out, for
+#: evaluation only).
+BACKGROUND_KINDS = ("bank", "procedural", "none", "radiograph")
 
 
 @dataclass(frozen=True)
@@ -56,7 +70,20 @@ class RenderOptions:
             dose, held by automatic exposure control as on a real C-arm; a low-dose
             fluoroscopy frame has a few hundred); with no background it is the flat-field
             count.
-        background: ``"bank"`` (real-anatomy projections), ``"procedural"`` or ``"none"``.
+        background: ``"bank"`` (real-anatomy projections), ``"procedural"``, ``"none"``
+            or ``"radiograph"`` (a real radiograph's texture; the held-out evaluation set).
+        texture: add random vessels, dots and mottle to the background
+            (:func:`~stent_instantiation.sim.anatomy_texture.add_anatomy_texture`; training
+            data); None for none.
+        window_gain: scale the background's contrast about its median by a factor drawn
+            log-uniformly in this range
+            (:func:`~stent_instantiation.sim.anatomy_texture.vary_window`); None for none.
+        clutter: devices, calcified plaque, contrast-filled branch vessels and detector /
+            display artefacts drawn per frame
+            (:class:`~stent_instantiation.sim.clutter.ClutterOptions`; training data);
+            None for none. Clutter objects keep 4 mm away from the stent markers and
+            distractors; their boxes are labelled ``>=``
+            :data:`~stent_instantiation.sim.clutter.CLUTTER_LABEL_BASE` in the label mask.
         motion_px: length of the image-plane motion during the exposure (px), in a random
             direction; 0 for none.
         noise: add quantum noise (False: the noise-free expected image).
@@ -64,20 +91,44 @@ class RenderOptions:
             aorta: the real-anatomy bank and the "phantom" procedural background).
         marker_material: material of the stent markers.
         wire_material: material of the stent wires.
+        marker_form: how the stent markers are drawn: ``"design"`` (the design's marker
+            shapes, as boxes), ``"sphere"`` (each marker a ball of diameter
+            ``marker_diameter_mm`` at its centre) or ``"cylinder"`` (a solid cylinder of
+            diameter ``marker_diameter_mm`` and length ``marker_length_mm`` along the
+            marker's axial axis, centred on it). Labels are ``1 + index`` in every form;
+            distractors stay boxes.
+        marker_diameter_mm: ball / cylinder diameter (mm, 0.3 to 5) for the
+            ``"sphere"`` and ``"cylinder"`` forms.
+        marker_length_mm: cylinder length (mm, 0.3 to 10) for the ``"cylinder"`` form.
     """
 
     quanta_behind_patient: float | None = 400.0
     background: str = "bank"
+    texture: TextureOptions | None = None
+    window_gain: tuple[float, float] | None = None
+    clutter: ClutterOptions | None = None
     motion_px: float = 0.0
     noise: bool = True
     contrast: bool = False
     marker_material: str = "gold"
     wire_material: str = "nitinol"
+    marker_form: str = "design"
+    marker_diameter_mm: float = 1.0
+    marker_length_mm: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.background not in ("bank", "procedural", "none"):
+        if self.marker_form not in MARKER_FORMS:
             raise ValueError(
-                f"RenderOptions.background must be 'bank', 'procedural' or 'none', "
+                f"RenderOptions.marker_form must be one of {', '.join(MARKER_FORMS)}, "
+                f"got {self.marker_form!r}"
+            )
+        for name, hi in (("marker_diameter_mm", 5.0), ("marker_length_mm", 10.0)):
+            x = getattr(self, name)
+            if not (isinstance(x, int | float) and math.isfinite(x) and 0.3 <= x <= hi):
+                raise ValueError(f"RenderOptions.{name} must be in [0.3, {hi:g}] mm, got {x!r}")
+        if self.background not in BACKGROUND_KINDS:
+            raise ValueError(
+                f"RenderOptions.background must be one of {', '.join(BACKGROUND_KINDS)}, "
                 f"got {self.background!r}"
             )
         if not (math.isfinite(self.motion_px) and self.motion_px >= 0.0):
@@ -233,6 +284,29 @@ def _shaped_boxes(
     )
 
 
+def _with_clutter_maps(
+    background: Background | None,
+    iodine: np.ndarray | None,
+    clutter: SceneClutter,
+    view: CArm,
+) -> tuple[Background | None, np.ndarray | None]:
+    """The background with the clutter's plaque (bone) and the iodine with its vessels."""
+    if clutter.bone_mm is not None:
+        if background is None:
+            zeros = np.zeros((view.height, view.width), np.float32)
+            background = Background(zeros, zeros.copy(), description="air")
+        background = Background(
+            background.water_mm,
+            background.bone_mm + clutter.bone_mm.astype(np.float32),
+            background.aorta_mm,
+            background.description + " + plaque",
+        )
+    if clutter.iodine_mm is not None:
+        extra = clutter.iodine_mm.astype(np.float32)
+        iodine = extra if iodine is None else iodine + extra
+    return background, iodine
+
+
 class Simulator:
     """Simulated fluoroscopy of one design on one C-arm.
 
@@ -243,6 +317,8 @@ class Simulator:
         render_options: image formation choices.
         bank: background bank for ``render_options.background == "bank"`` (default: the
             shipped bank, loaded on first use).
+        radiographs: radiograph bank for ``render_options.background == "radiograph"``
+            (default: the shipped one, loaded on first use).
     """
 
     def __init__(
@@ -252,12 +328,14 @@ class Simulator:
         scene_options: SceneOptions | None = None,
         render_options: RenderOptions | None = None,
         bank: BackgroundBank | None = None,
+        radiographs: RadiographBank | None = None,
     ) -> None:
         self.design = design
         self.carm = carm
         self.scene_options = scene_options or SceneOptions()
         self.render_options = render_options or RenderOptions()
         self._bank = bank
+        self._radiographs = radiographs
         self._reference_mesh: StentGraftMesh | None = None
 
     @property
@@ -276,6 +354,15 @@ class Simulator:
             self._bank = load_bank()
         return self._bank
 
+    @property
+    def radiographs(self) -> RadiographBank:
+        """The real-radiograph bank (loaded on first use)."""
+        if self._radiographs is None:
+            from stent_instantiation.sim.radiograph_bank import load_radiograph_bank
+
+            self._radiographs = load_radiograph_bank()
+        return self._radiographs
+
     def scene(self, rng: np.random.Generator, **kwargs: Any) -> Scene:
         """A new scene (deployment, distractors, devices); kwargs go to ``make_scene``."""
         return make_scene(
@@ -283,29 +370,66 @@ class Simulator:
         )
 
     def background(self, view: CArm, rng: np.random.Generator) -> Background | None:
-        """The patient background of a view, or None for ``"none"``."""
+        """The patient background of a view, or None for ``"none"``.
+
+        With :attr:`RenderOptions.window_gain` or :attr:`RenderOptions.texture` set, the
+        drawn background is varied (in that order) with the same ``rng``.
+        """
+        background = self._draw_background(view, rng)
+        opts = self.render_options
+        if background is not None and opts.window_gain is not None:
+            background = vary_window(background, rng, opts.window_gain)
+        if background is not None and opts.texture is not None:
+            background = add_anatomy_texture(background, view, rng, opts.texture)
+        return background
+
+    def _draw_background(self, view: CArm, rng: np.random.Generator) -> Background | None:
         kind = self.render_options.background
         if kind == "bank":
             return self.bank.sample(view, rng)
         if kind == "procedural":
             return procedural_background(view, rng)
+        if kind == "radiograph":
+            return self.radiographs.sample(view, rng)
         return None
 
     def _boxes(
         self, scene: Scene, R_ci: np.ndarray, t_ci: np.ndarray
-    ) -> tuple[list[xray.Boxes], np.ndarray, np.ndarray]:
-        """The marker and distractor boxes of ``scene`` in the X-ray source frame.
+    ) -> tuple[list[xray.Boxes], list[xray.Balls], list[xray.Tubes], np.ndarray, np.ndarray]:
+        """The marker and distractor solids of ``scene`` in the X-ray source frame.
+
+        The stent markers are boxes, balls or labelled tubes by
+        ``render_options.marker_form``; the distractors are always boxes.
 
         Returns:
-            ``(boxes, markers_cam (N, 3) mm, dist_cam (K, 3) mm)``: the box sets and the
-            stent markers' and distractors' centres.
+            ``(boxes, balls, marker_tubes, markers_cam (N, 3) mm, dist_cam (K, 3) mm)``:
+            the box, ball and (labelled) tube sets and the stent markers' and
+            distractors' centres.
         """
         dep = scene.deployment
+        opts = self.render_options
         markers_cam = dep.marker_positions.reshape(-1, 3) @ R_ci.T + t_ci
         marker_axes = np.einsum("ij,mkj->mki", R_ci, dep.marker_axes().reshape(-1, 3, 3))
         labels = 1 + np.arange(len(markers_cam))
-        material = self.render_options.marker_material
-        if self.design.plain_markers:
+        material = opts.marker_material
+        boxes: list[xray.Boxes] = []
+        balls: list[xray.Balls] = []
+        marker_tubes: list[xray.Tubes] = []
+        radius = opts.marker_diameter_mm / 2.0
+        if opts.marker_form == "sphere":
+            balls = [xray.Balls(markers_cam, radius, material, labels)]
+        elif opts.marker_form == "cylinder":
+            half_axis = 0.5 * opts.marker_length_mm * marker_axes[:, 2, :]  # rows: axial 2
+            marker_tubes = [
+                xray.Tubes(
+                    markers_cam - half_axis,
+                    markers_cam + half_axis,
+                    radius,
+                    material,
+                    labels=labels,
+                )
+            ]
+        elif self.design.plain_markers:
             length, width, thickness = self.design.marker_size_mm
             half = np.tile([thickness / 2, width / 2, length / 2], (len(markers_cam), 1))
             boxes = [xray.Boxes(markers_cam, marker_axes, half, material, labels)]
@@ -318,7 +442,7 @@ class Simulator:
             d_half = np.tile([th / 2, w / 2, a / 2], (len(dist_cam), 1))
             d_labels = DISTRACTOR_LABEL_BASE + np.arange(len(dist_cam))
             boxes.append(xray.Boxes(dist_cam, d_axes, d_half, "gold", d_labels))
-        return boxes, markers_cam, dist_cam
+        return boxes, balls, marker_tubes, markers_cam, dist_cam
 
     def _tubes(self, scene: Scene, R_ci: np.ndarray, t_ci: np.ndarray) -> list[xray.Tubes]:
         """The stent wires (and the catheter) of ``scene`` in the X-ray source frame."""
@@ -381,7 +505,7 @@ class Simulator:
         R_ci, t_ci = view.camera_from_isocenter()
         dep = scene.deployment
         n_seg, n_types = dep.marker_positions.shape[:2]
-        boxes, markers_cam, dist_cam = self._boxes(scene, R_ci, t_ci)
+        boxes, balls, marker_tubes, markers_cam, dist_cam = self._boxes(scene, R_ci, t_ci)
         tubes = self._tubes(scene, R_ci, t_ci)
 
         background = self.background(view, rng) if rng is not None else self._still_background(view)
@@ -389,10 +513,19 @@ class Simulator:
         iodine = None
         if opts.contrast and background is not None:
             iodine = getattr(background, "aorta_mm", None)
+        clutter = None
+        keep_out = None
+        if opts.clutter is not None and rng is not None:
+            keep_out = project_points(np.concatenate([markers_cam, dist_cam.reshape(-1, 3)]), view)
+            clutter = draw_scene_clutter(view, rng, opts.clutter, keep_out)
+            boxes = [*boxes, *clutter.boxes]
+            tubes = [*tubes, *clutter.tubes]
+            background, iodine = _with_clutter_maps(background, iodine, clutter, view)
         result = xray.render(
             view,
             boxes=boxes,
-            tubes=tubes,
+            balls=balls,
+            tubes=tubes + marker_tubes,
             background=background,
             iodine_mm=iodine,
             params=self._xray_params(background),
@@ -402,10 +535,13 @@ class Simulator:
         mask = result.label_mask
         if mask.max() >= np.iinfo(np.uint16).max:
             raise ValueError("label mask values exceed uint16")
+        image = result.image
+        if clutter is not None:
+            image, _ = apply_detector_artefacts(image, rng, opts.clutter, keep_out_uv=keep_out)
 
         R_seg, t_seg = dep.in_camera(R_ci, t_ci)
         return Frame(
-            image=result.image,
+            image=image,
             label_mask=mask.astype(np.uint16),
             carm=view,
             marker_segment=np.repeat(np.arange(n_seg), n_types),
@@ -431,6 +567,8 @@ class Simulator:
         rng = np.random.default_rng(0)
         if kind == "bank":
             return self.bank.sample(view, rng, jitter=False)
+        if kind == "radiograph":
+            return self.radiographs.sample(view, rng)
         return procedural_background(view, rng)
 
     def frames(
