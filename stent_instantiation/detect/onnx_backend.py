@@ -41,6 +41,12 @@ from typing import Any
 
 import numpy as np
 
+from stent_instantiation.detect.candidates import (
+    CANDIDATE_MODEL_PATH,
+    CandidateModel,
+    candidate_features,
+    load_candidate_model,
+)
 from stent_instantiation.detect.classical import ClassicalDetector
 from stent_instantiation.detect.components import (
     ExtractOptions,
@@ -66,6 +72,7 @@ from stent_instantiation.detect.resampling import (
 from stent_instantiation.detect.results import Detections
 from stent_instantiation.detect.workspace import Workspace
 from stent_instantiation.errors import DetectionError
+from stent_instantiation.io.file_hash import sha256_of
 from stent_instantiation.io.onnx_model import inference_session
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
 from stent_instantiation.stopwatch import Stopwatch, elapsed_ms
@@ -204,6 +211,46 @@ def component_shape_probs(
     return np.where(total > 0, sums / np.where(total > 0, total, 1.0), 1.0 / k)
 
 
+def _default_candidates(model_path: Path | None) -> CandidateModel | None:
+    """The shipped candidate model if it was trained on ``model_path``'s network."""
+    if model_path is None or not CANDIDATE_MODEL_PATH.is_file() or not model_path.is_file():
+        return None
+    model = load_candidate_model(CANDIDATE_MODEL_PATH)
+    if model.metadata.get("network_sha256") != sha256_of(model_path):
+        return None
+    return model
+
+
+def _drop_components(
+    seeds: np.ndarray,
+    box: tuple[slice, slice],
+    labels: np.ndarray,
+    pixels: np.ndarray,
+    keep: np.ndarray,
+) -> np.ndarray:
+    """``seeds`` (a copy) without the pixels of the candidates not kept."""
+    out = seeds.copy()
+    lab = labels.ravel()[pixels] - 1
+    drop = pixels[~keep[lab]]
+    crop = out[box]
+    w = labels.shape[1]
+    crop[drop // w, drop % w] = False
+    return out
+
+
+def _relabel(
+    labels: np.ndarray, pixels: np.ndarray, keep: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``labels`` and ``pixels`` of the kept candidates only, renumbered ``1..kept``."""
+    remap = np.zeros(len(keep) + 1, dtype=np.int32)
+    remap[1:][keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+    flat = labels.ravel()
+    new = remap[flat[pixels]]
+    out = np.zeros_like(labels)
+    out.ravel()[pixels] = new
+    return out, pixels[new > 0]
+
+
 class MarkerDetector:
     """The Focal U-Net marker detector (onnxruntime). Build it with :meth:`load`.
 
@@ -224,6 +271,14 @@ class MarkerDetector:
             :data:`~stent_instantiation.detect.resampling.RESAMPLE_TOLERANCE` (a 1024 x
             1024 frame of the same field of view is run at 512 x 512; centres, areas,
             probability and mask are returned at the frame's own size).
+        candidates: the second-stage check of the candidates
+            (:class:`~stent_instantiation.detect.candidates.CandidateModel`): candidates
+            it gives a probability below its threshold are removed, the others carry it
+            in ``Detections.marker_probability``. ``"default"``: the shipped model
+            (:data:`~stent_instantiation.detect.candidates.CANDIDATE_MODEL_PATH`) when it
+            was trained on this network's candidates (its metadata ``network_sha256`` is
+            the model file's sha256), else none. None: no check (every candidate kept;
+            ``candidate_features`` are still computed for a 2-channel network).
 
     The model metadata ``count_by`` (``"density"`` or ``"ratio"``, chosen on validation
     frames) says how merged markers are counted (:func:`extract_markers`).
@@ -243,6 +298,7 @@ class MarkerDetector:
         model_path: str | Path | None = None,
         detection_threshold: float | None = None,
         resample: bool = True,
+        candidates: CandidateModel | str | None = "default",
     ) -> None:
         self.session = session
         meta = dict(session.get_modelmeta().custom_metadata_map)
@@ -276,6 +332,14 @@ class MarkerDetector:
         if self.shape_names:
             self._outputs.append("shape_logits_s2d")
         self._workspace = Workspace()
+        if isinstance(candidates, str):
+            if candidates != "default":
+                raise DetectionError(
+                    f"MarkerDetector candidates must be a CandidateModel, 'default' or None, "
+                    f"got {candidates!r}"
+                )
+            candidates = _default_candidates(self.model_path)
+        self.candidates: CandidateModel | None = candidates
 
     @classmethod
     def load(
@@ -287,13 +351,14 @@ class MarkerDetector:
         allow_spinning: bool = True,
         resample: bool = True,
         shapes: bool = False,
+        candidates: CandidateModel | str | None = "default",
     ) -> MarkerDetector | ClassicalDetector:
         """The detector of ``model_path`` (default: the shipped ``models/marker_unet.onnx``).
 
         ``intra_op_threads`` and ``allow_spinning`` go to :func:`make_session`;
-        ``resample``: see the class. ``shapes`` (with no ``model_path``): the shipped
-        shapes network ``models/marker_unet_shapes.onnx`` (:data:`SHAPES_MODEL_PATH`),
-        whose detections carry ``shape_probs``.
+        ``resample``, ``candidates``: see the class. ``shapes`` (with no
+        ``model_path``): the shipped shapes network ``models/marker_unet_shapes.onnx``
+        (:data:`SHAPES_MODEL_PATH`), whose detections carry ``shape_probs``.
 
         If the model file is missing (or onnxruntime is not installed) and ``fallback``
         is true, warns (``RuntimeWarning``) and returns a :class:`ClassicalDetector`;
@@ -322,7 +387,13 @@ class MarkerDetector:
             )
             return ClassicalDetector()
         session = make_session(path, intra_op_threads, allow_spinning)
-        return cls(session, threshold=threshold, model_path=path, resample=resample)
+        return cls(
+            session,
+            threshold=threshold,
+            model_path=path,
+            resample=resample,
+            candidates=candidates,
+        )
 
     @classmethod
     def for_design(cls, design: Any, **kwargs: Any) -> MarkerDetector | ClassicalDetector:
@@ -435,6 +506,24 @@ class MarkerDetector:
         uv, score, area, labels, pixels = extract_marker_pixels(
             seeds[box], weights, prob[box], dens, opts, origin
         )
+        features = verified = None
+        if self.channels == 2:
+            features = candidate_features(
+                x[box] - background[box],
+                inputs[1][box],
+                prob[box],
+                labels,
+                pixels,
+                uv - np.array([origin[1], origin[0]], dtype=np.float64),
+            )
+        if self.candidates is not None and features is not None and len(uv):
+            verified = self.candidates.probability(features)
+            keep = verified >= self.candidates.threshold
+            if not keep.all():
+                seeds = _drop_components(seeds, box, labels, pixels, keep)
+                labels, pixels = _relabel(labels, pixels, keep)
+                uv, score, area = uv[keep], score[keep], area[keep]
+                features, verified = features[keep], verified[keep]
         shape_probs = None
         if shape_maps is not None:
             width = labels.shape[1]
@@ -461,4 +550,6 @@ class MarkerDetector:
             detector=self.kind,
             shape_probs=shape_probs,
             shape_names=self.shape_names,
+            candidate_features=features,
+            marker_probability=verified,
         )

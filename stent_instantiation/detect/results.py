@@ -37,6 +37,12 @@ class Detections:
         shape_names: the shape classes of ``shape_probs``' columns
             (:data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`); ``()``
             when there is no shape head.
+        candidate_features: ``(N, F)`` float64 the second-stage features of each marker
+            (:data:`~stent_instantiation.detect.candidates.CANDIDATE_FEATURES`); None for
+            the classical detector and a 1-channel network.
+        marker_probability: ``(N,)`` float64 the second-stage check's probability that
+            each marker is a stent marker (every one is at or above its threshold: the
+            others were removed); None when no check ran.
     """
 
     uv: np.ndarray
@@ -48,6 +54,8 @@ class Detections:
     detector: str = "onnx"
     shape_probs: np.ndarray | None = None
     shape_names: tuple[str, ...] = ()
+    candidate_features: np.ndarray | None = None
+    marker_probability: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.uv)
@@ -57,7 +65,8 @@ class Detections:
 
         Also ``detector``, ``image_size_px`` ``[width, height]`` and ``timings_ms``
         (rounded to µs). With a shape head, every marker also has ``"shape_probs"``
-        (``{shape name: probability}``) and the document ``"shape_names"``.
+        (``{shape name: probability}``) and the document ``"shape_names"``; with the
+        second-stage check, ``"marker_probability"``.
         """
         markers = [
             {"u": float(u), "v": float(v), "score": float(s), "area": int(a)}
@@ -68,6 +77,9 @@ class Detections:
                 m["shape_probs"] = {
                     n: round(float(p), 6) for n, p in zip(self.shape_names, row, strict=True)
                 }
+        if self.marker_probability is not None:
+            for m, p in zip(markers, self.marker_probability, strict=True):
+                m["marker_probability"] = round(float(p), 6)
         doc: dict[str, Any] = {
             "detector": self.detector,
             "markers": markers,

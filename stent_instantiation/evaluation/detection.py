@@ -64,7 +64,7 @@ from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve
 from stent_instantiation.progress import progress
 from stent_instantiation.sim.background import BackgroundBank, load_bank
 from stent_instantiation.sim.scene import SceneOptions
-from stent_instantiation.sim.simulator import Frame, RenderOptions, Simulator
+from stent_instantiation.sim.simulator import MARKER_FORMS, Frame, RenderOptions, Simulator
 from stent_instantiation.stopwatch import elapsed_ms
 
 #: First entry of the test set's seed sequence (training uses other tags).
@@ -72,7 +72,7 @@ EVAL_SEED_TAG = 60_613
 #: The weighted-loss (Weighted U-Net) baseline shipped beside the focal model.
 WEIGHTED_MODEL_PATH = DEFAULT_MODEL_PATH.with_name("marker_unet_weighted.onnx")
 #: Detector kinds :func:`evaluate_detector` knows (``shapes``: the shapes network).
-DETECTOR_KINDS = ("onnx", "weighted", "classical", "shapes")
+DETECTOR_KINDS = ("onnx", "unverified", "weighted", "classical", "shapes")
 #: The detectors evaluated by default (plain designs).
 DEFAULT_DETECTORS = ("onnx", "weighted", "classical")
 #: The grafts of the test set and whether they carry distractors.
@@ -93,6 +93,10 @@ class HeldOutFrame:
         quanta: quanta per pixel behind the patient it was rendered with.
         shape_ids: the design's shape class of each marker type when it is shape-coded
             (``Design.marker_shape_ids``), else ``()``.
+        deployment: the deployment preset.
+        background: the background kind (``"bank"``; ``"radiograph"`` for the
+            held-out real-anatomy set).
+        marker_form: how the markers were drawn (``RenderOptions.marker_form``).
     """
 
     frame: Frame
@@ -102,6 +106,8 @@ class HeldOutFrame:
     quanta: float = 400.0
     shape_ids: tuple[int, ...] = ()
     deployment: str = "harsh_drift"
+    background: str = "bank"
+    marker_form: str = "design"
 
 
 def heldout_deployment(grafts: Sequence[tuple[str, bool]]) -> str:
@@ -123,12 +129,19 @@ def heldout_frames(
     motion_px: float = 5.0,
     grafts: Sequence[tuple[str, bool]] = TEST_GRAFTS,
     deployment: str | None = None,
+    background: str = "bank",
+    marker_form: str = "design",
+    marker_diameter_mm: float = 1.0,
 ) -> Iterator[HeldOutFrame]:
     """The held-out test set (module docstring): ``3 * n_scenes * 13 + n_motion`` frames.
 
     ``grafts``: ``(design name, distractors)`` pairs (default :data:`TEST_GRAFTS`;
     :data:`CODED_TEST_GRAFTS` for the shape-coded set); ``deployment``: the deployment
-    preset (None: :func:`heldout_deployment`).
+    preset (None: :func:`heldout_deployment`). ``background``: ``"bank"`` (the CT bank)
+    or ``"radiograph"`` (the real radiographs of
+    :mod:`~stent_instantiation.sim.radiograph_bank`, never trained on: the held-out
+    real-anatomy set); ``marker_form``, ``marker_diameter_mm``: how the stent markers are
+    drawn (``"design"``, ``"sphere"``, ``"cylinder"``: :class:`RenderOptions`).
     """
     deployment = deployment or heldout_deployment(grafts)
     carm = carm or load_carm(resolve_carm(DEFAULT_CARM))
@@ -137,6 +150,8 @@ def heldout_frames(
     rng = np.random.default_rng([EVAL_SEED_TAG, int(seed)])
     sims = {}
     shape_ids = {}
+    form = {"marker_form": marker_form, "marker_diameter_mm": marker_diameter_mm}
+    kinds = (background, marker_form)
     for name, distractors in grafts:
         design = load_design(resolve_design(name))
         shape_ids[name] = design.marker_shape_ids if design.shape_coded else ()
@@ -144,11 +159,13 @@ def heldout_frames(
             design,
             carm,
             SceneOptions(deployment, distractors=distractors),
-            RenderOptions(quanta_behind_patient=quanta, background="bank"),
+            RenderOptions(quanta_behind_patient=quanta, background=background, **form),
             bank=bank,
         )
         for _, frame in sims[name].frames(rng, n_scenes, views):
-            yield HeldOutFrame(frame, name, distractors, 0.0, quanta, shape_ids[name], deployment)
+            yield HeldOutFrame(
+                frame, name, distractors, 0.0, quanta, shape_ids[name], deployment, *kinds
+            )
     for k in range(n_motion):
         name, distractors = grafts[k % len(grafts)]
         base = sims[name]
@@ -156,7 +173,9 @@ def heldout_frames(
             base.design,
             carm,
             base.scene_options,
-            RenderOptions(quanta_behind_patient=quanta, background="bank", motion_px=motion_px),
+            RenderOptions(
+                quanta_behind_patient=quanta, background=background, motion_px=motion_px, **form
+            ),
             bank=bank,
         )
         scene = sim.scene(rng)
@@ -169,6 +188,7 @@ def heldout_frames(
             quanta,
             shape_ids[name],
             deployment,
+            *kinds,
         )
 
 
@@ -181,8 +201,10 @@ def make_detector(
     """The detector of ``kind``.
 
     Args:
-        kind: ``"onnx"`` (the focal model), ``"weighted"`` (the weighted baseline model),
-            ``"shapes"`` (the shapes network) or ``"classical"``.
+        kind: ``"onnx"`` (the focal model with its second-stage candidate check),
+            ``"unverified"`` (the same network without the check), ``"weighted"`` (the
+            weighted baseline model), ``"shapes"`` (the shapes network) or
+            ``"classical"``.
         model_path: another model file (the networks only).
         intra_op_threads: onnxruntime threads.
         resample: :class:`~stent_instantiation.detect.MarkerDetector`'s.
@@ -192,12 +214,20 @@ def make_detector(
     """
     if kind == "classical":
         return ClassicalDetector(resample=resample)
-    if kind not in ("onnx", "weighted", "shapes"):
+    if kind not in ("onnx", "unverified", "weighted", "shapes"):
         raise ValueError(f"detector must be one of {DETECTOR_KINDS}, got {kind!r}")
-    default = {"onnx": DEFAULT_MODEL_PATH, "weighted": WEIGHTED_MODEL_PATH}
+    default = {
+        "onnx": DEFAULT_MODEL_PATH,
+        "unverified": DEFAULT_MODEL_PATH,
+        "weighted": WEIGHTED_MODEL_PATH,
+    }
     path = model_path or default.get(kind, SHAPES_MODEL_PATH)
     return MarkerDetector.load(
-        path, intra_op_threads=intra_op_threads, fallback=False, resample=resample
+        path,
+        intra_op_threads=intra_op_threads,
+        fallback=False,
+        resample=resample,
+        candidates=None if kind == "unverified" else "default",
     )
 
 
@@ -276,6 +306,7 @@ def _detection_document(
     return {
         "detector": kind,
         "model": str(getattr(detector, "model_path", None) or ""),
+        "candidate_check": bool(getattr(detector, "candidates", None) is not None),
         "threshold": getattr(detector, "threshold", None),
         "seed": seed,
         "protocol": {
@@ -289,7 +320,8 @@ def _detection_document(
             "carm": carm.name,
             "image_size_px": [int(v) for v in carm.image_size_px],
             "resample": bool(getattr(detector, "resample", False)),
-            "background": "bank",
+            "background": frames[0].background,
+            "marker_form": frames[0].marker_form,
             "deployment": frames[0].deployment,
         },
         "mm_per_px": mm_px,
@@ -431,6 +463,24 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="the test set's designs (names or files; distractors on those with holes)",
     )
+    parser.add_argument(
+        "--real",
+        action="store_true",
+        help="the held-out real-anatomy set: real radiographs behind the graft "
+        "(sim.radiograph_bank; never trained on)",
+    )
+    parser.add_argument(
+        "--marker-form",
+        default="design",
+        choices=MARKER_FORMS,
+        help="draw the stent markers as the design says, or as spheres / cylinders",
+    )
+    parser.add_argument(
+        "--marker-diameter-mm",
+        type=float,
+        default=1.0,
+        help="sphere / cylinder diameter (mm) with --marker-form",
+    )
     parser.add_argument("--scenes", type=int, default=2, help="deployments per graft")
     parser.add_argument("--motion", type=int, default=3, help="motion-blurred frames")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
@@ -497,6 +547,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Evaluate detectors on the held-out set and write the reports (module docstring)."""
     parser = _parser()
     args = parser.parse_args(argv)
+    if not 0.3 <= args.marker_diameter_mm <= 5.0:
+        parser.error(f"--marker-diameter-mm must be in [0.3, 5], got {args.marker_diameter_mm}")
     for opt, value in (("--model", args.model), ("--shapes-model", args.shapes_model)):
         if value is not None and not Path(value).is_file():
             parser.error(f"{opt} {value!r}: no such file")
@@ -522,6 +574,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             quanta=quanta,
             motion_px=motion_px,
             grafts=grafts,
+            background="radiograph" if args.real else "bank",
+            marker_form=args.marker_form,
+            marker_diameter_mm=args.marker_diameter_mm,
         )
     )
     if log is not None:
@@ -531,7 +586,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             k,
             args.out,
             args.seed,
-            {"onnx": args.model, "shapes": args.shapes_model}.get(k),
+            {"onnx": args.model, "unverified": args.model, "shapes": args.shapes_model}.get(k),
             args.scenes,
             args.motion,
             args.threads,

@@ -54,9 +54,16 @@ from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
 from stent_instantiation.progress import progress
+from stent_instantiation.sim.anatomy_texture import TextureOptions
 from stent_instantiation.sim.background import BackgroundBank, load_bank
+from stent_instantiation.sim.clutter import ClutterOptions
 from stent_instantiation.sim.scene import SceneOptions
-from stent_instantiation.sim.simulator import DISTRACTOR_LABEL_BASE, RenderOptions, Simulator
+from stent_instantiation.sim.simulator import (
+    DISTRACTOR_LABEL_BASE,
+    Frame,
+    RenderOptions,
+    Simulator,
+)
 
 #: Seed-sequence tags of the training and validation streams (the held-out test set of
 #: :mod:`stent_instantiation.evaluation.detection` uses another).
@@ -92,6 +99,17 @@ class FrameConditions:
         p_procedural: procedural instead of real-anatomy background.
         p_contrast: contrast-filled aorta.
         p_catheter: a delivery catheter in the scene.
+        p_texture: frames whose background gets random vessels, dots and mottle
+            (:func:`~stent_instantiation.sim.anatomy_texture.add_anatomy_texture`).
+        p_window: frames whose background contrast is scaled by a factor drawn in
+            ``window_gain`` (:func:`~stent_instantiation.sim.anatomy_texture.vary_window`).
+        window_gain: that factor's range (log-uniform).
+        p_clutter: frames with the clutter families of
+            :meth:`~stent_instantiation.sim.clutter.ClutterOptions.training` (devices,
+            plaque, branch vessels, detector and display artefacts).
+        p_marker_form: frames whose stent markers are drawn as one of ``marker_forms``
+            (spheres, cylinders: other manufacturers' markers) of a diameter drawn in
+            ``marker_diameter_mm`` instead of the design's shapes.
         drift_calibrated: ``"paper"`` in ``presets`` means the calibrated drift (always
             true for conditions made by this version; model metadata written before the
             calibration lacks the key, and :func:`conditions_from_metadata` reads its
@@ -111,6 +129,13 @@ class FrameConditions:
     p_contrast: float = 0.2
     p_catheter: float = 0.3
     drift_calibrated: bool = True
+    p_texture: float = 0.0
+    p_window: float = 0.0
+    window_gain: tuple[float, float] = (0.5, 2.5)
+    p_clutter: float = 0.0
+    p_marker_form: float = 0.0
+    marker_forms: tuple[str, ...] = ("sphere", "cylinder")
+    marker_diameter_mm: tuple[float, float] = (0.8, 3.0)
 
 
 def conditions_from_metadata(fields: dict[str, Any]) -> FrameConditions:
@@ -184,6 +209,22 @@ class FrameSource:
 
     def draw(self, rng: np.random.Generator) -> SampleFrame:
         """One frame with freshly drawn conditions."""
+        frame, graft = self.draw_frame(rng)
+        lm = frame.label_mask
+        labels = np.zeros(lm.shape, dtype=np.uint8)
+        labels[(lm > 0) & (lm < DISTRACTOR_LABEL_BASE)] = 1
+        labels[lm >= DISTRACTOR_LABEL_BASE] = 2
+        image = normalize_image(frame.image)
+        inputs = np.ascontiguousarray(
+            network_input(image, self.input_channels)[0].transpose(1, 2, 0)
+        )
+        shapes, marker_shape = marker_shape_maps(self.designs[graft], lm, frame.marker_type)
+        return SampleFrame(
+            image, inputs, labels, frame.marker_uv.copy(), graft, shapes, marker_shape
+        )
+
+    def draw_frame(self, rng: np.random.Generator) -> tuple[Frame, str]:
+        """One simulated frame with freshly drawn conditions, and its graft's name."""
         c = self.conditions
         if c.graft_weights is None:
             graft = c.grafts[int(rng.integers(len(c.grafts)))]
@@ -202,24 +243,35 @@ class FrameSource:
             background="procedural" if rng.random() < c.p_procedural else "bank",
             motion_px=motion,
             contrast=bool(rng.random() < c.p_contrast),
+            # drawn only when enabled: the shipped models' random streams stay as they were
+            texture=TextureOptions() if _chance(rng, c.p_texture) else None,
+            window_gain=c.window_gain if _chance(rng, c.p_window) else None,
+            clutter=ClutterOptions.training() if _chance(rng, c.p_clutter) else None,
+            **_marker_form(rng, c),
         )
         view = self.carm.with_angles(
             float(rng.uniform(*c.primary_deg)), float(rng.uniform(*c.secondary_deg))
         )
         scene = sim.scene(rng)
-        frame = sim.render(scene, view, rng)
-        lm = frame.label_mask
-        labels = np.zeros(lm.shape, dtype=np.uint8)
-        labels[(lm > 0) & (lm < DISTRACTOR_LABEL_BASE)] = 1
-        labels[lm >= DISTRACTOR_LABEL_BASE] = 2
-        image = normalize_image(frame.image)
-        inputs = np.ascontiguousarray(
-            network_input(image, self.input_channels)[0].transpose(1, 2, 0)
-        )
-        shapes, marker_shape = marker_shape_maps(self.designs[graft], lm, frame.marker_type)
-        return SampleFrame(
-            image, inputs, labels, frame.marker_uv.copy(), graft, shapes, marker_shape
-        )
+        return sim.render(scene, view, rng), graft
+
+
+def _marker_form(rng: np.random.Generator, c: FrameConditions) -> dict[str, Any]:
+    """The ``RenderOptions`` marker form of one frame (``{}``: the design's)."""
+    if not _chance(rng, c.p_marker_form):
+        return {}
+    form = c.marker_forms[int(rng.integers(len(c.marker_forms)))]
+    diameter = float(rng.uniform(*c.marker_diameter_mm))
+    return {
+        "marker_form": form,
+        "marker_diameter_mm": diameter,
+        "marker_length_mm": float(rng.uniform(1.0, 3.0)) * max(diameter, 1.0),
+    }
+
+
+def _chance(rng: np.random.Generator, p: float) -> bool:
+    """True with probability ``p``; draws from ``rng`` only when ``p > 0``."""
+    return p > 0.0 and bool(rng.random() < p)
 
 
 def marker_shape_maps(

@@ -642,6 +642,35 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     p.add_argument("--p-distractors", type=float, default=dc.p_distractors)
     p.add_argument("--p-motion", type=float, default=dc.p_motion)
     p.add_argument(
+        "--p-texture",
+        type=float,
+        default=dc.p_texture,
+        help="frames with random vessels, dots and mottle in the background",
+    )
+    p.add_argument(
+        "--p-window",
+        type=float,
+        default=dc.p_window,
+        help="frames whose background contrast is scaled (--window-gain)",
+    )
+    p.add_argument(
+        "--p-clutter",
+        type=float,
+        default=dc.p_clutter,
+        help="frames with devices, plaque, branch vessels and detector artefacts",
+    )
+    p.add_argument(
+        "--p-marker-form",
+        type=float,
+        default=dc.p_marker_form,
+        help="frames whose markers are spheres or cylinders of 0.8-3 mm",
+    )
+    p.add_argument(
+        "--window-gain",
+        default=",".join(f"{g:g}" for g in dc.window_gain),
+        help="range LO,HI of that scale (log-uniform)",
+    )
+    p.add_argument(
         "--quanta",
         default=",".join(f"{q:g}" for q in dc.quanta),
         help="dose range LO,HI (quanta per pixel behind the patient, drawn log-uniformly)",
@@ -715,6 +744,11 @@ def _config(a: argparse.Namespace, dc: FrameConditions, quanta: tuple[float, ...
             p_distractors=a.p_distractors,
             p_motion=a.p_motion,
             quanta=quanta,
+            p_texture=a.p_texture,
+            p_window=a.p_window,
+            p_clutter=a.p_clutter,
+            p_marker_form=a.p_marker_form,
+            window_gain=tuple(float(g) for g in a.window_gain.split(",")),
         ),
     )
 
