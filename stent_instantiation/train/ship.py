@@ -48,6 +48,11 @@ def ship(result: dict[str, Any], command: str, dest: Path = SHIP_DIR, eval_seed:
             kind, out / "eval", eval_seed, model_path=dest / name, frames=frames
         )
     evals["classical"] = evaluate_detector("classical", out / "eval", eval_seed, frames=frames)
+    # the held-out real-anatomy set (real radiographs behind the graft; never trained on)
+    real = list(heldout_frames(eval_seed, background="radiograph"))
+    evals["real"] = evaluate_detector(
+        "onnx", out / "eval_real", eval_seed, model_path=dest / "marker_unet.onnx", frames=real
+    )
     card = model_card(result, command, evals)
     (dest / "marker_unet.md").write_text(card, "utf-8")
     (out / "marker_unet.md").write_text(card, "utf-8")
@@ -86,8 +91,48 @@ def model_card(result: dict[str, Any], command: str, evals: dict[str, dict]) -> 
         ordered, "python -m stent_instantiation.evaluation.detection --out runs/eval --seed 0"
     )
     lines += body.splitlines()[2:]
+    if "real" in evals:
+        lines += [
+            "",
+            "## Held-out real-anatomy set (real radiographs, never trained on)",
+            "",
+            "The same protocol with real computed radiographs behind the graft "
+            '(`sim.radiograph_bank`, docs/anatomy.md "Real radiographs").',
+            "",
+        ]
+        body = report_markdown([evals["real"]], REAL_EVAL_COMMAND)
+        lines += body.splitlines()[2:]
     lines += _card_limits(evals)
     return "\n".join(lines) + "\n"
+
+
+#: The command that reproduces the card's real-anatomy evaluation.
+REAL_EVAL_COMMAND = (
+    "python -m stent_instantiation.evaluation.detection --real --detectors onnx unverified "
+    "--out runs/eval_real --seed 0"
+)
+
+
+def _card_families(cond: dict[str, Any]) -> list[str]:
+    """The card's line on the data families beyond the base recipe (empty: none)."""
+    parts = []
+    for key, text in (
+        ("p_texture", "random anatomy texture (vessel trees, end-on vessels, mottle)"),
+        ("p_window", "background contrast scaled by {window}"),
+        ("p_clutter", "clutter (devices, plaque, branch vessels, detector / display artefacts)"),
+        ("p_marker_form", "markers drawn as spheres or cylinders of {diameter} mm"),
+    ):
+        p = float(cond.get(key, 0.0) or 0.0)
+        if p > 0:
+            window = "{:g}-{:g} x".format(*cond.get("window_gain", (0, 0)))
+            diameter = "{:g}-{:g}".format(*cond.get("marker_diameter_mm", (0, 0)))
+            parts.append(f"{text.format(window=window, diameter=diameter)} on {100 * p:.0f} %")
+    if not parts:
+        return []
+    return [
+        "- Data families beyond the base recipe (each drawn independently per frame; "
+        'docs/detection.md "Training data"): ' + "; ".join(parts) + "."
+    ]
 
 
 def _card_model(result: dict[str, Any]) -> list[str]:
@@ -160,6 +205,7 @@ def _card_training(result: dict[str, Any], command: str) -> list[str]:
         f"{100 * cond['p_procedural']:.0f} % (else real anatomy), contrast on "
         f"{100 * cond['p_contrast']:.0f} %, catheter on {100 * cond['p_catheter']:.0f} %; "
         "rotations in 15° steps (oblique ones on 25 % of the crops) and flips.",
+        *_card_families(cond),
         f"- Loss weights: markers 30, background 1, distractor pixels "
         f"{cfg['distractor_weight']:g} (distractors are background for the target).",
         "",
@@ -173,8 +219,10 @@ def _card_limits(evals: dict[str, dict]) -> list[str]:
         "",
         "## Limits",
         "",
-        "- Trained and tested on simulated frames only (docs/simulator.md); real "
-        "fluoroscopy will differ in noise texture, anatomy, devices and marker shapes.",
+        "- Trained on simulated frames only (docs/simulator.md); tested on simulated "
+        "frames and on simulated stent grafts in front of two real radiographs (a chest and "
+        "a leg); real fluoroscopy will differ further in noise texture, devices and "
+        "display processing.",
         "- Markers closer than about 1 mm in projection merge; they are counted and split, "
         "but their split centres are less accurate.",
         "- Distractor markers: with distractor pixels weighted as plain background this "
@@ -332,21 +380,31 @@ SHAPES_TRAIN_COMMAND = (
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m stent_instantiation.train.ship --shapes OUT/result.json``: ship a run."""
+    """``python -m stent_instantiation.train.ship [--shapes] OUT/result.json``: ship a run.
+
+    Without ``--shapes`` the plain (focal + weighted) models of the run are shipped
+    (:func:`ship`); ``--command`` is then required: the training command for the card.
+    """
     import argparse
 
-    p = argparse.ArgumentParser(description="ship a trained shapes network from its result.json")
+    p = argparse.ArgumentParser(description="ship a trained marker network from its result.json")
     p.add_argument("result", type=Path, help="the training run's result.json")
-    p.add_argument("--shapes", action="store_true", required=True, help="the shapes network")
-    p.add_argument("--command", default=SHAPES_TRAIN_COMMAND, help="its training command")
+    p.add_argument("--shapes", action="store_true", help="the shapes network")
+    p.add_argument("--command", default=None, help="its training command (for the card)")
     p.add_argument("--seed", type=int, default=0, help="held-out test-set seed")
     a = p.parse_args(argv)
     result = json.loads(a.result.read_text("utf-8"))
-    evals = ship_shapes(result, a.command, eval_seed=a.seed)
+    if a.shapes:
+        evals = ship_shapes(result, a.command or SHAPES_TRAIN_COMMAND, eval_seed=a.seed)
+    else:
+        if not a.command:
+            p.error("--command (the training command line) is required for the plain models")
+        evals = ship(result, a.command, eval_seed=a.seed)
     for k, e in evals.items():
         s = e["overall"]
         print(
             f"{k}: IoU {s['iou_mean']:.3f}, recall {s['recall_1mm']:.4f}, "
+            f"FP/frame {s.get('false_positives_per_frame', math.nan):.2f}, "
             f"shape accuracy {s.get('shape_accuracy', math.nan):.4f}"
         )
     return 0
