@@ -24,6 +24,13 @@ frame of the shape-coded fenestrated graft in the same run, interleaved call by 
 that a changing load on the machine hits both alike (the shapes network's ``detect()``
 includes the per-detection shape probabilities), and the ratio printed;
 ``--shapes-only`` runs just that comparison.
+
+``--against OLD.onnx`` (issue #16: ``detect()`` <= 1.5 x today's): the shipped detector
+(with its second-stage candidate check, when one ships for it), the same without the
+check, and ``OLD.onnx`` (e.g. the previous shipped model, ``git show
+REV:stent_instantiation/models/marker_unet.onnx > OLD.onnx``), interleaved call by call on
+the fenestrated frame and on the same scene in front of a real radiograph (the held-out
+real-anatomy set's background), with their ratios; ``--against-only`` runs just that.
 """
 
 from __future__ import annotations
@@ -106,6 +113,10 @@ def main() -> None:
     parser.add_argument(
         "--stages-only", action="store_true", help="only the shipped model's stage table"
     )
+    parser.add_argument(
+        "--against", type=Path, default=None, help="an older model to compare detect() with"
+    )
+    parser.add_argument("--against-only", action="store_true", help="only the --against comparison")
     args = parser.parse_args()
     carm = load_carm(resolve_carm(DEFAULT_CARM))
     if args.shapes_only:
@@ -127,6 +138,10 @@ def main() -> None:
         f"{image.shape[1]} x {image.shape[0]} uint16 frame, {args.repeats} runs\n"
     )
     shipped = MarkerDetector.load(intra_op_threads=args.threads, fallback=False)
+    if args.against is not None:
+        against(args, sim, frame, rng)
+        if args.against_only:
+            return
     if args.stages_only:
         stage_table(shipped, image, carm, args.repeats)
         return
@@ -164,6 +179,42 @@ def main() -> None:
         shapes_vs_plain(args, carm, shipped)
     else:
         print(f"\n(shapes network skipped: {args.shapes_model} not found)")
+
+
+def against(
+    args: argparse.Namespace, sim: Simulator, frame: object, rng: np.random.Generator
+) -> None:
+    """The shipped detector with and without its check against ``args.against``."""
+    from dataclasses import replace
+
+    carm = frame.carm
+    real_sim = Simulator(
+        sim.design, carm, sim.scene_options, replace(sim.render_options, background="radiograph")
+    )
+    real = real_sim.render(real_sim.scene(rng), carm.with_angles(30.0, 0.0), rng)
+    dets = {
+        "shipped": MarkerDetector.load(intra_op_threads=args.threads, fallback=False),
+        "shipped, no check": MarkerDetector.load(
+            intra_op_threads=args.threads, fallback=False, candidates=None
+        ),
+        f"{args.against.name}": MarkerDetector.load(
+            args.against, intra_op_threads=args.threads, fallback=False, candidates=None
+        ),
+    }
+    print(f"check: {'yes' if dets['shipped'].candidates is not None else 'none shipped'}\n")
+    print("| frame | detector | detect() p50 (ms) | p90 (ms) | ratio to the last row |")
+    print("|---|---|---|---|---|")
+    for label, f in (("fenestrated, CT bank", frame), ("fenestrated, radiograph", real)):
+        times = interleaved(
+            [lambda d=d, f=f: d.detect(f.image, carm) for d in dets.values()], args.repeats
+        )
+        ref = float(np.median(times[-1]))
+        for name, t in zip(dets, times, strict=True):
+            print(
+                f"| {label} | {name} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} "
+                f"| {np.median(t) / ref:.2f} |"
+            )
+    print()
 
 
 def stage_table(det: MarkerDetector, image: np.ndarray, carm: object, repeats: int) -> None:

@@ -347,7 +347,8 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
             f"{p['scenes_per_graft']} '{p['deployment']}' deployments x "
             f"{len(p['views_deg'])} views ({p['views_deg'][0]:g}..{p['views_deg'][-1]:g} deg), "
             f"distractors on {', '.join(p['distractors_on'])}, {p['quanta_behind_patient']:g} "
-            f"quanta/px, {p['background']} background, + {p['motion_frames']} motion frames "
+            f"quanta/px, {p['background']} background, markers "
+            f"{p.get('marker_form', 'design')}, + {p['motion_frames']} motion frames "
             f"({p.get('motion_px', 5.0):g} px); 1 mm = {1 / results[0]['mm_per_px']:.3f} px "
             f"at the isocentre; "
             f"{'resampled to' if p.get('resample', True) else 'not resampled to'} the "
@@ -358,7 +359,8 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
         lines += [f"Command: `{command}`", ""]
     lines += [
         "| detector | frames | IoU mean | IoU median | recall ≤1 mm | precision ≤1 mm | "
-        "FP / frame | centre err. median px (mm) | centre err. p95 mm | latency p50 ms |",
+        "FP / frame (on distractors) | centre err. median px (mm) | centre err. p95 mm | "
+        "latency p50 ms |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
@@ -366,7 +368,8 @@ def report_markdown(results: Sequence[dict], command: str | None = None) -> str:
         lines.append(
             f"| {r['detector']} | {s['frames']} | {s['iou_mean']:.3f} | {s['iou_median']:.3f} | "
             f"{100 * s['recall_1mm']:.2f} % ({s['missed']} missed of {s['markers']}) | "
-            f"{100 * s['precision_1mm']:.2f} % | {s['false_positives_per_frame']:.2f} | "
+            f"{100 * s['precision_1mm']:.2f} % | {s['false_positives_per_frame']:.2f} "
+            f"({s.get('false_positives_per_frame_on_distractors', math.nan):.2f}) | "
             f"{s['center_error_px_median']:.3f} ({s['center_error_mm_median']:.3f}) | "
             f"{s['center_error_mm_p95']:.3f} | {s['latency_ms_median']:.1f} |"
         )

@@ -148,12 +148,21 @@ def frame_metrics(
     else:
         crowded = 0
     missed = np.setdiff1d(np.arange(len(true_uv)), ti)
+    # false positives on distractor markers (compact gold objects, background for the
+    # target) apart from those on everything else (texture, devices, split pieces)
+    fp_index = np.setdiff1d(np.arange(len(det.uv)), pi)
+    dist_uv = np.asarray(frame.distractor_uv, dtype=float).reshape(-1, 2)
+    on_distractor = 0
+    if len(fp_index) and len(dist_uv):
+        dd = np.linalg.norm(det.uv[fp_index][:, None] - dist_uv[None], axis=2)
+        on_distractor = int(np.count_nonzero(dd.min(axis=1) <= gate_px))
     out = {
         "iou": mask_iou(det.mask, truth),
         "n_true": len(true_uv),
         "n_detected": len(det.uv),
         "n_matched": len(pi),
         "n_false_positive": len(det.uv) - len(pi),
+        "n_false_positive_on_distractors": on_distractor,
         "n_crowded_true": crowded,
         "missed_uv": true_uv[missed].round(2).tolist(),
         "errors_px": dist.tolist(),
@@ -198,6 +207,10 @@ def summarize(rows: Sequence[dict], mm_per_px: float) -> dict:
         "markers": n_true,
         "missed": n_true - n_match,
         "false_positives_per_frame": (n_det - n_match) / len(rows),
+        "false_positives_per_frame_on_distractors": sum(
+            r.get("n_false_positive_on_distractors", 0) for r in rows
+        )
+        / len(rows),
         "center_error_px_median": float(np.median(errs)) if len(errs) else math.nan,
         "center_error_px_mean": float(errs.mean()) if len(errs) else math.nan,
         "center_error_px_p95": float(np.percentile(errs, 95)) if len(errs) else math.nan,

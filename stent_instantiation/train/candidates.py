@@ -43,7 +43,13 @@ from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
 from stent_instantiation.progress import progress
 from stent_instantiation.train.data import FrameConditions, FrameSource, conditions_from_metadata
 
-__all__ = ["CandidateSet", "candidate_conditions", "collect_candidates", "fit_candidate_model"]
+__all__ = [
+    "CandidateSet",
+    "candidate_conditions",
+    "collect_candidates",
+    "fit_candidate_model",
+    "train_candidate_model",
+]
 
 #: Seed-sequence tags of the candidate training and validation streams (disjoint from the
 #: network's training, validation and test streams).
@@ -77,7 +83,12 @@ def candidate_conditions(network_path: Path = DEFAULT_MODEL_PATH) -> FrameCondit
     meta = model_metadata(network_path)
     base = conditions_from_metadata(meta["conditions"]) if "conditions" in meta else None
     base = base or FrameConditions()
-    return replace(base, p_texture=0.6, p_window=0.5)
+    return replace(
+        base,
+        p_texture=max(base.p_texture, 0.5),
+        p_window=max(base.p_window, 0.4),
+        p_clutter=max(base.p_clutter, 0.5),
+    )
 
 
 def _match(uv: np.ndarray, truth: np.ndarray, radius_px: float) -> np.ndarray:
@@ -229,6 +240,60 @@ def _summary(model: CandidateModel, data: CandidateSet, threshold: float) -> dic
     }
 
 
+def train_candidate_model(
+    network: Path,
+    out: Path,
+    seed: int = 0,
+    frames: int = 400,
+    val_frames: int = 120,
+    hidden: int = 16,
+    l2: float = 1e-3,
+    max_recall_loss: float = 0.002,
+    command: str = "",
+    log: Any = sys.stderr,
+) -> CandidateModel:
+    """Fit the candidate check for the network ``network`` and write it to ``out``.
+
+    Returns the model (its metadata: ``network_sha256``, the seed, the command, the
+    conditions and the before / after summaries of the training and validation
+    candidates).
+    """
+    start = time.perf_counter()
+    detector = MarkerDetector.load(network, fallback=False, candidates=None)
+    conditions = candidate_conditions(network)
+    source = FrameSource(conditions, detector.channels)
+    train = collect_candidates(
+        detector, source, np.random.default_rng([CANDIDATE_SEED_TAG, seed]), frames, log
+    )
+    val = collect_candidates(
+        detector,
+        source,
+        np.random.default_rng([CANDIDATE_VAL_SEED_TAG, seed]),
+        val_frames,
+        log,
+        label="validation",
+    )
+    model = fit_candidate_model(train, hidden, l2, seed)
+    threshold = choose_threshold(model, val, max_recall_loss)
+    metadata = {
+        **model.metadata,
+        "network": network.name,
+        "network_sha256": sha256_of(network),
+        "seed": seed,
+        "command": command,
+        "conditions": asdict(conditions),
+        "frames": frames,
+        "val_frames": val_frames,
+        "max_recall_loss": max_recall_loss,
+        "train": _summary(model, train, threshold),
+        "validation": _summary(model, val, threshold),
+        "wall_s": round(time.perf_counter() - start, 1),
+    }
+    final = replace(model, threshold=threshold, metadata=metadata)
+    final.save(out)
+    return final
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -241,42 +306,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--l2", type=float, default=1e-3)
     p.add_argument("--max-recall-loss", type=float, default=0.002)
     a = p.parse_args(argv)
-    start = time.perf_counter()
-    detector = MarkerDetector.load(a.network, fallback=False, candidates=None)
-    conditions = candidate_conditions(a.network)
-    source = FrameSource(conditions, detector.channels)
-    train = collect_candidates(
-        detector, source, np.random.default_rng([CANDIDATE_SEED_TAG, a.seed]), a.frames
-    )
-    val = collect_candidates(
-        detector,
-        source,
-        np.random.default_rng([CANDIDATE_VAL_SEED_TAG, a.seed]),
-        a.val_frames,
-        label="validation",
-    )
-    model = fit_candidate_model(train, a.hidden, a.l2, a.seed)
-    threshold = choose_threshold(model, val, a.max_recall_loss)
+    if not a.network.is_file():
+        p.error(f"--network {a.network}: no such file")
     argv_list = list(sys.argv[1:] if argv is None else argv)
-    metadata = {
-        **model.metadata,
-        "network": str(a.network.name),
-        "network_sha256": sha256_of(a.network),
-        "seed": a.seed,
-        "command": ".venv/bin/python -m stent_instantiation.train.candidates "
-        + " ".join(argv_list),
-        "conditions": asdict(conditions),
-        "max_recall_loss": a.max_recall_loss,
-        "train": _summary(model, train, threshold),
-        "validation": _summary(model, val, threshold),
-        "wall_s": round(time.perf_counter() - start, 1),
-    }
-    final = replace(model, threshold=threshold, metadata=metadata)
-    final.save(a.out)
-    v = metadata["validation"]
+    model = train_candidate_model(
+        a.network,
+        a.out,
+        a.seed,
+        a.frames,
+        a.val_frames,
+        a.hidden,
+        a.l2,
+        a.max_recall_loss,
+        ".venv/bin/python -m stent_instantiation.train.candidates " + " ".join(argv_list),
+    )
+    v = model.metadata["validation"]
     print(
-        f"threshold {threshold:.4f}; validation FP/frame {v['fp_per_frame_before']:.2f} -> "
-        f"{v['fp_per_frame_after']:.2f}, recall {v['recall_before']:.4f} -> "
+        f"threshold {model.threshold:.4f}; validation FP/frame {v['fp_per_frame_before']:.2f} "
+        f"-> {v['fp_per_frame_after']:.2f}, recall {v['recall_before']:.4f} -> "
         f"{v['recall_after']:.4f}; wrote {a.out}",
         file=sys.stderr,
     )

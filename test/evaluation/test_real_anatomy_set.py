@@ -78,3 +78,30 @@ def test_command_line_real_set_and_its_options(tmp_path, capsys) -> None:
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--marker-diameter-mm", "9"])
     assert "--marker-diameter-mm" in capsys.readouterr().err
+
+
+def test_false_positives_on_distractors_are_counted_apart() -> None:
+    from stent_instantiation.detect import Detections
+    from stent_instantiation.evaluation.detection_metrics import frame_metrics, summarize
+
+    frames = islice(heldout_frames(0, n_scenes=1, n_motion=0), 13, 14)  # fenestrated, view 0
+    (hf,) = list(frames)
+    f = hf.frame
+    assert hf.distractors and len(f.distractor_uv)
+    inside = [
+        k
+        for k, (u, v) in enumerate(f.distractor_uv)
+        if 0 <= u < 512
+        and 0 <= v < 512
+        and np.min(np.linalg.norm(f.marker_uv - (u, v), axis=1)) > 3
+    ]
+    uv = np.array([f.marker_uv[0], f.distractor_uv[inside[0]], [3.0, 3.0]])
+    shape = f.image.shape
+    det = Detections(
+        uv, np.ones(3), np.ones(3, np.int64), np.zeros(shape, np.float32), np.zeros(shape, bool)
+    )
+    row = frame_metrics(det, f, 0.508)
+    assert (row["n_matched"], row["n_false_positive"]) == (1, 2)
+    assert row["n_false_positive_on_distractors"] == 1
+    row.update(latency_ms=1.0)
+    assert summarize([row], 0.508)["false_positives_per_frame_on_distractors"] == 1.0
