@@ -9,7 +9,11 @@ from stent_instantiation.geometry.carm import load_carm
 from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm
 from stent_instantiation.sim import radiograph_bank as rb
 from stent_instantiation.sim.background import _px_per_mm_at_isocenter
-from stent_instantiation.sim.radiographs.build import RADIOGRAPH_SOURCES, attenuation_index
+from stent_instantiation.sim.radiographs.build import (
+    RADIOGRAPH_SOURCES,
+    attenuation_index,
+    exposed_field,
+)
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +40,15 @@ def test_shipped_bank_holds_the_two_documented_radiographs(bank: rb.RadiographBa
         a = r.attenuation
         assert a.min() >= 0.0 and a.max() <= 1.0
         assert np.percentile(a, 99) - np.percentile(a, 1) > 0.5
-    # the chest is the larger image: 1841 x 1955 px at 0.185 mm -> about 851 x 904 at 0.4
-    assert bank.radiographs[0].attenuation.shape == (904, 851)
+    # the exposed fields: the chest nearly whole (1831 x 1955 px at 0.185 mm -> 847 x 904
+    # at 0.4), the leg without its two collimator bands (1003 of 1760 columns)
+    assert bank.radiographs[0].attenuation.shape == (904, 847)
+    assert bank.radiographs[1].attenuation.shape == (616, 351)
+    field = bank.radiographs[1].provenance["exposed_field_of_file"]
+    assert field["columns"][1] - field["columns"][0] == 1003
+    # hardly any unexposed pixel is left
+    for r in bank.radiographs:
+        assert (r.attenuation >= 0.97).mean() < 0.05
 
 
 def test_sample_is_a_background_of_the_carm_in_the_water_range(bank, carm) -> None:
@@ -87,6 +98,16 @@ def test_save_and_load_round_trip(tmp_path, bank) -> None:
 def test_missing_bank_names_the_rebuild_command(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match=r"stent_instantiation\.sim\.radiographs"):
         rb.load_radiograph_bank(tmp_path / "none.npz")
+
+
+def test_exposed_field_drops_unexposed_bands() -> None:
+    a = np.full((40, 60), 0.5, np.float32)
+    a[:, :12] = 1.0  # a collimator band on the left
+    a[:, 50:] = 0.99  # and on the right
+    a[5, 20:30] = 1.0  # a bright object inside the field stays
+    rows, cols = exposed_field(a)
+    assert (rows, cols) == (slice(0, 40), slice(12, 50))
+    assert exposed_field(np.ones((5, 5))) == (slice(0, 5), slice(0, 5))
 
 
 def test_attenuation_index_follows_the_photometric_interpretation() -> None:

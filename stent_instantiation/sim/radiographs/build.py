@@ -18,7 +18,12 @@ Conversion (:mod:`stent_instantiation.sim.radiograph_bank`): the stored value ``
 ``MONOCHROME1`` CR image grows with the logarithm of the exposure, so the attenuation index
 is ``a = (v_hi − v) / (v_hi − v_lo)`` (``MONOCHROME2``: ``(v − v_lo) / ...``), with
 ``v_lo, v_hi`` the 0.5 and 99.5 percentiles of the image, clipped to [0, 1]; then the image
-is area-averaged to :data:`BANK_MM_PER_PX`.
+is cut to its **exposed field** (:func:`exposed_field`: the rows and columns at least half
+of whose pixels are below :data:`UNEXPOSED_INDEX`) and area-averaged to
+:data:`BANK_MM_PER_PX`. The unexposed bands of a collimated radiograph (RG3 has one on
+each side) are lead shadow: a marker there would be invisible, whereas the conversion
+would make them a thick but transparent layer in front of which markers show; so they are
+left out.
 """
 
 from __future__ import annotations
@@ -61,6 +66,8 @@ LICENCE_TEXT = (
 )
 #: Pixel size of the images in the bank, mm.
 BANK_MM_PER_PX = 0.4
+#: Attenuation index at and above which a pixel counts as unexposed (collimator shadow).
+UNEXPOSED_INDEX = 0.97
 
 
 @dataclass(frozen=True)
@@ -137,6 +144,20 @@ def attenuation_index(values: np.ndarray, photometric: str) -> np.ndarray:
     return np.clip(a, 0.0, 1.0).astype(np.float32)
 
 
+def exposed_field(a: np.ndarray, level: float = UNEXPOSED_INDEX) -> tuple[slice, slice]:
+    """``(rows, columns)`` slices of the exposed field of an attenuation index image.
+
+    The bounding range of the rows (columns) at least half of whose pixels are below
+    ``level``; the whole image when none is.
+    """
+    exposed = a < level
+    rows = np.flatnonzero(exposed.mean(axis=1) >= 0.5)
+    cols = np.flatnonzero(exposed.mean(axis=0) >= 0.5)
+    if len(rows) == 0 or len(cols) == 0:
+        return slice(0, a.shape[0]), slice(0, a.shape[1])
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+
 def build_radiograph_bank(
     out: str | Path, cache_dir: str | Path | None = None, log=sys.stderr
 ) -> RadiographBank:
@@ -146,6 +167,9 @@ def build_radiograph_bank(
     for src in RADIOGRAPH_SOURCES:
         values, fields = _read_pixels(files[src.member])
         a = attenuation_index(values, fields["PhotometricInterpretation"])
+        field_rows, field_cols = exposed_field(a)
+        full_shape = a.shape
+        a = np.ascontiguousarray(a[field_rows, field_cols])
         factor = src.nominal_mm_per_px / BANK_MM_PER_PX
         size = (round(a.shape[1] * factor), round(a.shape[0] * factor))
         small = cv2.resize(a, size, interpolation=cv2.INTER_AREA)
@@ -157,13 +181,18 @@ def build_radiograph_bank(
             "licence": LICENCE_TEXT,
             "body_part": src.body_part,
             "nominal_mm_per_px_of_file": src.nominal_mm_per_px,
+            "exposed_field_of_file": {
+                "rows": [field_rows.start, field_rows.stop],
+                "columns": [field_cols.start, field_cols.stop],
+            },
             "dicom": fields,
         }
         radiographs.append(
             Radiograph(src.name, small, BANK_MM_PER_PX, src.water_range_mm, provenance)
         )
         print(
-            f"[radiographs] {src.name}: {a.shape[1]} x {a.shape[0]} -> {size[0]} x {size[1]}",
+            f"[radiographs] {src.name}: {full_shape[1]} x {full_shape[0]}, exposed field "
+            f"{a.shape[1]} x {a.shape[0]} -> {size[0]} x {size[1]}",
             file=log,
         )
     bank = RadiographBank(tuple(radiographs))
