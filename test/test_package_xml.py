@@ -61,6 +61,7 @@ NOT_RUNTIME = {
     "torch": "training only (setup.py's train extra)",
     "onnx": "training and ONNX export only (train extra)",
     "nibabel": "building the CT background bank offline (sim/ct_bank)",
+    "pydicom": "building the real-radiograph bank offline (sim/radiographs)",
 }
 
 
