@@ -56,6 +56,7 @@ from stent_instantiation.detect.components import (
     seed_box,
 )
 from stent_instantiation.detect.preprocessing import (
+    CONTRAST_NOISE_MODES,
     NORMALIZATION_ID,
     check_image_size,
     network_input,
@@ -314,6 +315,12 @@ class MarkerDetector:
         if detection_threshold is None:
             detection_threshold = float(meta.get("detection_threshold", self.threshold))
         self.detection_threshold = detection_threshold
+        self.contrast_noise = meta.get("contrast_noise", "mad")
+        if self.contrast_noise not in CONTRAST_NOISE_MODES:
+            raise DetectionError(
+                f"model {model_path}: metadata contrast_noise must be one of "
+                f"{CONTRAST_NOISE_MODES}, got {self.contrast_noise!r}"
+            )
         self.count_by = meta.get("count_by", "density")
         if self.count_by not in ("density", "ratio"):
             raise DetectionError(
@@ -493,7 +500,9 @@ class MarkerDetector:
             direct = inp is not None and size == arr.shape
             x = normalize_image(arr, polarity, out=inp[0] if direct else None)
             x, mm_per_px = resample(x, size, carm, self.mm_per_px, watch)
-            inputs, background = network_input(x, self.channels, out=inp, background=bg)
+            inputs, background = network_input(
+                x, self.channels, out=inp, background=bg, noise=self.contrast_noise
+            )
         prob, density, shape_maps = self.predict_maps(inputs)
         watch.lap("network")
         seeds = prob > self.detection_threshold

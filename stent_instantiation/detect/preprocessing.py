@@ -18,6 +18,7 @@ every neighbouring index, about three sorts' worth; same values), the medians by
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import cv2
@@ -38,6 +39,15 @@ POLARITIES = ("bright", "dark", "transmission")
 
 #: Scale of the contrast channel: the network sees ``CONTRAST_SCALE * SNR``.
 CONTRAST_SCALE = 0.1
+#: The contrast channel's noise level: ``"mad"`` (every shipped model): 1.4826 x MAD of the
+#: local contrast itself, which texture inflates (docs/detection.md, "Real anatomy");
+#: ``"diff"``: ``DIFF_NOISE_SCALE`` x 1.4826 x MAD of neighbouring-pixel differences / sqrt 2,
+#: which texture hardly moves. A model's metadata ``contrast_noise`` says which (absent:
+#: ``"mad"``).
+CONTRAST_NOISE_MODES = ("mad", "diff")
+#: Scale of the ``"diff"`` noise level: the CT bank's median ratio of the two estimates
+#: (``bench/contrast_noise.py``: 0.80), so that the channel keeps its scale on such frames.
+DIFF_NOISE_SCALE = 0.8
 
 
 def validate_image(image: Any) -> np.ndarray:
@@ -223,6 +233,7 @@ def network_input(
     channels: int = 2,
     out: np.ndarray | None = None,
     background: np.ndarray | None = None,
+    noise: str = "mad",
 ) -> tuple[np.ndarray, np.ndarray]:
     """The network's input ``(channels, H, W)`` float32 and the local background ``(H, W)``.
 
@@ -232,12 +243,17 @@ def network_input(
     1.4826 x MAD of ``x - b`` over every 4th pixel. The contrast channel is dose- and
     scale-invariant; the network still sees the image itself for shape and context.
     The same function builds the training crops' input (on the full frame, before
-    cropping) and the detector's input.
+    cropping) and the detector's input. ``noise``: how ``σ`` is estimated
+    (:data:`CONTRAST_NOISE_MODES`; ``"diff"``: from neighbouring-pixel differences).
 
     ``out`` ``(2, H, W)`` and ``background`` ``(H, W)``: float32 arrays to write the
     results into (the detector reuses them between frames); ``normalized`` may be
     ``out[0]`` itself (no copy then). None: new arrays.
     """
+    if noise not in CONTRAST_NOISE_MODES:
+        raise DetectionError(
+            f"network_input noise must be one of {CONTRAST_NOISE_MODES}, got {noise!r}"
+        )
     background = local_background(normalized, out=background)
     if channels == 1:
         return normalized[None], background
@@ -249,6 +265,12 @@ def network_input(
     med = _median(sample)
     dev = np.abs(sample - med)
     sigma = 1.4826 * _median(dev)
+    if noise == "diff":
+        # pairs (0, 1), (4, 5), ... of every 4th row: neighbouring-pixel differences
+        diff = normalized[::4, 1::4] - normalized[::4, 0:-1:4]
+        diff = diff * np.float32(1.0 / math.sqrt(2.0))
+        dmed = _median(diff)
+        sigma = DIFF_NOISE_SCALE * 1.4826 * _median(np.abs(diff - np.float32(dmed)))
     if not sigma > 0.0:
         sigma = 1.0
     snr -= np.float32(med)

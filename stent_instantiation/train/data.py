@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, TextIO
 
 import cv2
@@ -138,6 +138,31 @@ class FrameConditions:
     marker_diameter_mm: tuple[float, float] = (0.8, 3.0)
 
 
+#: The families added for real anatomy, and the value that switches each off.
+_FAMILY_SWITCHES = ("p_texture", "p_window", "p_clutter", "p_marker_form")
+_FAMILY_FIELDS = {
+    "p_texture": ("p_texture",),
+    "p_window": ("p_window", "window_gain"),
+    "p_clutter": ("p_clutter",),
+    "p_marker_form": ("p_marker_form", "marker_forms", "marker_diameter_mm"),
+}
+
+
+def conditions_metadata(c: FrameConditions) -> dict[str, Any]:
+    """``asdict(c)`` without the fields of the families that are off.
+
+    A recipe without the real-anatomy families writes the same metadata as before they
+    existed, so its model files stay reproducible byte for byte;
+    :func:`conditions_from_metadata` restores the defaults.
+    """
+    out = asdict(c)
+    for switch, names in _FAMILY_FIELDS.items():
+        if getattr(c, switch) == 0.0:
+            for name in names:
+                out.pop(name)
+    return out
+
+
 def conditions_from_metadata(fields: dict[str, Any]) -> FrameConditions:
     """:class:`FrameConditions` from a model's ``conditions`` metadata (decoded JSON).
 
@@ -184,6 +209,8 @@ class FrameSource:
         input_channels: channels of the network input (1 or 2).
         carm: the C-arm (default: the shipped flat panel, 512 x 512).
         bank: the background bank (default: the shipped one).
+        contrast_noise: the contrast channel's noise level
+            (:data:`~stent_instantiation.detect.preprocessing.CONTRAST_NOISE_MODES`).
     """
 
     def __init__(
@@ -192,8 +219,10 @@ class FrameSource:
         input_channels: int = 2,
         carm: CArm | None = None,
         bank: BackgroundBank | None = None,
+        contrast_noise: str = "mad",
     ) -> None:
         self.conditions = conditions or FrameConditions()
+        self.contrast_noise = contrast_noise
         self.input_channels = input_channels
         self.carm = carm or load_carm(resolve_carm(DEFAULT_CARM))
         self.bank = bank or load_bank()
@@ -216,7 +245,9 @@ class FrameSource:
         labels[lm >= DISTRACTOR_LABEL_BASE] = 2
         image = normalize_image(frame.image)
         inputs = np.ascontiguousarray(
-            network_input(image, self.input_channels)[0].transpose(1, 2, 0)
+            network_input(image, self.input_channels, noise=self.contrast_noise)[0].transpose(
+                1, 2, 0
+            )
         )
         shapes, marker_shape = marker_shape_maps(self.designs[graft], lm, frame.marker_type)
         return SampleFrame(

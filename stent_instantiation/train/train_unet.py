@@ -71,6 +71,7 @@ import torch
 from torch import nn
 
 from stent_instantiation.detect import mm_per_px_at_isocenter
+from stent_instantiation.detect.preprocessing import CONTRAST_NOISE_MODES
 from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
 from stent_instantiation.progress import progress
 from stent_instantiation.train.data import (
@@ -82,6 +83,7 @@ from stent_instantiation.train.data import (
     FrameConditions,
     FrameSource,
     SampleFrame,
+    conditions_metadata,
     render_frames,
 )
 from stent_instantiation.train.export import export_onnx
@@ -137,6 +139,9 @@ class TrainConfig:
         shapes: train the shapes network (a shape head of ``len(MARKER_SHAPES)`` logits;
             needs the density head; no baseline).
         shape_weight: weight of the shape loss.
+        contrast_noise: the contrast channel's noise level (``"mad"``, every shipped
+            model; ``"diff"``: one texture hardly moves, docs/detection.md "Real anatomy");
+            written to the model's metadata when not ``"mad"``.
         init_from: an exported ONNX model of the same backbone to start from
             (:func:`~stent_instantiation.train.warm_start.warm_start`; its batch norms
             then stay frozen), or None for a random initialisation.
@@ -164,6 +169,7 @@ class TrainConfig:
     shapes: bool = False
     shape_weight: float = 1.0
     init_from: str | None = None
+    contrast_noise: str = "mad"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
@@ -518,7 +524,7 @@ def train(cfg: TrainConfig, log: TextIO | None = sys.stderr) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     t_start = time.perf_counter()
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1) + "\n", "utf-8")
-    source = FrameSource(cfg.conditions, cfg.network.in_channels)
+    source = FrameSource(cfg.conditions, cfg.network.in_channels, contrast_noise=cfg.contrast_noise)
     val = render_frames(
         source, np.random.default_rng([VAL_SEED_TAG, cfg.seed]), cfg.val_frames, log, "validation"
     )
@@ -588,8 +594,9 @@ def _export(run: _Run, s: StageState, net_cfg: FastUNetConfig) -> dict[str, Any]
             "loss": s.name,
             "seed": cfg.seed,
             "network": net_cfg.to_dict(),
-            "conditions": asdict(cfg.conditions),
+            "conditions": conditions_metadata(cfg.conditions),
             "mm_per_px_at_isocenter": f"{mm_per_px_at_isocenter(run.source.carm):.9g}",
+            **({"contrast_noise": cfg.contrast_noise} if cfg.contrast_noise != "mad" else {}),
         },
         shape_names=MARKER_SHAPES if cfg.shapes else (),
     )
@@ -695,6 +702,12 @@ def _parser(d: TrainConfig) -> argparse.ArgumentParser:
     )
     p.add_argument("--shape-weight", type=float, default=d.shape_weight)
     p.add_argument(
+        "--contrast-noise",
+        default=d.contrast_noise,
+        choices=CONTRAST_NOISE_MODES,
+        help="the contrast channel's noise level: mad (shipped models) or diff",
+    )
+    p.add_argument(
         "--init-from",
         default=None,
         help="start from this exported ONNX model of the same backbone (batch norms frozen)",
@@ -732,6 +745,7 @@ def _config(a: argparse.Namespace, dc: FrameConditions, quanta: tuple[float, ...
         shapes=a.shapes,
         shape_weight=a.shape_weight,
         init_from=a.init_from,
+        contrast_noise=a.contrast_noise,
         conditions=replace(
             dc,
             grafts=CODED_GRAFTS if a.shapes else dc.grafts,

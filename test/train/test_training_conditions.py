@@ -70,3 +70,34 @@ def test_command_line_sets_the_families() -> None:
     assert c.window_gain == (0.6, 2.0)
     default, _ = _parse(["--out", "x"])
     assert default.conditions.p_clutter == 0.0 and default.conditions.p_texture == 0.0
+
+
+def test_metadata_of_a_recipe_without_the_families_is_as_before() -> None:
+    from stent_instantiation.train.data import conditions_metadata
+
+    meta = conditions_metadata(FrameConditions())
+    old_keys = {
+        "grafts",
+        "graft_weights",
+        "primary_deg",
+        "secondary_deg",
+        "presets",
+        "quanta",
+        "p_distractors",
+        "p_motion",
+        "motion_px",
+        "p_procedural",
+        "p_contrast",
+        "p_catheter",
+        "drift_calibrated",
+    }
+    assert set(meta) == old_keys
+    assert conditions_from_metadata(meta) == FrameConditions()
+    on = replace(FrameConditions(), p_clutter=0.4)
+    assert "p_clutter" in conditions_metadata(on) and "p_texture" not in conditions_metadata(on)
+
+
+def test_command_line_contrast_noise() -> None:
+    cfg, _ = _parse(["--out", "x", "--contrast-noise", "diff"])
+    assert cfg.contrast_noise == "diff"
+    assert _parse(["--out", "x"])[0].contrast_noise == "mad"
