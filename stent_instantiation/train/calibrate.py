@@ -98,7 +98,7 @@ def calibrate(
     meta = det.metadata
     if seed is None:
         seed = int(json.loads(meta.get("seed", "0")))
-    source = FrameSource(model_conditions(meta), det.channels)
+    source = FrameSource(model_conditions(meta), det.channels, contrast_noise=det.contrast_noise)
     frames = render_frames(
         source, np.random.default_rng([VAL_SEED_TAG, seed]), val_frames, log, "validation"
     )
