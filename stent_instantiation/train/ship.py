@@ -158,7 +158,13 @@ def _card_model(result: dict[str, Any]) -> list[str]:
         "normalised frame "
         "`x = (I - p50) / (p99.5 - p0.5)` (percentiles of `I[::4, ::4]`, brighter = more "
         "attenuation), channel 1 its local contrast `x - opening11(x)` divided by 10 x its "
-        "noise level (MAD). Outputs `probability` (1, 1, H, W) = sigmoid(logit) and "
+        + (
+            "noise level (0.8 x the MAD of neighbouring-pixel differences / sqrt 2, metadata "
+            "`contrast_noise` = diff). "
+            if result.get("config", {}).get("contrast_noise", "mad") == "diff"
+            else "noise level (MAD). "
+        )
+        + "Outputs `probability` (1, 1, H, W) = sigmoid(logit) and "
         "`density` (1, 1, H, W), markers per pixel.",
         f"- Pixel size {result.get('mm_per_px_at_isocenter', DEFAULT_MM_PER_PX):.3f} mm at "
         "the isocentre (metadata `mm_per_px_at_isocenter`, the training frames'); frames "
