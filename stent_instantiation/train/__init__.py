@@ -10,8 +10,10 @@ the choice of thresholds, ONNX export and shipping of the model:
 - :mod:`.thresholds`: the mask / detection thresholds chosen on validation frames;
 - :mod:`.export`: ONNX export of a trained network for :mod:`stent_instantiation.detect`;
 - :mod:`.onnx_metadata`: the model file's metadata entries (no torch);
-- :mod:`.train_unet`: the two-step training command
-  (``python -m stent_instantiation.train.train_unet``);
+- :mod:`.train_unet`: the two-step training (``python -m
+  stent_instantiation.train.train_unet``; its options: :mod:`.train_cli`);
+- :mod:`.candidates`: the second-stage candidate check fitted on simulated hard negatives
+  (numpy / scipy; ``python -m stent_instantiation.train.candidates``);
 - :mod:`.ship`: the trained models copied into the package, evaluated, with their card;
 - :mod:`.calibrate`: thresholds re-chosen for an exported model
   (``python -m stent_instantiation.train.calibrate``);

@@ -600,7 +600,7 @@ def test_tiny_training_run_lowers_the_loss_and_exports(tmp_path):
 
 def test_training_command_line_takes_a_dose_range(capsys):
     pytest.importorskip("torch")
-    from stent_instantiation.train.train_unet import _parse
+    from stent_instantiation.train.train_cli import _parse
 
     cfg, _ = _parse(["--out", "x", "--quanta", "30,800"])
     assert cfg.conditions.quanta == (30.0, 800.0)

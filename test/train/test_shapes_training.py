@@ -25,7 +25,8 @@ from stent_instantiation.train.data import (  # noqa: E402
 )
 from stent_instantiation.train.losses import shape_loss, weighted_ce  # noqa: E402
 from stent_instantiation.train.models import FastMarkerUNet, FastUNetConfig  # noqa: E402
-from stent_instantiation.train.train_unet import _parse, train_step  # noqa: E402
+from stent_instantiation.train.train_cli import _parse  # noqa: E402
+from stent_instantiation.train.train_unet import train_step  # noqa: E402
 
 
 def test_marker_shape_maps_follow_the_label_mask() -> None:

@@ -12,7 +12,7 @@ from stent_instantiation.train.data import (
     _chance,
     conditions_from_metadata,
 )
-from stent_instantiation.train.train_unet import _parse
+from stent_instantiation.train.train_cli import _parse
 
 
 def test_a_family_of_probability_zero_draws_nothing_from_the_stream() -> None:
