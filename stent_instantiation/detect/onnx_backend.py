@@ -278,8 +278,10 @@ class MarkerDetector:
             in ``Detections.marker_probability``. ``"default"``: the shipped model
             (:data:`~stent_instantiation.detect.candidates.CANDIDATE_MODEL_PATH`) when it
             was trained on this network's candidates (its metadata ``network_sha256`` is
-            the model file's sha256), else none. None: no check (every candidate kept;
-            ``candidate_features`` are still computed for a 2-channel network).
+            the model file's sha256), else none. None: no check (every candidate kept).
+        keep_candidate_features: compute ``Detections.candidate_features`` even without
+            a check (fitting one: :mod:`stent_instantiation.train.candidates`); with a
+            check they are always there. Off by default: nothing is spent on them then.
 
     The model metadata ``count_by`` (``"density"`` or ``"ratio"``, chosen on validation
     frames) says how merged markers are counted (:func:`extract_markers`).
@@ -300,8 +302,10 @@ class MarkerDetector:
         detection_threshold: float | None = None,
         resample: bool = True,
         candidates: CandidateModel | str | None = "default",
+        keep_candidate_features: bool = False,
     ) -> None:
         self.session = session
+        self.keep_candidate_features = bool(keep_candidate_features)
         meta = dict(session.get_modelmeta().custom_metadata_map)
         self.metadata: dict[str, str] = meta
         norm = meta.get("normalization")
@@ -516,7 +520,7 @@ class MarkerDetector:
             seeds[box], weights, prob[box], dens, opts, origin
         )
         features = verified = None
-        if self.channels == 2:
+        if self.channels == 2 and (self.candidates is not None or self.keep_candidate_features):
             features = candidate_features(
                 x[box] - background[box],
                 inputs[1][box],

@@ -38,8 +38,10 @@ class Detections:
             (:data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`); ``()``
             when there is no shape head.
         candidate_features: ``(N, F)`` float64 the second-stage features of each marker
-            (:data:`~stent_instantiation.detect.candidates.CANDIDATE_FEATURES`); None for
-            the classical detector and a 1-channel network.
+            (:data:`~stent_instantiation.detect.candidates.CANDIDATE_FEATURES`); None
+            unless a second-stage check ran or the detector keeps them
+            (``MarkerDetector.keep_candidate_features``), and for the classical detector
+            and a 1-channel network.
         marker_probability: ``(N,)`` float64 the second-stage check's probability that
             each marker is a stent marker (every one is at or above its threshold: the
             others were removed); None when no check ran.

@@ -260,6 +260,7 @@ def train_candidate_model(
     """
     start = time.perf_counter()
     detector = MarkerDetector.load(network, fallback=False, candidates=None)
+    detector.keep_candidate_features = True
     conditions = candidate_conditions(network)
     source = FrameSource(conditions, detector.channels)
     train = collect_candidates(

@@ -128,6 +128,8 @@ def frame():
 
 def test_detector_check_keeps_everything_at_threshold_0_and_nothing_at_1(frame) -> None:
     plain = MarkerDetector.load(fallback=False, candidates=None)
+    assert plain.detect(frame.image, frame.carm).candidate_features is None  # nothing spent
+    plain.keep_candidate_features = True
     ref = plain.detect(frame.image, frame.carm)
     assert ref.candidate_features is not None and ref.candidate_features.shape == (len(ref), F)
     assert ref.marker_probability is None
@@ -142,7 +144,9 @@ def test_detector_check_keeps_everything_at_threshold_0_and_nothing_at_1(frame) 
 
 
 def test_detector_check_removes_exactly_the_rejected_candidates(frame) -> None:
-    ref = MarkerDetector.load(fallback=False, candidates=None).detect(frame.image, frame.carm)
+    det = MarkerDetector.load(fallback=False, candidates=None)
+    det.keep_candidate_features = True
+    ref = det.detect(frame.image, frame.carm)
     m = _model(0.5)
     p = m.probability(ref.candidate_features)
     assert 0 < (p >= 0.5).sum() < len(p)  # this model splits the candidates
