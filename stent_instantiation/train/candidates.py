@@ -4,8 +4,8 @@ Simulated frames are drawn under :func:`candidate_conditions` (the shipped netwo
 training conditions plus the anatomy texture, window variation and clutter families that
 make hard negatives), the network's candidates are collected with their features
 (``Detections.candidate_features``, no check), and every candidate is labelled: a stent
-marker when it is the nearest unmatched candidate within 1 mm (at the isocentre) of a
-stent marker's true centre, else a negative (distractor markers, texture, devices,
+marker when the evaluation's one-to-one matching pairs it within 1 mm (at the isocentre)
+with a stent marker's true centre, else a negative (distractor markers, texture, devices,
 split-off pieces). The model (16 ``tanh`` units, logistic output) is fitted by L-BFGS on
 the weighted log-loss with an L2 penalty (scipy: a few thousand parameters need no
 deep-learning framework). Its threshold is chosen on separate validation frames: the
@@ -37,6 +37,7 @@ from stent_instantiation.detect.candidates import (
     CANDIDATE_FEATURES,
     CandidateModel,
 )
+from stent_instantiation.evaluation.detection_metrics import match_markers
 from stent_instantiation.io.file_hash import sha256_of
 from stent_instantiation.io.onnx_model import model_metadata
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
@@ -92,22 +93,15 @@ def candidate_conditions(network_path: Path = DEFAULT_MODEL_PATH) -> FrameCondit
 
 
 def _match(uv: np.ndarray, truth: np.ndarray, radius_px: float) -> np.ndarray:
-    """``(N,)`` bool: greedy nearest matching of detections to true centres."""
+    """``(N,)`` bool: the detections matched one to one to a true centre within the gate.
+
+    The evaluation's matching
+    (:func:`~stent_instantiation.evaluation.detection_metrics.match_markers`), so that a
+    candidate's label is what the held-out metrics would count.
+    """
     positive = np.zeros(len(uv), dtype=bool)
-    if len(uv) == 0 or len(truth) == 0:
-        return positive
-    d = np.linalg.norm(uv[:, None, :] - truth[None, :, :], axis=2)
-    order = np.argsort(d, axis=None)
-    used_det = np.zeros(len(uv), dtype=bool)
-    used_true = np.zeros(len(truth), dtype=bool)
-    for flat in order:
-        i, j = divmod(int(flat), len(truth))
-        if d[i, j] > radius_px:
-            break
-        if used_det[i] or used_true[j]:
-            continue
-        used_det[i] = used_true[j] = True
-        positive[i] = True
+    pi, _, _ = match_markers(uv, truth, radius_px)
+    positive[pi] = True
     return positive
 
 
