@@ -202,6 +202,13 @@ def main() -> int:
         help="each node thread's executor (bringup --node-executor)",
     )
     parser.add_argument(
+        "--no-intra-process",
+        dest="intra_process",
+        action="store_false",
+        help="messages between the nodes over DDS (bringup --no-intra-process; default: "
+        "handed over in the process)",
+    )
+    parser.add_argument(
         "--graph-env",
         action="append",
         default=[],
@@ -286,6 +293,7 @@ def run_one_process(args: Any, params_file: Path, ros: list, images: list, carm:
         ros_arguments=ros,
         record=("target_paths",),
         node_executor=args.node_executor,
+        intra_process=args.intra_process,
         measure_cpu=True,
         keep_messages=False,
     ) as g:
@@ -334,7 +342,7 @@ def run_one_process(args: Any, params_file: Path, ros: list, images: list, carm:
         "graph_ms": 1e3 * (proc - harness) / n,
     }
     return {
-        "label": f"one process, 4 nodes ({args.node_executor} executors)",
+        "label": f"one process, 4 nodes ({args.node_executor} executors, {_hops(args)})",
         "lat": lat,
         "wall": wall,
         "stages": stages,
@@ -357,7 +365,9 @@ def run_two_processes(
         **_env_pairs(args.graph_env),
     }
     cmd = [str(BRINGUP), "--params", str(params_file)]
-    cmd += ["--node-executor", args.node_executor, "--ros-args", *ros]
+    cmd += ["--node-executor", args.node_executor]
+    cmd += [] if args.intra_process else ["--no-intra-process"]
+    cmd += ["--ros-args", *ros]
     log = tempfile.TemporaryFile("w+")
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
@@ -400,7 +410,8 @@ def run_two_processes(
     }
     ingest = delta.get("/fluoro_ingest", {})
     return {
-        "label": f"two processes, driver and bringup ({args.node_executor} executors)",
+        "label": f"two processes, driver and bringup ({args.node_executor} executors, "
+        f"{_hops(args)})",
         "lat": lat,
         "wall": wall,
         "stages": {},
@@ -412,6 +423,11 @@ def run_two_processes(
         "graph_env": _env_pairs(args.graph_env),
         "driver_env": _env_pairs(args.driver_env),
     }
+
+
+def _hops(args: Any) -> str:
+    """How the nodes pass messages, for the table's label."""
+    return "intra-process hand-off" if args.intra_process else "DDS between the nodes"
 
 
 def cpu_rows(cpu: dict, net_cpu: float) -> list[tuple[str, float]]:

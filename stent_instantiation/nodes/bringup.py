@@ -55,6 +55,7 @@ from rclpy.parameter import Parameter
 from stent_instantiation.io.resources import config_dir
 from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
 from stent_instantiation.nodes.graft_mesh import GraftMeshNode
+from stent_instantiation.nodes.intra_process import IntraProcessBus
 from stent_instantiation.nodes.marker_segmentation import MarkerSegmentationNode
 from stent_instantiation.nodes.pipeline_node import PipelineNode
 from stent_instantiation.nodes.script_boundary import (
@@ -159,9 +160,15 @@ def create_pipeline(
     names: Sequence[str] | None = None,
     namespace: str | None = None,
     autostart: bool | None = None,
+    intra_process: bool = True,
     **kwargs: Any,
 ) -> list[PipelineNode]:
     """The graph's nodes (all, or ``names``, upstream first), created in ``context``.
+
+    ``intra_process`` (default True): the nodes share one
+    :class:`~stent_instantiation.nodes.intra_process.IntraProcessBus`, so a message from
+    one to another is handed over in the process, not through DDS (docs/ros.md,
+    "Intra-process hand-off"); False: every message goes over DDS.
 
     A node that fails to start (bad design file, say) destroys the ones already made and
     re-raises. ``namespace`` (e.g. ``"/cath1"``; None or ``""``: the root, or whatever a
@@ -180,6 +187,8 @@ def create_pipeline(
     if autostart is not None:
         overrides = list(kwargs.get("parameter_overrides") or [])
         kwargs["parameter_overrides"] = [*overrides, Parameter("autostart", value=autostart)]
+    if intra_process:
+        kwargs["intra_process_bus"] = IntraProcessBus()
     nodes: list[PipelineNode] = []
     try:
         for name in names or NODE_CLASSES:
@@ -391,7 +400,12 @@ def run_bringup(args: argparse.Namespace) -> int:
     lifecycle = getattr(args, "lifecycle", "auto")
     nodes: list[PipelineNode] = []
     try:
-        nodes = create_pipeline(names=args.nodes, namespace=args.namespace, autostart=False)
+        nodes = create_pipeline(
+            names=args.nodes,
+            namespace=args.namespace,
+            autostart=False,
+            intra_process=getattr(args, "intra_process", True),
+        )
         if lifecycle == "auto":
             drive_lifecycle(nodes, BRINGUP_TRANSITIONS)
     except Exception:
@@ -458,6 +472,13 @@ def add_bringup_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--threads", type=int, default=4, help="MultiThreadedExecutor threads (default 4)"
+    )
+    parser.add_argument(
+        "--no-intra-process",
+        dest="intra_process",
+        action="store_false",
+        help="send every message between the nodes over DDS (default: handed over in the "
+        'process; docs/ros.md, "Intra-process hand-off")',
     )
     parser.add_argument(
         "--ros-args",

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_adapters import image_to_msg, msg_to_image, stamp_to_seconds
@@ -69,6 +70,7 @@ from stent_instantiation.nodes.carm_source import (
     CArmSource,
     stamp_key,
 )
+from stent_instantiation.nodes.intra_process import cdr_stamp
 from stent_instantiation.nodes.pipeline_node import (
     RELIABLE_QOS,
     FrameRejectedError,
@@ -197,8 +199,13 @@ class FluoroIngestNode(PipelineNode):
         )
         self.subscribe(Image, "fluoro/image_raw", self._on_image, qos)
         self.get_logger().info(f"intrinsics from {self.camera_info_sub.topic_name}")
-        self.subscribe(Path, "stent/centerline", self._on_done, RELIABLE_QOS, frames=False)
-        self._hold_timer = self.create_timer(HOLD_TICK_S, self._on_hold_timer, autostart=False)
+        # Only the stamp is read: taken as CDR bytes, not deserialised (a long Path).
+        self.subscribe(
+            Path, "stent/centerline", self._on_done, RELIABLE_QOS, frames=False, raw=True
+        )
+        self._hold_timer = self.create_timer(
+            HOLD_TICK_S, self.serialised(self._on_hold_timer), autostart=False
+        )
 
     def camera_info_topic_name(self) -> str:
         """The CameraInfo topic: an explicit remap of ``fluoro/camera_info``, else the sibling.
@@ -240,8 +247,13 @@ class FluoroIngestNode(PipelineNode):
         }
 
     # ------------------------------------------------------------------ callbacks
-    def _on_done(self, msg: Path) -> None:
-        self._in_flight.pop((msg.header.stamp.sec, msg.header.stamp.nanosec), None)
+    def _on_done(self, data: bytes) -> None:
+        """A frame's centreline came out (serialised ``nav_msgs/Path``): it left the graph."""
+        key = cdr_stamp(data)
+        if key is None:  # not little-endian CDR: read it the slow way
+            msg = deserialize_message(data, Path)
+            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self._in_flight.pop(key, None)
 
     def _behind(self) -> bool:
         now = time.monotonic()

@@ -36,6 +36,7 @@ bug), STALE (no input frame yet, or none during the last
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -50,6 +51,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.lifecycle import (
     LifecycleNode,
     LifecyclePublisher,
@@ -76,6 +78,11 @@ from msg_adapters import (
 )
 from stent_instantiation.errors import StentInstantiationError
 from stent_instantiation.io.resources import DEFAULT_CARM
+from stent_instantiation.nodes.intra_process import (
+    IntraProcessBus,
+    IntraProcessPublisher,
+    LocalSubscription,
+)
 from stent_instantiation.stopwatch import elapsed_ms
 
 if TYPE_CHECKING:  # pragma: no cover - carm_source imports this module
@@ -265,6 +272,9 @@ class PipelineNode(LifecycleNode):
     Args:
         node_name: the node's name.
         params: the node's own parameters (:data:`COMMON_PARAMS` are added).
+        intra_process_bus: the bus of the nodes composed in this process
+            (:mod:`stent_instantiation.nodes.intra_process`; ``create_pipeline`` makes one):
+            the node's outputs go to their local subscribers without DDS. None: DDS only.
         **kwargs: passed to ``rclpy.node.Node`` (``context``, ``namespace``,
             ``parameter_overrides``, ...).
 
@@ -278,7 +288,18 @@ class PipelineNode(LifecycleNode):
 
     DIAGNOSTIC_TASK = "frames"
 
-    def __init__(self, node_name: str, params: Sequence[Param], **kwargs: Any) -> None:
+    def __init__(
+        self,
+        node_name: str,
+        params: Sequence[Param],
+        intra_process_bus: IntraProcessBus | None = None,
+        **kwargs: Any,
+    ) -> None:
+        # Every callback of the node holds it: with intra-process hand-off a frame runs in
+        # the upstream node's thread while this node's executor may run a timer.
+        self._callback_lock = threading.RLock()
+        self.intra_process_bus = intra_process_bus
+        self._local_subs: list[LocalSubscription] = []
         super().__init__(node_name, **kwargs)
         self._params = {p.name: p for p in (*COMMON_PARAMS, *params)}
         for p in self._params.values():
@@ -291,7 +312,7 @@ class PipelineNode(LifecycleNode):
         self._entities: list[Any] = []  # publishers and subscriptions made in configure
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RELIABLE_QOS)
         self._diag_timer = self.create_timer(
-            self.param("diagnostics_period_s"), self.publish_diagnostics
+            self.param("diagnostics_period_s"), self.serialised(self.publish_diagnostics)
         )
         self._last_stamp: Any = None
         self._last_input = -math.inf  # time.monotonic() of the last frame
@@ -301,6 +322,41 @@ class PipelineNode(LifecycleNode):
             change.callback = self._guarded(change.callback)
         if self.param("autostart"):
             self.autostart()
+
+    def serialised(self, callback: Callable[..., Any]) -> Callable[..., Any]:
+        """``callback`` holding the node's callback lock (and the bus's turn, if any).
+
+        The node's callbacks never run at the same time, whichever thread calls them;
+        messages they publish to local subscribers are delivered once the lock is
+        released (:meth:`IntraProcessBus.leave`).
+        """
+        lock = self._callback_lock
+
+        def run(*args: Any) -> Any:
+            bus = self.intra_process_bus
+            if bus is None:
+                with lock:
+                    return callback(*args)
+            bus.enter()
+            try:
+                with lock:
+                    return callback(*args)
+            finally:
+                bus.leave()
+
+        return run
+
+    def destroy_node(self) -> None:
+        """Leave the intra-process bus, then destroy the node."""
+        self._leave_bus()
+        super().destroy_node()
+
+    def _leave_bus(self) -> None:
+        bus = self.intra_process_bus
+        if bus is not None:
+            for local in self._local_subs:
+                bus.unregister(local)
+        self._local_subs.clear()
 
     # ------------------------------------------------------------------ lifecycle
     @staticmethod
@@ -339,45 +395,51 @@ class PipelineNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``configure``: validate the parameters and run :meth:`configure`."""
-        self.configure_error = None
-        try:
-            self.check_choices()
-            self.configure()
-        except Exception as exc:  # refused: back to unconfigured, the reason logged
-            self.configure_error = exc
-            self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
-            self._release_all()
-            return TransitionCallbackReturn.FAILURE
-        self.configured = True
-        return super().on_configure(state)
+        with self._callback_lock:
+            self.configure_error = None
+            try:
+                self.check_choices()
+                self.configure()
+            except Exception as exc:  # refused: back to unconfigured, the reason logged
+                self.configure_error = exc
+                self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+                self._release_all()
+                return TransitionCallbackReturn.FAILURE
+            self.configured = True
+            return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``activate``: enable the lifecycle publishers and start processing frames."""
-        result = super().on_activate(state)
-        self.active = result == TransitionCallbackReturn.SUCCESS
-        self.on_transition()
-        return result
+        with self._callback_lock:
+            result = super().on_activate(state)
+            self.active = result == TransitionCallbackReturn.SUCCESS
+            self.on_transition()
+            return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``deactivate``: stop processing; every loaded state is kept."""
-        self.active = False
-        self.on_transition()
-        return super().on_deactivate(state)
+        with self._callback_lock:
+            self.active = False
+            self.on_transition()
+            return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``cleanup``: destroy the topics and drop what ``configure`` loaded."""
-        self._release_all()
-        return super().on_cleanup(state)
+        with self._callback_lock:
+            self._release_all()
+            return super().on_cleanup(state)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``shutdown`` (from any state): stop and release everything."""
-        self.active = False
-        if self.configured:
-            self._release_all()
-        return super().on_shutdown(state)
+        with self._callback_lock:
+            self.active = False
+            if self.configured:
+                self._release_all()
+            return super().on_shutdown(state)
 
     def _release_all(self) -> None:
         self.active = False
+        self._leave_bus()
         for entity in reversed(self._entities):
             if isinstance(entity, LifecyclePublisher):
                 self.destroy_lifecycle_publisher(entity)
@@ -391,8 +453,27 @@ class PipelineNode(LifecycleNode):
         self.configured = False
 
     def output(self, msg_type: Any, topic: str, qos: QoSProfile) -> LifecyclePublisher:
-        """A lifecycle publisher (publishes only while active), released on cleanup."""
-        pub = self.create_lifecycle_publisher(msg_type, topic, qos)
+        """A lifecycle publisher (publishes only while active), released on cleanup.
+
+        With an intra-process bus, an :class:`IntraProcessPublisher` (local subscribers
+        get the message directly; DDS only when someone else listens).
+        """
+        bus = self.intra_process_bus
+        if bus is None:
+            pub = self.create_lifecycle_publisher(msg_type, topic, qos)
+        else:  # as LifecycleNode.create_lifecycle_publisher, with our publisher class
+            handler: list[IntraProcessPublisher] = []
+            events = PublisherEventCallbacks(matched=lambda info: handler[0].on_matched(info))
+            pub = self.create_publisher(
+                msg_type,
+                topic,
+                qos,
+                event_callbacks=events,
+                publisher_class=IntraProcessPublisher,
+            )
+            pub.attach(bus)
+            handler.append(pub)
+            self._managed_entities.add(pub)
         if self.active:  # made while active (a new design's topics): enable it now
             pub.on_activate(None)
         self._entities.append(pub)
@@ -411,23 +492,31 @@ class PipelineNode(LifecycleNode):
         callback: Callable[[Any], None],
         qos: QoSProfile,
         frames: bool = True,
+        raw: bool = False,
     ) -> Any:
         """A subscription released on cleanup; ``frames``: processed only while active.
+
+        ``raw``: the callback takes the serialised CDR bytes (rclpy's ``raw=True``).
 
         A message of a ``frames`` input that arrives while the node is not active is
         counted (``stats.inactive``, the ``frames_inactive`` diagnostic value) and dropped.
         """
-        if frames:
-            inner = callback
+        bus = self.intra_process_bus
+        local: list[LocalSubscription] = []  # set once the subscription exists
 
-            def callback(msg: Any) -> None:
-                if self.active:
-                    inner(msg)
-                else:
-                    self.stats.inactive += 1
+        def receive(msg: Any) -> None:
+            if local and not bus.handing_off and local[0].is_copy(msg):
+                return  # the DDS copy of a message handed to this node already
+            if frames and not self.active:
+                self.stats.inactive += 1
+                return
+            callback(msg)
 
-        sub = self.create_subscription(msg_type, topic, callback, qos)
+        sub = self.create_subscription(msg_type, topic, self.serialised(receive), qos, raw=raw)
         self._entities.append(sub)
+        if bus is not None:
+            local.append(bus.register(self, sub))
+            self._local_subs.append(local[0])
         return sub
 
     # ------------------------------------------------------------------ parameters
@@ -454,7 +543,8 @@ class PipelineNode(LifecycleNode):
         if not values or not self.configured:  # unconfigured: read at configure
             return SetParametersResult(successful=True)
         try:
-            self.apply_parameters(values)
+            with self._callback_lock:
+                self.apply_parameters(values)
         except Exception as exc:  # a refused change must not kill the node
             return SetParametersResult(successful=False, reason=f"{exc}")
         return SetParametersResult(successful=True)

@@ -125,6 +125,8 @@ class GraphHarness:
             this process neither deserialises them nor keeps a growing heap of message
             objects, whose full garbage collections (100-160 ms at 300 frames, measured)
             would show up as latency.
+        intra_process: the nodes created here hand messages to each other in the process
+            (``create_pipeline``'s option, the default); False: over DDS.
     """
 
     def __init__(
@@ -140,6 +142,7 @@ class GraphHarness:
         node_executor: str = "single",
         measure_cpu: bool = False,
         keep_messages: bool = True,
+        intra_process: bool = True,
     ) -> None:
         self._owns_context = context is None
         self.target_names = tuple(target_names)
@@ -151,9 +154,14 @@ class GraphHarness:
                 args=ros_args(params_file, ros_arguments),
             )
         self.nodes: list[PipelineNode] = (
-            [] if nodes == () else create_pipeline(self.context, names=nodes, namespace=namespace)
+            []
+            if nodes == ()
+            else create_pipeline(
+                self.context, names=nodes, namespace=namespace, intra_process=intra_process
+            )
         )
         self.callback_cpu_s: dict[str, float] = {n.get_name(): 0.0 for n in self.nodes}
+        self._nested_cpu = threading.local()  # CPU of callbacks nested in the running one
         if measure_cpu:
             for node in self.nodes:
                 self._hook_cpu(node)
@@ -218,16 +226,23 @@ class GraphHarness:
         """
         name = node.get_name()
         lock = threading.Lock()
+        nested = self._nested_cpu
 
         def timed(callback: Any) -> Any:
             def run(*args: Any) -> Any:
+                # Exclusive time: a callback handed a message in the process runs inside
+                # the publisher's callback (intra-process bus); it is booked to its own
+                # node, not to both.
                 t0 = time.thread_time()
+                outer, nested.s = getattr(nested, "s", 0.0), 0.0
                 try:
                     return callback(*args)
                 finally:
                     dt = time.thread_time() - t0
+                    own = dt - nested.s
+                    nested.s = outer + dt
                     with lock:
-                        self.callback_cpu_s[name] += dt
+                        self.callback_cpu_s[name] += own
 
             return run
 
