@@ -437,7 +437,8 @@ def cpu_rows(cpu: dict, net_cpu: float) -> list[tuple[str, float]]:
         rows.append((f"{name} callbacks", ms))
     for name, ms in cpu.get("thread_ms", {}).items():
         if name != "graph_harness":
-            rows.append((f"{name} thread (callbacks + executor)", ms))
+            # with the hand-off, a frame's later stages run in the ingest node's thread
+            rows.append((f"{name} thread (its executor and the callbacks it runs)", ms))
     if "other_threads_ms" in cpu:
         rows.append(
             ("other threads of the graph (onnxruntime worker, DDS)", cpu["other_threads_ms"])

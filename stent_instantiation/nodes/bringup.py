@@ -2,9 +2,12 @@
 
 ``stent-instantiation bringup --params config/pipeline.yaml`` composes ``fluoro_ingest``,
 ``marker_segmentation``, ``segment_pose`` and ``graft_mesh`` in one process, each node on
-its own thread with its own single-threaded executor (:class:`PerNodeExecutors`; the
-stages of consecutive frames overlap), or on one ``MultiThreadedExecutor``
-(``--executor multi``). Every node also runs alone
+its own thread with its own single-threaded executor (:class:`PerNodeExecutors`), or on
+one ``MultiThreadedExecutor`` (``--executor multi``). The nodes hand messages to each
+other in the process (:mod:`stent_instantiation.nodes.intra_process`; a frame's whole
+chain runs in the ingest node's thread), DDS only carrying what subscribers outside the
+process need; ``--no-intra-process``: every message over DDS, the stages of consecutive
+frames overlapping on the nodes' threads. Every node also runs alone
 as its own console script (``ros2 run stent_instantiation segment_pose --ros-args
 --params-file config/pipeline.yaml``); separate processes talk over DDS.
 
