@@ -288,7 +288,9 @@ class GraftMeshNode(PipelineNode):
         self.stats.add_latency("shape", elapsed_ms(t0))
         self._report_failed_after_shape(checked, msg.header.stamp)
         shape = checked.shape
+        t_paths = time.perf_counter()
         self._publish_paths(shape, to_out, msg.header.stamp, frame)
+        self.stats.add_latency("paths", elapsed_ms(t_paths))
         now = time.monotonic()
         if now - self._last_mesh_time >= self.param("mesh_period_s"):
             self._last_mesh_time = now

@@ -39,6 +39,7 @@ nothing.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -85,6 +86,7 @@ from stent_instantiation.pose.radial_scale import RadialScaleConfig
 from stent_instantiation.pose.smoothing import PoseSmoother
 from stent_instantiation.pose.status import SegmentStatus
 from stent_instantiation.shape.builder import ShapeError
+from stent_instantiation.stopwatch import elapsed_ms
 
 PARAMS = (
     design_file_param(),
@@ -343,6 +345,7 @@ class SegmentPoseNode(PipelineNode):
             raise FrameRejectedError("no stent segment could be posed from the markers")
         self._previous = cls
         stamp = msg.header.stamp
+        t_refine = time.perf_counter()
         refined = refine_segment_poses(
             self._design,
             carm,
@@ -361,6 +364,8 @@ class SegmentPoseNode(PipelineNode):
             self._previous = None
             self._reset_tracking()
             raise FrameRejectedError(str(exc)) from exc
+        self.stats.add_latency("refine", elapsed_ms(t_refine))
+        t_publish = time.perf_counter()
         if tracker is not None and tracker.state.locked:
             tracker.set_radial_scale(refined.radial_scale)
         for s in statuses:
@@ -404,6 +409,7 @@ class SegmentPoseNode(PipelineNode):
                 failed=encoding,
             )
         )
+        self.stats.add_latency("publish", elapsed_ms(t_publish))  # smoothing and messages
         return True
 
     def _status_msg(

@@ -29,7 +29,9 @@ vertices moved, so its topology and labels are those of
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -101,18 +103,29 @@ class Shape:
     Attributes:
         segments: per-segment poses (continuity-corrected, failed ones interpolated).
         markers_mm: ``(n, m, 3)`` the design markers placed with their segment's pose.
-        mesh: the deployed mesh (graft with holes, stents, markers).
         centerline_mm: ``(K, 3)`` centreline path, every 1 mm from the distal end.
         targets: one per fenestration and scallop.
-        timings_ms: time of each step.
+        timings_ms: time of each step (``mesh`` once :attr:`mesh` has been read).
+        mesh: the deployed mesh (graft with holes, stents, markers), placed when first
+            read: a frame whose mesh is not published (the ``graft_mesh`` node sends one
+            every ``mesh_period_s``) does not pay for moving its vertices.
     """
 
     segments: tuple[SegmentPose, ...]
     markers_mm: np.ndarray
-    mesh: StentGraftMesh
     centerline_mm: np.ndarray
     targets: tuple[Target, ...]
     timings_ms: dict[str, float]
+    place_mesh: Callable[[], StentGraftMesh] = field(repr=False, compare=False)
+
+    @cached_property
+    def mesh(self) -> StentGraftMesh:
+        """The deployed mesh (placed on first access, then kept)."""
+        watch = Stopwatch()
+        mesh = self.place_mesh()
+        watch.lap("mesh")
+        self.timings_ms.update(watch.ms)
+        return mesh
 
 
 class ShapeBuilder:
@@ -202,7 +215,8 @@ class ShapeBuilder:
         points are placed as ``R diag(s, s, 1) p + t``; a gap circle's radius scale is
         interpolated linearly between its two segments, like its centre. ``timings_ms``
         of the result: the steps ``interpolate`` (with the input checks),
-        ``continuity``, ``mesh`` and ``targets``.
+        ``continuity`` and ``targets`` (``mesh`` is added when :attr:`Shape.mesh` is
+        first read).
 
         Raises:
             ShapeError: wrong shapes, or no segment with a usable pose.
@@ -220,15 +234,17 @@ class ShapeBuilder:
         watch.lap("continuity")
 
         frames = _Frames(self.design, R, t, scale)
-        mesh, markers_mm = self._placed_mesh(frames)
-        watch.lap("mesh")
-
+        markers_mm = (
+            np.einsum("nij,nmj->nmi", frames.RS, self._markers_design_local) + t[:, None, :]
+        )
         centerline, targets = self._targets(frames)
         watch.lap("targets")
         segments = tuple(
             SegmentPose(i, R[i], t[i], status[i], correction[i], float(scale[i])) for i in range(n)
         )
-        return Shape(segments, markers_mm, mesh, centerline, targets, watch.ms)
+        return Shape(
+            segments, markers_mm, centerline, targets, watch.ms, lambda: self._placed_mesh(frames)
+        )
 
     # ------------------------------------------------------------------ steps
     def _checked(
@@ -269,12 +285,11 @@ class ShapeBuilder:
             raise ShapeError("no stent segment has a usable pose: cannot instantiate the graft")
         return R, t, scale, status, usable
 
-    def _placed_mesh(self, frames: _Frames) -> tuple[StentGraftMesh, np.ndarray]:
-        """The reference mesh moved to the poses of ``frames``, and the design markers.
+    def _placed_mesh(self, frames: _Frames) -> StentGraftMesh:
+        """The reference mesh moved to the poses of ``frames``.
 
-        Returns the deployed mesh (graft through the gap circles; stents and marker boxes
-        rigidly with their segment, box centres with its radial scale) and ``markers_mm
-        (n, m, 3)``.
+        The deployed mesh: graft through the gap circles; stents and marker boxes rigidly
+        with their segment, box centres with its radial scale.
         """
         R, t, scale, RS = frames.R, frames.t, frames.scale, frames.RS
         graft_v = self._graft.apply(frames)
@@ -310,8 +325,7 @@ class ShapeBuilder:
             markers,
             self.reference_mesh.resolution,
         )
-        markers_mm = np.einsum("nij,nmj->nmi", RS, self._markers_design_local) + t[:, None, :]
-        return mesh, markers_mm
+        return mesh
 
     def _targets(self, frames: _Frames) -> tuple[np.ndarray, tuple[Target, ...]]:
         """The centreline ``(K, 3)`` (every 1 mm) and one target per hole, placed by ``frames``.

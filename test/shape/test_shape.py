@@ -292,3 +292,27 @@ def test_gap_vertices_follow_the_circles_of_gap_frames(design) -> None:
         np.testing.assert_allclose(shape.mesh.graft.vertices[idx], expected, rtol=0, atol=1e-9)
         checked += len(idx)
     assert checked > 0
+
+
+def test_the_mesh_is_placed_on_first_read_only(design, builder, monkeypatch) -> None:
+    R0 = Rotation.from_euler("xyz", [10, 25, -40], degrees=True).as_matrix()
+    R, t = rigid_poses(design, R0)
+    calls = []
+    placed = ShapeBuilder._placed_mesh
+
+    def counting(self, frames):
+        calls.append(1)
+        return placed(self, frames)
+
+    monkeypatch.setattr(ShapeBuilder, "_placed_mesh", counting)
+    shape = builder.build(R, t, OK)
+    assert calls == [] and "mesh" not in shape.timings_ms  # paths and centreline only
+    assert len(shape.targets) == len(design.holes) and len(shape.centerline_mm) > 10
+    graft = shape.mesh.graft.vertices
+    assert shape.mesh.graft.vertices is graft and calls == [1]  # placed once, then kept
+    assert shape.timings_ms["mesh"] >= 0.0
+    np.testing.assert_allclose(
+        graft,
+        builder.reference_mesh.graft.vertices @ R0.T + np.array([5.0, -8.0, 780.0]),
+        atol=1e-9,
+    )
