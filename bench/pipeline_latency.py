@@ -139,14 +139,22 @@ def standard_reference(params: dict[str, Any], feeds: list[dict]) -> Any:
     return session, outputs, [{name: next(iter(f.values()))} for f in feeds[::step]]
 
 
-def time_network(session: Any, outputs: list[str], feeds: list[dict]) -> np.ndarray:
-    """``(n, 2)``: wall ms and process CPU ms of one ``session.run`` per feed (one warm-up)."""
+def time_network(
+    session: Any, outputs: list[str], feeds: list[dict], period_s: float = 0.0
+) -> np.ndarray:
+    """``(n, 2)``: wall ms and process CPU ms of one ``session.run`` per feed (one warm-up).
+
+    ``period_s`` > 0: one run every ``period_s`` (idle in between, as in a stream) instead
+    of back to back.
+    """
     session.run(outputs, feeds[0])
     out = np.empty((len(feeds), 2))
     for k, feed in enumerate(feeds):
         c0, t0 = time.process_time(), time.perf_counter()
         session.run(outputs, feed)
         out[k] = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
+        if period_s > 0.0:
+            time.sleep(max(0.0, period_s - (time.perf_counter() - t0)))
     return out
 
 
@@ -276,6 +284,15 @@ def main() -> int:
     finally:
         os.unlink(overrides.name)
     net_after = time_network(session, outputs, feeds)
+    # The same network paced at the stream's rate (60 runs): what idle time between frames
+    # costs it (power management, waking its threads); not the ratios' reference.
+    args.paced_ms = float(
+        np.median(
+            time_network(
+                session, outputs, feeds[:: max(1, len(feeds) // 60)], period_s=1.0 / args.fps
+            )[:, 0]
+        )
+    )
     if standard:
         std_times.append(time_network(*standard))
     args.standard_ms = float(np.median(np.concatenate(std_times)[:, 0])) if std_times else None
@@ -478,6 +495,12 @@ def report(args: Any, run: dict, net_before: np.ndarray, net_after: np.ndarray, 
         f"{np.median(net_after[:, 0]):.1f} ms after; p50 of both {ref:.1f} ms (CPU "
         f"{net_cpu:.1f} ms per run)"
     )
+    in_graph = run["stages"].get("marker_segmentation", {}).get("detect_network_p50_ms")
+    print(
+        f"the network alone paced at {args.fps:g} fps (one run per frame period, idle in "
+        f"between): p50 {args.paced_ms:.1f} ms = {args.paced_ms / ref:.2f} x the reference"
+        + (f"; inside the graph: p50 {in_graph:.1f} ms" if in_graph else "")
+    )
     if args.standard_ms is not None:
         print(
             "machine reference: a standard U-Net 16-32-64-128 (same session options, same "
@@ -533,6 +556,7 @@ def report(args: Any, run: dict, net_before: np.ndarray, net_after: np.ndarray, 
                     "latency_ms": {"p50": p50, "p95": p95, "p99": p99},
                     "latency_per_frame_ms": [None if not np.isfinite(x) else float(x) for x in lat],
                     "network_p50_ms": ref,
+                    "network_paced_p50_ms": args.paced_ms,
                     "network_cpu_ms": net_cpu,
                     "standard_unet_p50_ms": args.standard_ms,
                     "lost": lost,
