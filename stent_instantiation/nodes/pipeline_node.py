@@ -463,7 +463,9 @@ class PipelineNode(LifecycleNode):
             pub = self.create_lifecycle_publisher(msg_type, topic, qos)
         else:  # as LifecycleNode.create_lifecycle_publisher, with our publisher class
             handler: list[IntraProcessPublisher] = []
-            events = PublisherEventCallbacks(matched=lambda info: handler[0].on_matched(info))
+            events = PublisherEventCallbacks(
+                matched=lambda info: handler[0].on_matched(info) if handler else None
+            )
             pub = self.create_publisher(
                 msg_type,
                 topic,
