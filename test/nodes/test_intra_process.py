@@ -1,6 +1,6 @@
 """Intra-process hand-off (nodes/intra_process.py): the bus alone, then the graph with it.
 
-The graph tests run in domains 198-200 (DDS on loopback).
+The ROS tests run in domains 198-201 (DDS on loopback).
 """
 
 from __future__ import annotations
@@ -236,3 +236,41 @@ def test_a_late_joiner_of_a_latched_topic_gets_the_newest_message(bag_frames) ->
         assert got, "the late joiner got no centreline"
         assert stamp_key(got[-1].header) == keys[-1]  # the newest frame's
         assert bus.published_on_dds == 1
+
+
+def test_a_node_serialises_its_callbacks_and_parameter_changes_across_threads() -> None:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
+
+    context = Context()
+    rclpy.init(context=context, domain_id=201)
+    node = FluoroIngestNode(context=context)
+    try:
+        inside, release, done = threading.Event(), threading.Event(), threading.Event()
+
+        def hold() -> None:  # a frame running in another node's thread, say
+            inside.set()
+            release.wait(5.0)
+
+        holder = threading.Thread(target=node.serialised(hold))
+        holder.start()
+        assert inside.wait(5.0)
+
+        def change() -> None:
+            node.set_parameters([Parameter("in_flight_timeout_s", value=0.25)])
+            done.set()
+
+        changer = threading.Thread(target=change)
+        changer.start()
+        assert not done.wait(0.3)  # waits for the running callback
+        release.set()
+        assert done.wait(5.0)
+        holder.join(5.0)
+        changer.join(5.0)
+        assert node.param("in_flight_timeout_s") == 0.25
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
