@@ -34,13 +34,18 @@ WARN (once) suggesting a longer ``camera_info_wait_s``. The intrinsics used go o
 Back-pressure: a frame is in flight from its publication here until an output with its
 stamp arrives on ``stent/centerline`` (the mesh node's last output of a frame), or
 ``in_flight_timeout_s`` passes. With ``max_in_flight`` frames in flight, a new frame is
-dropped and counted instead of queueing latency.
+dropped and counted instead of queueing latency. A frame that waited in this node's
+reader queue for ``max_in_flight`` frame periods or more (the median interval of the
+last arrivals), or longer than ``in_flight_timeout_s``, is dropped and counted too: with
+the intra-process hand-off the graph processes one frame at a time in this node's
+thread, so a slow frame makes the next ones wait here rather than in flight (DDS's
+reception time of each image, rclpy's ``MessageInfo``).
 """
 
 from __future__ import annotations
 
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Mapping
 from typing import Any
 
@@ -101,11 +106,18 @@ PARAMS = (
         bounds=(1, 100),
         read_only=True,
     ),
-    Param("max_in_flight", 3, "frames in the graph before new ones are dropped", bounds=(1, 64)),
+    Param(
+        "max_in_flight",
+        3,
+        "frames in the graph before new ones are dropped; a frame that waited this many frame "
+        "periods in the reader queue is dropped too",
+        bounds=(1, 64),
+    ),
     Param(
         "in_flight_timeout_s",
         0.5,
-        "a frame without output after this long no longer counts as in flight (s)",
+        "a frame without output after this long no longer counts as in flight; one that "
+        "waited longer in the reader queue is dropped (s)",
         bounds=(0.01, 60.0),
     ),
     Param(
@@ -165,6 +177,10 @@ def camera_info_topic(image_topic: str) -> str:
     return f"{parent}/camera_info" if parent else "camera_info"
 
 
+#: Receptions whose intervals give the frame period of the queue-wait test.
+PERIOD_FRAMES = 8
+
+
 class FluoroIngestNode(PipelineNode):
     """The ingest node (module docstring)."""
 
@@ -172,6 +188,7 @@ class FluoroIngestNode(PipelineNode):
 
     def __init__(self, **kwargs: Any) -> None:
         self._in_flight: OrderedDict[tuple[int, int], float] = OrderedDict()
+        self._arrivals: deque[int] = deque(maxlen=PERIOD_FRAMES + 1)  # DDS reception, ns
         self._sync = CameraInfoSync(KEPT_CAMERA_INFOS, MAX_HELD_IMAGES)
         self._hold_timer: Any = None
         self._warned: set[str] = set()
@@ -197,7 +214,7 @@ class FluoroIngestNode(PipelineNode):
         self.camera_info_sub = self.subscribe(
             CameraInfo, info_topic, self._on_camera_info, qos, frames=False
         )
-        self.subscribe(Image, "fluoro/image_raw", self._on_image, qos)
+        self.subscribe(Image, "fluoro/image_raw", self._on_image, qos, with_info=True)
         self.get_logger().info(f"intrinsics from {self.camera_info_sub.topic_name}")
         # Only the stamp is read: taken as CDR bytes, not deserialised (a long Path).
         self.subscribe(
@@ -224,6 +241,7 @@ class FluoroIngestNode(PipelineNode):
             self.destroy_timer(self._hold_timer)
             self._hold_timer = None
         self._in_flight.clear()
+        self._arrivals.clear()
         self._sync.clear()
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
@@ -263,8 +281,29 @@ class FluoroIngestNode(PipelineNode):
         # a held image is in the graph too
         return len(self._in_flight) + self._sync.pending >= self.param("max_in_flight")
 
-    def _on_image(self, msg: Image) -> None:
-        if self._behind():
+    def waited_too_long(self, info: Any, now_ns: int | None = None) -> bool:
+        """Whether a frame received at ``info["received_timestamp"]`` waited too long.
+
+        Too long: ``max_in_flight`` frame periods (the median interval of the last
+        :data:`PERIOD_FRAMES` receptions) or more, or longer than ``in_flight_timeout_s``.
+        False without a reception time (0: the middleware gives none).
+        """
+        received = int((info or {}).get("received_timestamp", 0) or 0)
+        if received <= 0:
+            return False
+        arrivals = self._arrivals
+        if not arrivals or received > arrivals[-1]:
+            arrivals.append(received)
+        waited_s = ((time.time_ns() if now_ns is None else now_ns) - received) * 1e-9
+        if waited_s > self.param("in_flight_timeout_s"):
+            return True
+        if len(arrivals) < 4:
+            return False
+        period_s = float(np.median(np.diff(np.asarray(arrivals, dtype=np.int64)))) * 1e-9
+        return period_s > 0.0 and waited_s >= self.param("max_in_flight") * period_s
+
+    def _on_image(self, msg: Image, info: Any = None) -> None:
+        if self._behind() or self.waited_too_long(info):
             self.drop()
             return
         key = stamp_key(msg.header.stamp)

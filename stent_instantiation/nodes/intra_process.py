@@ -38,6 +38,7 @@ callback on its own executor thread never runs during a frame handed to it.
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -103,12 +104,38 @@ class LocalSubscription:
         subscription: the rclpy subscription; its ``callback`` attribute is called (a
             wrapper put there later, such as a benchmark's CPU timer, applies).
         msg_type: the subscription's message class (others are not handed to it).
+        with_info: its callback takes ``(msg, info)`` (rclpy's ``MessageInfo``); a handed
+            message gets an info whose timestamps are the hand-off's time.
+        alive: False once unregistered: a message still queued for it is not delivered.
     """
 
     node: Any
     subscription: Any
     msg_type: Any
+    with_info: bool = False
+    alive: bool = True
     _copies: deque = field(default_factory=lambda: deque(maxlen=KEPT_COPIES))
+
+    def takes(self, msg: Any, msg_type: Any) -> bool:
+        """Whether a message of the publisher's ``msg_type`` (an object or CDR bytes) is for it."""
+        if isinstance(msg, bytes):
+            return msg_type is self.msg_type
+        return isinstance(msg, self.msg_type)
+
+    def deliver(self, msg: Any) -> None:
+        """Call the subscription's callback with ``msg`` as it takes it."""
+        msg = self.convert(msg)
+        if self.with_info:
+            now = time.time_ns()
+            info = {
+                "source_timestamp": now,
+                "received_timestamp": now,
+                "publication_sequence_number": 0,
+                "reception_sequence_number": 0,
+            }
+            self.subscription.callback(msg, info)
+        else:
+            self.subscription.callback(msg)
 
     @property
     def raw(self) -> bool:
@@ -128,9 +155,12 @@ class LocalSubscription:
     def is_copy(self, msg: Any) -> bool:
         """True (and forgotten) when ``msg`` is the DDS copy of a handed-off message."""
         stamp = message_stamp(msg, self.msg_type)
-        if stamp is None or stamp not in self._copies:
+        if stamp is None:
             return False
-        self._copies.remove(stamp)
+        try:  # another thread may append (and so evict) meanwhile
+            self._copies.remove(stamp)
+        except ValueError:
+            return False
         return True
 
 
@@ -152,11 +182,15 @@ class IntraProcessBus:
         self.delivered = 0  # messages handed off, in all (a benchmark reads it)
         self.delivered_by_topic: dict[str, int] = {}
         self.published_on_dds = 0  # handed-off messages also published on DDS
+        self.errors: deque[str] = deque(maxlen=16)  # failures of publisher events
 
     # ------------------------------------------------------------------ registry
-    def register(self, node: Any, subscription: Any) -> LocalSubscription:
-        """Register ``subscription`` of ``node`` under its resolved topic name."""
-        local = LocalSubscription(node, subscription, subscription.msg_type)
+    def register(self, node: Any, subscription: Any, with_info: bool = False) -> LocalSubscription:
+        """Register ``subscription`` of ``node`` under its resolved topic name.
+
+        ``with_info``: its callback takes ``(msg, info)``.
+        """
+        local = LocalSubscription(node, subscription, subscription.msg_type, with_info)
         with self._lock:
             topic = subscription.topic_name
             self._topics[topic] = (*self._topics.get(topic, ()), local)
@@ -164,6 +198,7 @@ class IntraProcessBus:
 
     def unregister(self, local: LocalSubscription) -> None:
         """Forget a subscription (destroyed with its node's cleanup or the node)."""
+        local.alive = False
         with self._lock:
             for topic, subs in list(self._topics.items()):
                 kept = tuple(s for s in subs if s is not local)
@@ -212,9 +247,11 @@ class IntraProcessBus:
         try:
             while state.queue:
                 local, msg = state.queue.popleft()
+                if not local.alive:  # its node was cleaned up or destroyed meanwhile
+                    continue
                 state.handing_off = True
                 try:
-                    local.subscription.callback(local.convert(msg))
+                    local.deliver(msg)
                 except Exception as exc:  # an executor would have died; the graph goes on
                     local.node.get_logger().error(
                         f"intra-process delivery on {local.subscription.topic_name} failed: "
@@ -258,6 +295,10 @@ class IntraProcessPublisher(LifecyclePublisher):
         if stamp is None:  # no local subscriber, or no header to recognise copies by
             Publisher.publish(self, msg)
             return
+        local = tuple(sub for sub in local if sub.takes(msg, self.msg_type))
+        if not local:
+            Publisher.publish(self, msg)
+            return
         with self._send_lock:
             if self.get_subscription_count() > len(local):  # someone outside listens
                 self._to_dds(msg, stamp, local)
@@ -274,11 +315,23 @@ class IntraProcessPublisher(LifecyclePublisher):
         Publisher.publish(self, msg)
 
     def on_matched(self, info: Any) -> None:
-        """A subscription matched or left: send the kept latched message to a newcomer."""
+        """A subscription matched or left: send the kept latched message to a newcomer.
+
+        Runs on the node's executor thread (a publisher event); never raises into it.
+        """
         if self.bus is None or not self._latched or not self.is_activated:
             return
-        local = self.bus.subscriptions(self.topic_name)
-        with self._send_lock:
-            if self._unsent is not None and int(info.current_count) > len(local):
+        try:
+            with self._send_lock:
+                if self._unsent is None:
+                    return
                 msg, stamp = self._unsent
-                self._to_dds(msg, stamp, local)
+                local = tuple(
+                    sub
+                    for sub in self.bus.subscriptions(self.topic_name)
+                    if sub.takes(msg, self.msg_type)
+                )
+                if int(info.current_count) > len(local):
+                    self._to_dds(msg, stamp, local)
+        except Exception as exc:  # e.g. the publisher destroyed by a cleanup meanwhile
+            self.bus.errors.append(f"{self.topic_name}: {type(exc).__name__}: {exc}")

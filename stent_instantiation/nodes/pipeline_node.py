@@ -39,7 +39,8 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -330,26 +331,35 @@ class PipelineNode(LifecycleNode):
         messages they publish to local subscribers are delivered once the lock is
         released (:meth:`IntraProcessBus.leave`).
         """
-        lock = self._callback_lock
 
         def run(*args: Any) -> Any:
-            bus = self.intra_process_bus
-            if bus is None:
-                with lock:
-                    return callback(*args)
-            bus.enter()
-            try:
-                with lock:
-                    return callback(*args)
-            finally:
-                bus.leave()
+            with self.serial_section():
+                return callback(*args)
 
         return run
 
+    @contextmanager
+    def serial_section(self) -> Iterator[None]:
+        """The node's callback lock, as :meth:`serialised` takes it, for a block of code.
+
+        Lifecycle transitions and parameter changes run in it too: what they publish to
+        local subscribers is delivered after the lock is released, never under it.
+        """
+        bus = self.intra_process_bus
+        if bus is not None:
+            bus.enter()
+        try:
+            with self._callback_lock:
+                yield
+        finally:
+            if bus is not None:
+                bus.leave()
+
     def destroy_node(self) -> None:
-        """Leave the intra-process bus, then destroy the node."""
-        self._leave_bus()
-        super().destroy_node()
+        """Leave the intra-process bus, then destroy the node (after a running callback)."""
+        with self._callback_lock:
+            self._leave_bus()
+            super().destroy_node()
 
     def _leave_bus(self) -> None:
         bus = self.intra_process_bus
@@ -395,7 +405,7 @@ class PipelineNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``configure``: validate the parameters and run :meth:`configure`."""
-        with self._callback_lock:
+        with self.serial_section():
             self.configure_error = None
             try:
                 self.check_choices()
@@ -410,7 +420,7 @@ class PipelineNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``activate``: enable the lifecycle publishers and start processing frames."""
-        with self._callback_lock:
+        with self.serial_section():
             result = super().on_activate(state)
             self.active = result == TransitionCallbackReturn.SUCCESS
             self.on_transition()
@@ -418,20 +428,20 @@ class PipelineNode(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``deactivate``: stop processing; every loaded state is kept."""
-        with self._callback_lock:
+        with self.serial_section():
             self.active = False
             self.on_transition()
             return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``cleanup``: destroy the topics and drop what ``configure`` loaded."""
-        with self._callback_lock:
+        with self.serial_section():
             self._release_all()
             return super().on_cleanup(state)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """``shutdown`` (from any state): stop and release everything."""
-        with self._callback_lock:
+        with self.serial_section():
             self.active = False
             if self.configured:
                 self._release_all()
@@ -495,10 +505,13 @@ class PipelineNode(LifecycleNode):
         qos: QoSProfile,
         frames: bool = True,
         raw: bool = False,
+        with_info: bool = False,
     ) -> Any:
         """A subscription released on cleanup; ``frames``: processed only while active.
 
         ``raw``: the callback takes the serialised CDR bytes (rclpy's ``raw=True``).
+        ``with_info``: the callback takes ``(msg, info)``, rclpy's ``MessageInfo`` (a
+        message handed over in the process gets the hand-off's time as its timestamps).
 
         A message of a ``frames`` input that arrives while the node is not active is
         counted (``stats.inactive``, the ``frames_inactive`` diagnostic value) and dropped.
@@ -506,18 +519,29 @@ class PipelineNode(LifecycleNode):
         bus = self.intra_process_bus
         local: list[LocalSubscription] = []  # set once the subscription exists
 
-        def receive(msg: Any) -> None:
+        def receive(msg: Any, *info: Any) -> None:
             if local and not bus.handing_off and local[0].is_copy(msg):
                 return  # the DDS copy of a message handed to this node already
             if frames and not self.active:
                 self.stats.inactive += 1
                 return
-            callback(msg)
+            callback(msg, *info)
 
-        sub = self.create_subscription(msg_type, topic, self.serialised(receive), qos, raw=raw)
+        serial = self.serialised(receive)
+        if with_info:  # rclpy passes the MessageInfo to a callback of two parameters
+
+            def entry(msg: Any, info: Any) -> None:
+                serial(msg, info)
+
+        else:
+
+            def entry(msg: Any) -> None:
+                serial(msg)
+
+        sub = self.create_subscription(msg_type, topic, entry, qos, raw=raw)
         self._entities.append(sub)
         if bus is not None:
-            local.append(bus.register(self, sub))
+            local.append(bus.register(self, sub, with_info=with_info))
             self._local_subs.append(local[0])
         return sub
 
@@ -542,11 +566,12 @@ class PipelineNode(LifecycleNode):
                     reason=f"{p.name}: {p.value!r} is not one of {', '.join(spec.choices)}",
                 )
             values[p.name] = p.value
-        if not values or not self.configured:  # unconfigured: read at configure
+        if not values:
             return SetParametersResult(successful=True)
         try:
-            with self._callback_lock:
-                self.apply_parameters(values)
+            with self.serial_section():
+                if self.configured:  # unconfigured: read at configure
+                    self.apply_parameters(values)
         except Exception as exc:  # a refused change must not kill the node
             return SetParametersResult(successful=False, reason=f"{exc}")
         return SetParametersResult(successful=True)

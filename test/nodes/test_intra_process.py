@@ -126,6 +126,57 @@ def test_unregister_and_thread_local_queues() -> None:
     t.start()
     t.join()
     assert seen == ["other"]  # delivered in the thread that posted it
+    # Posted inside a callback (depth > 0): queued in this thread; another thread's
+    # drain does not take it, this thread's leave() delivers it.
+    seen.clear()
+    bus.enter()
+    bus.post(c, _Msg(2))
+    t = threading.Thread(target=bus.drain, name="thief")
+    t.start()
+    t.join()
+    assert seen == []
+    bus.leave()
+    assert seen == [threading.current_thread().name]
+    # An unregistered subscription gets nothing that was still queued for it.
+    seen.clear()
+    bus.enter()
+    bus.post(c, _Msg(3))
+    bus.unregister(c)
+    bus.leave()
+    assert seen == [] and not c.alive
+
+
+def test_messages_are_converted_to_what_each_subscription_takes() -> None:
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import Header
+
+    bus = IntraProcessBus()
+    got: dict[str, object] = {}
+    raw_sub = SimpleNamespace(
+        topic_name="/h", msg_type=Header, raw=True, callback=lambda m: got.update(raw=m)
+    )
+    obj_sub = SimpleNamespace(
+        topic_name="/h", msg_type=Header, raw=False, callback=lambda m: got.update(obj=m)
+    )
+    info_sub = SimpleNamespace(
+        topic_name="/h", msg_type=Header, raw=False, callback=lambda m, i: got.update(info=i)
+    )
+    raw_local = bus.register(_node(), raw_sub)
+    obj_local = bus.register(_node(), obj_sub)
+    info_local = bus.register(_node(), info_sub, with_info=True)
+    msg = Header(frame_id="xray_source")
+    msg.stamp.sec, msg.stamp.nanosec = 12, 34
+    for local in (raw_local, obj_local, info_local):
+        bus.post(local, msg)  # an object: bytes for the raw one
+    assert isinstance(got["raw"], bytes)
+    assert deserialize_message(got["raw"], Header) == msg
+    assert got["obj"] is msg  # the same object, no copy
+    assert got["info"]["received_timestamp"] > 0
+    data = serialize_message(msg)
+    bus.post(obj_local, data)  # CDR bytes: deserialised for an object subscription
+    assert got["obj"] == msg
+    assert obj_local.takes(data, Header) and not obj_local.takes(data, _Msg)
+    assert not obj_local.takes(_Msg(1), Header)
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +240,7 @@ def test_a_subscriber_outside_the_bus_gets_every_message_and_nodes_process_each_
     n = len(bag_frames)
     frames, counts, bus, _ = _run(198, bag_frames, True)  # records every topic over DDS
     assert all(c == (n, n) for c in counts.values()), counts  # no DDS copy processed twice
-    # recorded here: markers, status, poses (centreline latched: always on DDS)
+    # recorded here, so also on DDS: markers, status, poses and the centreline
     assert bus.published_on_dds == 4 * n
     for f in bag_frames:
         out = frames[stamp_key(f.image.header)]
@@ -222,6 +273,12 @@ def test_a_late_joiner_of_a_latched_topic_gets_the_newest_message(bag_frames) ->
             time.sleep(0.05)
         assert all(g.frames[k].came("target_paths") for k in keys)
         bus = g.nodes[0].intra_process_bus
+        # target paths go out before the centreline: wait for the last one handed over
+        while time.monotonic() < t_end and (
+            bus.delivered_by_topic.get("/stent/centerline", 0) < len(frames)
+        ):
+            time.sleep(0.05)
+        assert bus.delivered_by_topic["/stent/centerline"] == len(frames)
         assert bus.published_on_dds == 0  # handed to the ingest node only
         got: list = []
         latched = QoSProfile(
@@ -235,7 +292,7 @@ def test_a_late_joiner_of_a_latched_topic_gets_the_newest_message(bag_frames) ->
             time.sleep(0.05)
         assert got, "the late joiner got no centreline"
         assert stamp_key(got[-1].header) == keys[-1]  # the newest frame's
-        assert bus.published_on_dds == 1
+        assert bus.published_on_dds == 1, (bus.delivered_by_topic, list(bus.errors))
 
 
 def test_a_node_serialises_its_callbacks_and_parameter_changes_across_threads() -> None:
@@ -273,4 +330,62 @@ def test_a_node_serialises_its_callbacks_and_parameter_changes_across_threads() 
         assert node.param("in_flight_timeout_s") == 0.25
     finally:
         node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_a_frame_that_waited_frame_periods_in_the_queue_is_dropped() -> None:
+    import rclpy
+    from rclpy.context import Context
+
+    from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
+
+    context = Context()
+    rclpy.init(context=context, domain_id=201)
+    node = FluoroIngestNode(context=context)  # max_in_flight 3, in_flight_timeout_s 0.5
+    try:
+        period = 66_666_667  # 15 fps, ns
+        t0 = 1_000_000_000_000
+        assert not node.waited_too_long(None) and not node.waited_too_long({})
+        for k in range(4):  # arrivals one period apart, each taken at once
+            at = t0 + k * period
+            assert not node.waited_too_long({"received_timestamp": at}, at)
+        last = t0 + 3 * period
+        # taken 2.5 periods after its reception: kept; 3.2 periods: dropped
+        nxt = last + period
+        assert not node.waited_too_long({"received_timestamp": nxt}, nxt + int(2.5 * period))
+        nxt = last + 2 * period
+        assert node.waited_too_long({"received_timestamp": nxt}, nxt + int(3.2 * period))
+        # longer than in_flight_timeout_s whatever the period
+        assert node.waited_too_long({"received_timestamp": nxt}, nxt + 600_000_000)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_cleanup_and_configure_leave_one_registration_per_subscription() -> None:
+    import rclpy
+    from rclpy.context import Context
+
+    from stent_instantiation.nodes.bringup import create_pipeline
+
+    context = Context()
+    rclpy.init(context=context, domain_id=201)
+    nodes = create_pipeline(context, names=["fluoro_ingest", "graft_mesh"])
+    try:
+        bus = nodes[0].intra_process_bus
+        assert len(bus.subscriptions("/stent/centerline")) == 1
+        assert len(bus.subscriptions("/stent/segment_poses")) == 1
+        mesh = nodes[1]
+        mesh.trigger_deactivate()
+        mesh.trigger_cleanup()
+        assert bus.subscriptions("/stent/segment_poses") == ()
+        mesh.trigger_configure()
+        mesh.trigger_activate()
+        assert len(bus.subscriptions("/stent/segment_poses")) == 1
+        nodes[0].destroy_node()
+        assert bus.subscriptions("/stent/centerline") == ()
+        nodes = nodes[1:]
+    finally:
+        for node in nodes:
+            node.destroy_node()
         rclpy.shutdown(context=context)

@@ -16,6 +16,7 @@ Run as a module (:func:`drive_main`) it is a driver process for a graph running 
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -229,6 +230,9 @@ class GraphHarness:
         nested = self._nested_cpu
 
         def timed(callback: Any) -> Any:
+            # functools.wraps keeps the callback's signature, by which rclpy passes a
+            # MessageInfo to a callback of two parameters
+            @functools.wraps(callback)
             def run(*args: Any) -> Any:
                 # Exclusive time: a callback handed a message in the process runs inside
                 # the publisher's callback (intra-process bus); it is booked to its own
