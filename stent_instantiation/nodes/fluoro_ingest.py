@@ -36,7 +36,7 @@ stamp arrives on ``stent/centerline`` (the mesh node's last output of a frame), 
 ``in_flight_timeout_s`` passes. With ``max_in_flight`` frames in flight, a new frame is
 dropped and counted instead of queueing latency. A frame that waited in this node's
 reader queue for ``max_in_flight`` frame periods or more (the median interval of the
-last arrivals), or longer than ``in_flight_timeout_s``, is dropped and counted too: with
+last arrivals) is dropped and counted too: with
 the intra-process hand-off the graph processes one frame at a time in this node's
 thread, so a slow frame makes the next ones wait here rather than in flight (DDS's
 reception time of each image, rclpy's ``MessageInfo``).
@@ -116,8 +116,7 @@ PARAMS = (
     Param(
         "in_flight_timeout_s",
         0.5,
-        "a frame without output after this long no longer counts as in flight; one that "
-        "waited longer in the reader queue is dropped (s)",
+        "a frame without output after this long no longer counts as in flight (s)",
         bounds=(0.01, 60.0),
     ),
     Param(
@@ -285,7 +284,7 @@ class FluoroIngestNode(PipelineNode):
         """Whether a frame received at ``info["received_timestamp"]`` waited too long.
 
         Too long: ``max_in_flight`` frame periods (the median interval of the last
-        :data:`PERIOD_FRAMES` receptions) or more, or longer than ``in_flight_timeout_s``.
+        :data:`PERIOD_FRAMES` receptions) or more; not judged before four receptions.
         False without a reception time (0: the middleware gives none).
         """
         received = int((info or {}).get("received_timestamp", 0) or 0)
@@ -295,8 +294,6 @@ class FluoroIngestNode(PipelineNode):
         if not arrivals or received > arrivals[-1]:
             arrivals.append(received)
         waited_s = ((time.time_ns() if now_ns is None else now_ns) - received) * 1e-9
-        if waited_s > self.param("in_flight_timeout_s"):
-            return True
         if len(arrivals) < 4:
             return False
         period_s = float(np.median(np.diff(np.asarray(arrivals, dtype=np.int64)))) * 1e-9

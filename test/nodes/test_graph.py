@@ -53,7 +53,10 @@ RELIABLE = ("-p", "image_qos:=reliable")
 # The bag's segments are all ambiguous until #15 calibrates `ok`: without this the safe
 # default publishes no pose and no path for them (test_the_safe_default_...).
 PUBLISH_AMBIGUOUS = ("-p", "publish_ambiguous:=true")
-REPLAY = (*RELIABLE, *PUBLISH_AMBIGUOUS)
+# A loaded machine delays frames rather than dropping them (back-pressure: a frame that
+# waited max_in_flight frame periods in the ingest node's queue is dropped).
+DEEP_QUEUE = ("-p", "max_in_flight:=10")
+REPLAY = (*RELIABLE, *PUBLISH_AMBIGUOUS, *DEEP_QUEUE)
 # Several processes on one host: frames larger than Fast DDS's default shared-memory
 # segment need the shipped profile (docs/ros.md).
 DDS_PROFILE_DIR = Path(__file__).parents[2] / "config"

@@ -19,6 +19,16 @@ from stent_instantiation.nodes.tools.graph_run import GraphHarness, read_bag_fra
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 BAG = Path(__file__).parents[1] / "data" / "sim_fenestrated.mcap"
+# Every frame must come out: reliable images, ambiguous poses published, and a deep
+# back-pressure limit (a loaded machine delays frames rather than dropping them).
+EVERY_FRAME = (
+    "-p",
+    "image_qos:=reliable",
+    "-p",
+    "publish_ambiguous:=true",
+    "-p",
+    "max_in_flight:=10",
+)
 
 
 class _Logger:
@@ -187,7 +197,7 @@ def bag_frames():
 def _run(domain: int, bag_frames, intra_process: bool, record=None):
     with GraphHarness(
         domain,
-        ros_arguments=("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true"),
+        ros_arguments=EVERY_FRAME,
         record=record,
         target_names=(),
         intra_process=intra_process,
@@ -260,7 +270,7 @@ def test_a_late_joiner_of_a_latched_topic_gets_the_newest_message(bag_frames) ->
     frames = bag_frames[:4]
     with GraphHarness(
         200,
-        ros_arguments=("-p", "image_qos:=reliable", "-p", "publish_ambiguous:=true"),
+        ros_arguments=EVERY_FRAME,
         record=("target_paths",),  # nobody outside subscribes to the centreline
     ) as g:
         assert g.wait_for_graph()
@@ -341,7 +351,7 @@ def test_a_frame_that_waited_frame_periods_in_the_queue_is_dropped() -> None:
 
     context = Context()
     rclpy.init(context=context, domain_id=201)
-    node = FluoroIngestNode(context=context)  # max_in_flight 3, in_flight_timeout_s 0.5
+    node = FluoroIngestNode(context=context)  # max_in_flight 3
     try:
         period = 66_666_667  # 15 fps, ns
         t0 = 1_000_000_000_000
@@ -355,8 +365,6 @@ def test_a_frame_that_waited_frame_periods_in_the_queue_is_dropped() -> None:
         assert not node.waited_too_long({"received_timestamp": nxt}, nxt + int(2.5 * period))
         nxt = last + 2 * period
         assert node.waited_too_long({"received_timestamp": nxt}, nxt + int(3.2 * period))
-        # longer than in_flight_timeout_s whatever the period
-        assert node.waited_too_long({"received_timestamp": nxt}, nxt + 600_000_000)
     finally:
         node.destroy_node()
         rclpy.shutdown(context=context)
