@@ -283,6 +283,8 @@ class FluoroIngestNode(PipelineNode):
     def waited_too_long(self, info: Any, now_ns: int | None = None) -> bool:
         """Whether a frame received at ``info["received_timestamp"]`` waited too long.
 
+        Records the reception (the frame period comes from the last ones).
+
         Too long: ``max_in_flight`` frame periods (the median interval of the last
         :data:`PERIOD_FRAMES` receptions) or more; not judged before four receptions.
         False without a reception time (0: the middleware gives none).

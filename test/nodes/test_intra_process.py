@@ -189,6 +189,18 @@ def test_messages_are_converted_to_what_each_subscription_takes() -> None:
     assert not obj_local.takes(_Msg(1), Header)
 
 
+@pytest.fixture
+def ros_context():
+    """An initialised rclpy context of its own (domain 201), shut down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=201)
+    yield context
+    rclpy.shutdown(context=context)
+
+
 @pytest.fixture(scope="module")
 def bag_frames():
     return read_bag_frames(str(BAG))[:12]
@@ -305,16 +317,14 @@ def test_a_late_joiner_of_a_latched_topic_gets_the_newest_message(bag_frames) ->
         assert bus.published_on_dds == 1, (bus.delivered_by_topic, list(bus.errors))
 
 
-def test_a_node_serialises_its_callbacks_and_parameter_changes_across_threads() -> None:
-    import rclpy
-    from rclpy.context import Context
+def test_a_node_serialises_its_callbacks_and_parameter_changes_across_threads(
+    ros_context,
+) -> None:
     from rclpy.parameter import Parameter
 
     from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
 
-    context = Context()
-    rclpy.init(context=context, domain_id=201)
-    node = FluoroIngestNode(context=context)
+    node = FluoroIngestNode(context=ros_context)
     try:
         inside, release, done = threading.Event(), threading.Event(), threading.Event()
 
@@ -340,18 +350,12 @@ def test_a_node_serialises_its_callbacks_and_parameter_changes_across_threads() 
         assert node.param("in_flight_timeout_s") == 0.25
     finally:
         node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
-def test_a_frame_that_waited_frame_periods_in_the_queue_is_dropped() -> None:
-    import rclpy
-    from rclpy.context import Context
-
+def test_a_frame_that_waited_frame_periods_in_the_queue_is_dropped(ros_context) -> None:
     from stent_instantiation.nodes.fluoro_ingest import FluoroIngestNode
 
-    context = Context()
-    rclpy.init(context=context, domain_id=201)
-    node = FluoroIngestNode(context=context)  # max_in_flight 3
+    node = FluoroIngestNode(context=ros_context)  # max_in_flight 3
     try:
         period = 66_666_667  # 15 fps, ns
         t0 = 1_000_000_000_000
@@ -367,18 +371,12 @@ def test_a_frame_that_waited_frame_periods_in_the_queue_is_dropped() -> None:
         assert node.waited_too_long({"received_timestamp": nxt}, nxt + int(3.2 * period))
     finally:
         node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
-def test_cleanup_and_configure_leave_one_registration_per_subscription() -> None:
-    import rclpy
-    from rclpy.context import Context
-
+def test_cleanup_and_configure_leave_one_registration_per_subscription(ros_context) -> None:
     from stent_instantiation.nodes.bringup import create_pipeline
 
-    context = Context()
-    rclpy.init(context=context, domain_id=201)
-    nodes = create_pipeline(context, names=["fluoro_ingest", "graft_mesh"])
+    nodes = create_pipeline(ros_context, names=["fluoro_ingest", "graft_mesh"])
     try:
         bus = nodes[0].intra_process_bus
         assert len(bus.subscriptions("/stent/centerline")) == 1
@@ -396,4 +394,3 @@ def test_cleanup_and_configure_leave_one_registration_per_subscription() -> None
     finally:
         for node in nodes:
             node.destroy_node()
-        rclpy.shutdown(context=context)
