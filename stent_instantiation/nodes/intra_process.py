@@ -61,17 +61,18 @@ def header_stamp(msg: Any) -> tuple[int, int] | None:
     return (int(stamp.sec), int(stamp.nanosec))
 
 
-def cdr_stamp(data: bytes) -> tuple[int, int] | None:
-    """``(sec, nanosec)`` at the start of little-endian CDR ``data``, else None.
+def cdr_stamp(data: bytes, offset: int = 4) -> tuple[int, int] | None:
+    """``(sec, nanosec)`` at byte ``offset`` of little-endian CDR ``data``, else None.
 
-    Right for a serialised message whose first field is a ``std_msgs/Header`` (its stamp
-    follows the 4-byte encapsulation); :func:`starts_with_header` tells which types are.
+    The default is right for a serialised message whose first field is a
+    ``std_msgs/Header`` (its stamp follows the 4-byte encapsulation); :func:`starts_with_header`
+    tells which types are. None when ``data`` is not little-endian CDR or too short.
     """
-    if len(data) < 12 or data[:2] != b"\x00\x01":
+    if len(data) < offset + 8 or data[:2] != b"\x00\x01":
         return None
     return (
-        int.from_bytes(data[4:8], "little", signed=True),
-        int.from_bytes(data[8:12], "little"),
+        int.from_bytes(data[offset : offset + 4], "little", signed=True),
+        int.from_bytes(data[offset + 4 : offset + 8], "little"),
     )
 
 

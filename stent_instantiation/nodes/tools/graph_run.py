@@ -39,6 +39,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import SegmentPoses, msg_to_poses, msg_to_segment_statuses
 from stent_instantiation.nodes.bringup import PerNodeExecutors, create_pipeline, ros_args
+from stent_instantiation.nodes.intra_process import cdr_stamp
 from stent_instantiation.nodes.pipeline_node import (
     DIAGNOSTICS_TOPIC,
     LATCHED_QOS,
@@ -284,12 +285,8 @@ class GraphHarness:
 
         def record(data: bytes) -> None:
             now = time.monotonic()
-            if data[:2] == b"\x00\x01" and len(data) >= at + 8:
-                key = (
-                    int.from_bytes(data[at : at + 4], "little", signed=True),
-                    int.from_bytes(data[at + 4 : at + 8], "little"),
-                )
-            else:  # not little-endian CDR (or too short): read it the slow way
+            key = cdr_stamp(data, at)
+            if key is None:  # not little-endian CDR (or too short): read it the slow way
                 key = _message_key(deserialize_message(data, msg_type))
             self._book(key, attr, now)
 
