@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import cv2
@@ -523,6 +524,7 @@ def extract_marker_pixels(
     density: np.ndarray | None = None,
     options: ExtractOptions | None = None,
     origin: tuple[int, int] = (0, 0),
+    counts_hook: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`extract_markers` and ``pixels (n,)`` int64: the labelled pixels' flat indices.
 
@@ -534,6 +536,12 @@ def extract_marker_pixels(
     ``origin``: ``(row, column)`` of the arrays in a larger frame when they are a crop of
     it (:func:`seed_box`): the centres (and the k-means splits) are then in the frame's
     pixels, computed as on the whole frame; ``labels`` and ``pixels`` stay the crop's.
+
+    ``counts_hook(uv, counts)``: decides how many markers each component holds instead of
+    the rules, from the components' (unsplit) weighted centres ``uv (m, 2)`` (frame
+    pixels) and the rules' ``counts (m,)``; returns ``(m,)`` ints >= 1 (the shape
+    classifier's ``pair`` class, :mod:`~stent_instantiation.detect.shape_classifier`:
+    the rules take a large single marker, a ring, for two).
     """
     opts = options or ExtractOptions()
     width = mask.shape[1]
@@ -545,6 +553,13 @@ def extract_marker_pixels(
     flat = labels.ravel()  # a view: relabelling ``flat`` relabels ``labels``
     counts = _marker_counts(labels, idx, lab, m, area, weights, density, opts)
     peaks = _peak_counts(labels, weights, idx, area, counts, opts)
+    if counts_hook is not None:
+        uv0 = _centres(idx, lab, m, width, weights, probability, origin)[0]
+        new = np.asarray(counts_hook(uv0, counts.copy()), dtype=np.int64).reshape(-1)
+        if new.shape != (m,) or (new < 1).any():
+            raise ValueError(f"counts_hook must return {m} counts >= 1, got {new!r}")
+        counts = np.minimum(new, opts.max_markers_per_component)
+        peaks = {c: p for c, p in peaks.items() if counts[c - 1] == len(p)}
     if (counts > 1).any():
         m = _split_merged(flat, idx, lab, counts, peaks, weights, width, opts, origin)
         lab = flat[idx]

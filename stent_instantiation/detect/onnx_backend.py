@@ -14,14 +14,18 @@ Pipeline of :meth:`MarkerDetector.detect` (numpy, OpenCV and onnxruntime only; n
    the seeds' bounding box only (``seed_box``: the same results as on the whole frame).
    The network input and the background are written into arrays the detector keeps
    between frames (:mod:`.workspace`).
-4. For the **shapes network** (a model with the output ``shape_logits_s2d``
-   ``(1, 4 K, H / 2, W / 2)``, the shape logits before the network's pixel shuffle, and the
-   metadata ``shape_names``), each marker's shape probabilities: the mean of the
-   per-pixel shape softmax over the marker's pixels (:func:`pixel_shape_logits` reads the
-   logits of those pixels only, :func:`component_shape_probs` takes the softmax there).
-   ``MarkerDetector.load(shapes=True)`` loads the shipped one
-   (:data:`SHAPES_MODEL_PATH`), :meth:`MarkerDetector.for_design` picks it for a
-   shape-coded design.
+4. With a **shape classifier** (:mod:`.shape_classifier`, for shape-coded designs: the
+   shipped ``models/marker_shape_classifier.onnx``), every unsplit component of the
+   mask is read once (``pair``: it holds several markers, else one; the
+   ``counts_hook`` of :func:`extract_marker_pixels`) and every marker's patch gives its
+   ``shape_probs``; ``MarkerDetector.load(shapes=True)`` and, for a shape-coded design,
+   :meth:`MarkerDetector.for_design` give this detector. For the earlier **shapes
+   network** (a model with the output ``shape_logits_s2d`` ``(1, 4 K, H / 2, W / 2)``,
+   the shape logits before the network's pixel shuffle, and the metadata
+   ``shape_names``; :data:`SHAPES_MODEL_PATH`), each marker's shape probabilities are
+   the mean of the per-pixel shape softmax over the marker's pixels
+   (:func:`pixel_shape_logits` reads the logits of those pixels only,
+   :func:`component_shape_probs` takes the softmax there).
 
 The model's settings are read from the session's own metadata
 (``session.get_modelmeta()``): the detector is built from a session, which need not come
@@ -71,6 +75,7 @@ from stent_instantiation.detect.resampling import (
     working_size,
 )
 from stent_instantiation.detect.results import Detections
+from stent_instantiation.detect.shape_classifier import SHAPE_CLASSIFIER_PATH, ShapeClassifier
 from stent_instantiation.detect.workspace import Workspace
 from stent_instantiation.errors import DetectionError
 from stent_instantiation.io.file_hash import sha256_of
@@ -239,6 +244,24 @@ def _drop_components(
     return out
 
 
+def _check_trained_after(classifier: Any, model_path: Path | None) -> None:
+    """Refuse a shape classifier trained after another network than ``model_path``'s.
+
+    Raises:
+        DetectionError: the classifier's ``network_sha256`` is not the model file's.
+    """
+    want = getattr(classifier, "network_sha256", "")
+    if not want or model_path is None or not model_path.is_file():
+        return
+    have = sha256_of(model_path)
+    if have != want:
+        raise DetectionError(
+            f"shape classifier {getattr(classifier, 'path', '')} was trained on the "
+            f"probabilities of another network (sha256 {want[:12]}...), not {model_path} "
+            f"({have[:12]}...)"
+        )
+
+
 def _relabel(
     labels: np.ndarray, pixels: np.ndarray, keep: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -282,6 +305,12 @@ class MarkerDetector:
         keep_candidate_features: compute ``Detections.candidate_features`` even without
             a check (fitting one: :mod:`stent_instantiation.train.candidates`); with a
             check they are always there. Off by default: nothing is spent on them then.
+        shape_classifier: the patch classifier of marker shapes
+            (:class:`~stent_instantiation.detect.shape_classifier.ShapeClassifier`, or
+            any object with its ``classify`` and ``shape_names``): the detections then
+            carry its ``shape_probs``. Refused with a network that has its own shape
+            head, and with one other than the network it was trained after (its
+            ``network_sha256``, when this detector knows its model file).
 
     The model metadata ``count_by`` (``"density"`` or ``"ratio"``, chosen on validation
     frames) says how merged markers are counted (:func:`extract_markers`).
@@ -303,6 +332,7 @@ class MarkerDetector:
         resample: bool = True,
         candidates: CandidateModel | str | None = "default",
         keep_candidate_features: bool = False,
+        shape_classifier: Any | None = None,
     ) -> None:
         self.session = session
         self.keep_candidate_features = bool(keep_candidate_features)
@@ -340,7 +370,8 @@ class MarkerDetector:
         self._outputs = [n for n in ("probability", "density") if n in names] or names[:1]
         has_shapes = "shape_logits_s2d" in names
         self.shape_names = _shape_names(meta, model_path) if has_shapes else ()
-        if self.shape_names:
+        self._shape_head = bool(self.shape_names)
+        if self._shape_head:
             self._outputs.append("shape_logits_s2d")
         self._workspace = Workspace()
         if isinstance(candidates, str):
@@ -351,6 +382,20 @@ class MarkerDetector:
                 )
             candidates = _default_candidates(self.model_path)
         self.candidates: CandidateModel | None = candidates
+        self.shape_classifier = shape_classifier
+        if shape_classifier is not None:
+            if self._shape_head:
+                raise DetectionError(
+                    f"model {model_path} has its own shape head: no shape classifier is "
+                    "applied after it"
+                )
+            _check_trained_after(shape_classifier, self.model_path)
+            if self.channels != 2:
+                raise DetectionError(
+                    f"a shape classifier needs the 2-channel network input, model "
+                    f"{model_path} has {self.channels}"
+                )
+            self.shape_names = tuple(shape_classifier.shape_names)
 
     @classmethod
     def load(
@@ -363,22 +408,36 @@ class MarkerDetector:
         resample: bool = True,
         shapes: bool = False,
         candidates: CandidateModel | str | None = "default",
+        shape_classifier: Any | None = None,
     ) -> MarkerDetector | ClassicalDetector:
         """The detector of ``model_path`` (default: the shipped ``models/marker_unet.onnx``).
 
         ``intra_op_threads`` and ``allow_spinning`` go to :func:`make_session`;
         ``resample``, ``candidates``: see the class. ``shapes`` (with no
-        ``model_path``): the shipped shapes network ``models/marker_unet_shapes.onnx``
-        (:data:`SHAPES_MODEL_PATH`), whose detections carry ``shape_probs``.
+        ``model_path``): a detector whose detections carry ``shape_probs``: the plain
+        network and the shipped shape classifier
+        (:data:`~stent_instantiation.detect.shape_classifier.SHAPE_CLASSIFIER_PATH`), or,
+        where that file is missing, the shapes network ``models/marker_unet_shapes.onnx``
+        (:data:`SHAPES_MODEL_PATH`). ``shape_classifier``: a
+        :class:`~stent_instantiation.detect.shape_classifier.ShapeClassifier`, a path to
+        one, ``"default"`` (the shipped one) or None.
 
         If the model file is missing (or onnxruntime is not installed) and ``fallback``
         is true, warns (``RuntimeWarning``) and returns a :class:`ClassicalDetector`;
         with ``fallback=False`` raises ``FileNotFoundError`` / ``ImportError``.
         """
+        if shapes and model_path is None and shape_classifier is None:
+            shape_classifier = "default" if SHAPE_CLASSIFIER_PATH.is_file() else None
         if model_path is not None:
             path = Path(model_path)
+        elif shapes and shape_classifier is None:
+            path = SHAPES_MODEL_PATH
         else:
-            path = SHAPES_MODEL_PATH if shapes else DEFAULT_MODEL_PATH
+            path = DEFAULT_MODEL_PATH
+        if isinstance(shape_classifier, (str, Path)):
+            shape_classifier = ShapeClassifier.load(
+                None if str(shape_classifier) == "default" else shape_classifier
+            )
         problem: Exception | None = None
         if not path.is_file():
             problem = FileNotFoundError(f"marker model not found: {path}")
@@ -404,21 +463,23 @@ class MarkerDetector:
             model_path=path,
             resample=resample,
             candidates=candidates,
+            shape_classifier=shape_classifier,
         )
 
     @classmethod
     def for_design(cls, design: Any, **kwargs: Any) -> MarkerDetector | ClassicalDetector:
-        """The shipped detector for ``design``: the shapes network when it is shape-coded.
+        """The shipped detector for ``design``: with shape probabilities when it is shape-coded.
 
         ``design.shape_coded`` (:class:`~stent_instantiation.geometry.design.Design`)
-        picks :data:`SHAPES_MODEL_PATH`, else the plain model; ``kwargs`` go to
-        :meth:`load` (not ``model_path`` / ``shapes``).
+        gives :meth:`load` ``shapes=True`` (the plain network and the shipped shape
+        classifier), else the plain model; ``kwargs`` go to :meth:`load` (not
+        ``model_path`` / ``shapes``).
         """
         return cls.load(shapes=bool(getattr(design, "shape_coded", False)), **kwargs)
 
     @property
     def has_shapes(self) -> bool:
-        """Whether the model has a shape head (its detections carry ``shape_probs``)."""
+        """Whether the detections carry ``shape_probs`` (a shape head or classifier)."""
         return bool(self.shape_names)
 
     def predict(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -451,7 +512,7 @@ class MarkerDetector:
         if len(outs) > 1:
             density = np.ascontiguousarray(outs[1][0, 0, :h, :w], dtype=np.float32)
         shapes = None
-        if self.shape_names:
+        if self._shape_head:
             shapes = np.asarray(outs[2][0, :, : (h + 1) // 2, : (w + 1) // 2], dtype=np.float32)
         return prob, density, shapes
 
@@ -516,8 +577,17 @@ class MarkerDetector:
         origin = (box[0].start, box[1].start)
         weights = component_weights(x[box], background[box], prob[box])
         dens = density[box] if density is not None and self.count_by == "density" else None
+        hook = None
+        cache: dict[str, np.ndarray] = {}
+        if getattr(self.shape_classifier, "pair_class", False):
+
+            def hook(uv0: np.ndarray, counts: np.ndarray) -> np.ndarray:
+                return self.shape_classifier.component_counts(
+                    x, background, inputs[1], prob, uv0, counts, cache
+                )
+
         uv, score, area, labels, pixels = extract_marker_pixels(
-            seeds[box], weights, prob[box], dens, opts, origin
+            seeds[box], weights, prob[box], dens, opts, origin, hook
         )
         features = verified = None
         if self.channels == 2 and (self.candidates is not None or self.keep_candidate_features):
@@ -538,7 +608,10 @@ class MarkerDetector:
                 uv, score, area = uv[keep], score[keep], area[keep]
                 features, verified = features[keep], verified[keep]
         shape_probs = None
-        if shape_maps is not None:
+        if self.shape_classifier is not None:
+            kw = {"cache": cache} if cache else {}
+            shape_probs = self.shape_classifier.classify(x, background, inputs[1], prob, uv, **kw)
+        elif shape_maps is not None:
             width = labels.shape[1]
             frame_px = (pixels // width + origin[0]) * seeds.shape[1] + pixels % width + origin[1]
             logit = pixel_shape_logits(shape_maps, frame_px, seeds.shape[1])

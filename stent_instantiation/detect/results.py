@@ -31,9 +31,10 @@ class Detections:
             resampled; the maps' way back is in ``extract``), ms.
         detector: ``"onnx"`` or ``"classical"``.
         shape_probs: ``(N, K)`` float64 per-detection shape probabilities (rows sum to
-            1): the mean of the shapes network's per-pixel shape softmax over each
-            marker's pixels, columns in ``shape_names`` order; None for a model without
-            a shape head (and the classical detector).
+            1), columns in ``shape_names`` order: the shape classifier's
+            (:mod:`~stent_instantiation.detect.shape_classifier`), or the mean of a shapes
+            network's per-pixel shape softmax over each marker's pixels; None for a
+            detector without either (and the classical detector).
         shape_names: the shape classes of ``shape_probs``' columns
             (:data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`); ``()``
             when there is no shape head.

@@ -1,6 +1,6 @@
 """The detector's fast path (issue #17) gives what the earlier code gave.
 
-- ``MarkerDetector.detect`` on simulated held-out frames (plain and shapes network)
+- ``MarkerDetector.detect`` on simulated held-out frames (plain model and the shapes network)
   against outputs recorded from the code before the fast path
   (``data/heldout_detections.npz``, written by :func:`record`): same number of markers,
   same areas and masks, centres within 1e-3 px, scores and shape probabilities within
@@ -27,7 +27,12 @@ import cv2
 import numpy as np
 import pytest
 
-from stent_instantiation.detect import MarkerDetector, network_input, normalize_image
+from stent_instantiation.detect import (
+    SHAPES_MODEL_PATH,
+    MarkerDetector,
+    network_input,
+    normalize_image,
+)
 from stent_instantiation.detect.components import (
     ExtractOptions,
     _batched_kmeans,
@@ -65,7 +70,8 @@ def recorded_frames() -> dict[str, list[np.ndarray]]:
 def detectors() -> dict[str, MarkerDetector]:
     return {
         "plain": MarkerDetector.load(fallback=False),
-        "shapes": MarkerDetector.load(fallback=False, shapes=True),
+        # the shapes network (its own shape head), as recorded
+        "shapes": MarkerDetector.load(SHAPES_MODEL_PATH, fallback=False),
     }
 
 

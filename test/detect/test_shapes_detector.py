@@ -1,4 +1,4 @@
-"""The shapes network in the detector: per-detection shape probabilities."""
+"""The shapes network (its own shape head) in the detector: per-detection shape probabilities."""
 
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def test_shipped_shapes_model_and_its_metadata() -> None:
 
 def test_shapes_model_gives_shape_probs_and_plain_gives_none(coded_frame) -> None:
     design, carm, frame = coded_frame
-    shapes = MarkerDetector.load(shapes=True, fallback=False)
+    shapes = MarkerDetector.load(SHAPES_MODEL_PATH, fallback=False)
     assert shapes.model_path == SHAPES_MODEL_PATH and shapes.has_shapes
     det = shapes.detect(frame.image, carm)
     k = len(MARKER_SHAPES)
@@ -83,11 +83,17 @@ def test_shapes_model_gives_shape_probs_and_plain_gives_none(coded_frame) -> Non
     assert "shape_names" not in pd.to_json()
 
 
-def test_for_design_picks_the_shapes_model_for_coded_designs() -> None:
+def test_for_design_gives_coded_designs_shape_probabilities() -> None:
+    from stent_instantiation.detect.shape_classifier import SHAPE_CLASSIFIER_PATH
+
     coded = MarkerDetector.for_design(load_design(resolve_design("iliac_coded")), fallback=False)
     plain = MarkerDetector.for_design(load_design(resolve_design("iliac")), fallback=False)
-    assert coded.model_path == SHAPES_MODEL_PATH
-    assert plain.model_path == DEFAULT_MODEL_PATH
+    assert coded.has_shapes and coded.shape_names == MARKER_SHAPES
+    if SHAPE_CLASSIFIER_PATH.is_file():  # the plain network and the shipped classifier
+        assert coded.model_path == DEFAULT_MODEL_PATH and coded.shape_classifier is not None
+    else:  # without it, the shapes network
+        assert coded.model_path == SHAPES_MODEL_PATH
+    assert plain.model_path == DEFAULT_MODEL_PATH and not plain.has_shapes
 
 
 def test_pixel_shape_logits_undo_the_pixel_shuffle() -> None:
