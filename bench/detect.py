@@ -19,11 +19,13 @@ each also as a ratio to the ``network`` stage of the same calls, and the ratio o
 normalise + extract to it (issue #17: <= 0.25). ``--stages-only`` prints just that table.
 
 Then, when the shapes network is shipped (``models/marker_unet_shapes.onnx``, or
-``--shapes-model``), both the shipped model and the shapes network are timed on one
-frame of the shape-coded fenestrated graft in the same run, interleaved call by call so
-that a changing load on the machine hits both alike (the shapes network's ``detect()``
-includes the per-detection shape probabilities), and the ratio printed;
-``--shapes-only`` runs just that comparison.
+``--shapes-model``), the shipped model, the shapes network and (when
+``models/marker_shape_classifier.onnx`` ships) the shipped model with the shape
+classifier (on the shipped model's own session) are timed on one frame of the
+shape-coded fenestrated graft in the same run, interleaved call by call so that a
+changing load on the machine hits them alike (their ``detect()`` includes the
+per-detection shape probabilities), and the ratios printed; ``--shapes-only`` runs just
+that comparison.
 
 ``--against OLD.onnx`` (issue #16: ``detect()`` <= 1.5 x today's): the shipped detector
 (with its second-stage candidate check, when one ships for it), the same without the
@@ -52,9 +54,15 @@ from stent_instantiation.detect import (
     network_input,
     normalize_image,
 )
+from stent_instantiation.detect.shape_classifier import SHAPE_CLASSIFIER_PATH, ShapeClassifier
 from stent_instantiation.geometry.carm import load_carm
 from stent_instantiation.geometry.design import load_design
-from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.io.resources import (
+    DEFAULT_CARM,
+    DEFAULT_MODEL_PATH,
+    resolve_carm,
+    resolve_design,
+)
 from stent_instantiation.sim.scene import SceneOptions
 from stent_instantiation.sim.simulator import RenderOptions, Simulator
 
@@ -254,6 +262,13 @@ def shapes_vs_plain(args: argparse.Namespace, carm: object, shipped: MarkerDetec
     print("| detector | detect() p50 (ms) | p90 (ms) | network alone p50 (ms) |")
     print("|---|---|---|---|")
     dets = {"shipped (plain)": shipped, "shapes network": shapes}
+    if SHAPE_CLASSIFIER_PATH.is_file():
+        # The shipped network's own session: the difference is the classifier alone.
+        dets["plain + shape classifier"] = MarkerDetector(
+            shipped.session,
+            model_path=DEFAULT_MODEL_PATH,
+            shape_classifier=ShapeClassifier.load(),
+        )
     inputs = network_input(x, shipped.channels)[0]
     calls = {}
     for name, det in dets.items():
@@ -270,8 +285,11 @@ def shapes_vs_plain(args: argparse.Namespace, carm: object, shipped: MarkerDetec
             f"| {name} | {np.median(total):.1f} | {np.percentile(total, 90):.1f} "
             f"| {np.median(net):.1f} |"
         )
-    (pt, pn), (st, sn) = med.values()
+    (pt, pn), (st, sn) = list(med.values())[:2]
     print(f"\nshapes network / shipped: detect() {st / pt:.2f}x, network alone {sn / pn:.2f}x")
+    if "plain + shape classifier" in med:
+        ct = med["plain + shape classifier"][0]
+        print(f"plain + shape classifier / shipped: detect() {ct / pt:.2f}x")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@
   ros__parameters:
     detector: onnx                  # onnx (shipped Focal U-Net) | classical
     model_path: ""                  # "" = the shipped model
+    shape_classifier: ""            # shape-coded designs: default (shipped) | a file | "" none
     threshold: 0.0                  # 0 = the model's own detection threshold
     resample: true                  # detect at the detector's pixel size (C-arm off by > 1.2 x)
     intra_op_threads: 2

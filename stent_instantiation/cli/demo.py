@@ -35,7 +35,7 @@ def add_demo_command(sub: Any) -> None:
         "--design",
         default=None,
         help="design of the simulated stream (name or file; default fenestrated; "
-        "fenestrated_coded: shape-coded markers with the shapes network)",
+        "fenestrated_coded: shape-coded markers with the shape classifier)",
     )
     p.set_defaults(func=_cmd_demo)
 

@@ -27,13 +27,16 @@ it to theirs (:class:`~stent_instantiation.detect.MarkerDetector`).
 
 **Shape-coded designs** (``--coded``: the ``*_coded`` variants of the three grafts, or
 ``--designs NAME ...``): the same protocol on those designs; the detector ``shapes`` (the
-shipped shapes network, :data:`~stent_instantiation.detect.SHAPES_MODEL_PATH`) adds the
-shape measures of :mod:`~stent_instantiation.evaluation.detection_metrics` (the ``K x K``
-shape confusion, shape accuracy, recall / centre error / local IoU per shape). The
+shipped shape-coded detector: the plain network and the shape classifier,
+:mod:`~stent_instantiation.detect.shape_classifier`; ``--shape-classifier`` another one)
+and ``shapes_unet`` (the earlier shapes network with its own shape head,
+:data:`~stent_instantiation.detect.SHAPES_MODEL_PATH`) add the shape measures of
+:mod:`~stent_instantiation.evaluation.detection_metrics` (the ``K x K`` shape confusion,
+shape accuracy, recall / centre error / local IoU per shape). The
 numbers in ``docs/detection.md`` come from::
 
     .venv/bin/python -m stent_instantiation.evaluation.detection --coded \
-        --detectors shapes onnx --out runs/eval_coded --seed 0
+        --detectors shapes shapes_unet onnx --out runs/eval_coded --seed 0
 """
 
 from __future__ import annotations
@@ -71,8 +74,9 @@ from stent_instantiation.stopwatch import elapsed_ms
 EVAL_SEED_TAG = 60_613
 #: The weighted-loss (Weighted U-Net) baseline shipped beside the focal model.
 WEIGHTED_MODEL_PATH = DEFAULT_MODEL_PATH.with_name("marker_unet_weighted.onnx")
-#: Detector kinds :func:`evaluate_detector` knows (``shapes``: the shapes network).
-DETECTOR_KINDS = ("onnx", "unverified", "weighted", "classical", "shapes")
+#: Detector kinds :func:`evaluate_detector` knows (``shapes``: the plain network and the
+#: shape classifier; ``shapes_unet``: the earlier shapes network).
+DETECTOR_KINDS = ("onnx", "unverified", "weighted", "classical", "shapes", "shapes_unet")
 #: The detectors evaluated by default (plain designs).
 DEFAULT_DETECTORS = ("onnx", "weighted", "classical")
 #: The grafts of the test set and whether they carry distractors.
@@ -197,25 +201,39 @@ def make_detector(
     model_path: str | Path | None = None,
     intra_op_threads: int = 2,
     resample: bool = True,
+    shape_classifier: str | Path | None = None,
 ) -> MarkerDetector | ClassicalDetector:
     """The detector of ``kind``.
 
     Args:
         kind: ``"onnx"`` (the focal model with its second-stage candidate check),
             ``"unverified"`` (the same network without the check), ``"weighted"`` (the
-            weighted baseline model), ``"shapes"`` (the shapes network) or
+            weighted baseline model), ``"shapes"`` (the shipped shape-coded detector:
+            the plain network and the shape classifier, ``MarkerDetector.load(shapes=True)``;
+            with ``model_path``, that network and the shipped classifier),
+            ``"shapes_unet"`` (the shapes network with its own shape head) or
             ``"classical"``.
         model_path: another model file (the networks only).
         intra_op_threads: onnxruntime threads.
         resample: :class:`~stent_instantiation.detect.MarkerDetector`'s.
+        shape_classifier: another shape classifier file for ``"shapes"``.
 
     Raises:
         ValueError: unknown ``kind``.
     """
     if kind == "classical":
         return ClassicalDetector(resample=resample)
-    if kind not in ("onnx", "unverified", "weighted", "shapes"):
+    if kind not in DETECTOR_KINDS:
         raise ValueError(f"detector must be one of {DETECTOR_KINDS}, got {kind!r}")
+    if kind == "shapes":
+        return MarkerDetector.load(
+            model_path,
+            intra_op_threads=intra_op_threads,
+            fallback=False,
+            resample=resample,
+            shapes=True,
+            shape_classifier=shape_classifier or ("default" if model_path is not None else None),
+        )
     default = {
         "onnx": DEFAULT_MODEL_PATH,
         "unverified": DEFAULT_MODEL_PATH,
@@ -242,6 +260,7 @@ def evaluate_detector(
     frames: Sequence[HeldOutFrame] | None = None,
     log: Any = sys.stderr,
     resample: bool = True,
+    shape_classifier: str | Path | None = None,
 ) -> dict:
     """Evaluate one detector on the held-out set; write ``DIR/detection_KIND.{json,md}``.
 
@@ -257,12 +276,13 @@ def evaluate_detector(
         frames: a pre-generated test set (to evaluate several detectors on the same one).
         log: the progress bar's stream (None: quiet; no bar off a terminal).
         resample: run the networks at their own pixel size (:func:`make_detector`).
+        shape_classifier: another shape classifier file for ``"shapes"``.
 
     Returns:
         ``{"detector", "model", "seed", "protocol", "mm_per_px", "overall", "by_graft",
         "motion", "frames": [...]}``.
     """
-    detector = make_detector(kind, model_path, intra_op_threads, resample)
+    detector = make_detector(kind, model_path, intra_op_threads, resample, shape_classifier)
     if frames is None:
         frames = list(heldout_frames(seed, n_scenes, n_motion))
     carm = frames[0].frame.carm
@@ -494,7 +514,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--shapes-model",
         default=None,
-        help="another ONNX shapes model for the shapes detector (default: shipped)",
+        help="another ONNX shapes network (with its own shape head) for the shapes_unet "
+        "detector (default: shipped)",
+    )
+    parser.add_argument(
+        "--shape-classifier",
+        default=None,
+        help="another shape classifier (ONNX) for the shapes detector (default: shipped)",
     )
     parser.add_argument(
         "--quanta",
@@ -552,7 +578,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not 0.3 <= args.marker_diameter_mm <= 5.0:
         parser.error(f"--marker-diameter-mm must be in [0.3, 5], got {args.marker_diameter_mm}")
-    for opt, value in (("--model", args.model), ("--shapes-model", args.shapes_model)):
+    for opt, value in (
+        ("--model", args.model),
+        ("--shapes-model", args.shapes_model),
+        ("--shape-classifier", args.shape_classifier),
+    ):
         if value is not None and not Path(value).is_file():
             parser.error(f"{opt} {value!r}: no such file")
     try:
@@ -589,13 +619,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             k,
             args.out,
             args.seed,
-            {"onnx": args.model, "unverified": args.model, "shapes": args.shapes_model}.get(k),
+            {
+                "onnx": args.model,
+                "unverified": args.model,
+                "shapes": args.model,
+                "shapes_unet": args.shapes_model,
+            }.get(k),
             args.scenes,
             args.motion,
             args.threads,
             frames,
             log=log,
             resample=not args.no_resample,
+            shape_classifier=args.shape_classifier,
         )
         for k in detectors
     ]

@@ -8,9 +8,9 @@
 - **centre error** of the matched pairs, px and mm at the isocentre;
 - **false positives per frame** (unmatched detections) and **latency** (the detector's
   own ``timings_ms["total"]``, wall time);
-- for the **shapes network** on a shape-coded design (``marker_shape`` given and the
+- for a **shape-coded detector** on a shape-coded design (``marker_shape`` given and the
   detections carrying ``shape_probs``): per matched pair the true and the read shape (the
-  column of the highest mean probability), giving the ``K x K`` **shape confusion**
+  column of the highest probability), giving the ``K x K`` **shape confusion**
   (rows: true shape), the **shape accuracy**, and per true shape the recall, centre error
   and a local IoU (the predicted mask within 2 px of that shape's marker pixels vs those
   pixels).

@@ -165,8 +165,21 @@ class _DetectedCentres:
 
         self.preset = preset
         self.detector = make_detector(preset.detector)
+        # Shape-coded designs: the shipped network with the shape classifier after it
+        # (its detections carry shape probabilities), made when first needed.
+        self._coded_detector: Any = None
         self.bank = load_bank()
         self.gate_px = MATCH_GATE_MM / mm_per_px_at_isocenter(carm)
+
+    def _detector_for(self, design: Design) -> Any:
+        """The run's detector; for a shape-coded design and ``onnx``, the ``shapes`` one."""
+        if not (getattr(design, "shape_coded", False) and self.preset.detector == "onnx"):
+            return self.detector
+        if self._coded_detector is None:
+            from stent_instantiation.evaluation.detection import make_detector
+
+            self._coded_detector = make_detector("shapes")
+        return self._coded_detector
 
     def detect(
         self, design: Design, scene: Scene, view: CArm, motion: bool, rng: np.random.Generator
@@ -188,7 +201,7 @@ class _DetectedCentres:
         frame = Simulator(design, view, render_options=opts, bank=self.bank).render(
             scene, view, rng
         )
-        det = self.detector.detect(frame.image, view)
+        det = self._detector_for(design).detect(frame.image, view)
         n, m = scene.deployment.marker_positions.shape[:2]
         ms = float(det.timings_ms.get("total", math.nan))
         shape_probs = getattr(det, "shape_probs", None)

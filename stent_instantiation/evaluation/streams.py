@@ -9,7 +9,7 @@ projected, Gaussian noise of ``noise_px`` (0.5 px), markers closer than ``merge_
 merged, the commercial distractor markers added on the designs that have them
 (fenestrated), shuffled (:func:`~stent_instantiation.sim.detections.synthetic_detections`);
 no image is rendered. On a shape-coded design (``*_coded``) every detection also gets
-the shapes network's per-detection shape probabilities, drawn with the network's
+the shape-coded detector's per-detection shape probabilities, drawn with its
 measured confusion (:func:`~stent_instantiation.sim.shape_evidence.synthetic_shape_probs`),
 and the tracker uses them as evidence.
 
@@ -76,7 +76,9 @@ class StreamsConfig:
             detector ``detector``; a detection is the marker whose projected centre is
             within 1 mm (at the isocentre) of it
             (:func:`~stent_instantiation.sim.detections.match_detections`).
-        detector: ``"onnx"``, ``"weighted"``, ``"classical"`` (``centres="detector"``).
+        detector: ``"onnx"``, ``"weighted"``, ``"classical"`` (``centres="detector"``);
+            ``"onnx"`` on a shape-coded design is the ``"shapes"`` detector (the network
+            and the shape classifier, whose shape probabilities the tracker uses).
     """
 
     designs: tuple[str, ...] = (
@@ -161,7 +163,10 @@ def evaluate_design(
         from stent_instantiation.evaluation.detection import make_detector
         from stent_instantiation.evaluation.protocol import MATCH_GATE_MM
 
-        detector = make_detector(cfg.detector)
+        # A shape-coded design's detections carry shape probabilities: the shipped
+        # network with the shape classifier after it.
+        kind = "shapes" if design.shape_coded and cfg.detector == "onnx" else cfg.detector
+        detector = make_detector(kind)
         gate_px = MATCH_GATE_MM / mm_per_px_at_isocenter(carm)
     counts = dict(statuses=0, ok=0, wrong_and_ok=0, right=0, right_and_ok=0, refused=0)
     events: list[tuple[int, int, str]] = []

@@ -38,6 +38,12 @@ PARAMS = (
     ),
     Param("model_path", "", "ONNX model file ('' = the shipped Focal U-Net)"),
     Param(
+        "shape_classifier",
+        "",
+        "per-detection shape probabilities for shape-coded designs: '' none, 'default' the "
+        "shipped patch classifier (models/marker_shape_classifier.onnx), or an ONNX file",
+    ),
+    Param(
         "threshold",
         0.0,
         "probability threshold of the components that become markers (0 = the model's own)",
@@ -89,6 +95,7 @@ class MarkerSegmentationNode(PipelineNode):
             self.param("threshold"),
             self.param("resample"),
             True,
+            self.param("shape_classifier"),
         )
         self._fallback = self.param("detector") == "onnx" and isinstance(
             self._detector, ClassicalDetector
@@ -105,7 +112,13 @@ class MarkerSegmentationNode(PipelineNode):
         self._detector = None
 
     def _make_detector(
-        self, kind: str, model_path: str, threshold: float, resample: bool, fallback: bool = False
+        self,
+        kind: str,
+        model_path: str,
+        threshold: float,
+        resample: bool,
+        fallback: bool = False,
+        shape_classifier: str = "",
     ) -> MarkerDetector | ClassicalDetector:
         if kind == "classical":
             return ClassicalDetector(resample=resample)
@@ -119,6 +132,7 @@ class MarkerSegmentationNode(PipelineNode):
                 fallback=fallback,
                 allow_spinning=self.param("onnx_spinning"),
                 resample=resample,
+                shape_classifier=shape_classifier or None,
             )
         if threshold > 0 and isinstance(det, MarkerDetector):
             det.detection_threshold = float(threshold)
@@ -128,7 +142,7 @@ class MarkerSegmentationNode(PipelineNode):
         """Load a new C-arm file, or a new detector (the running one stays on failure)."""
         if "carm_file" in values:
             self.carm_source.set_file(values["carm_file"])
-        keys = ("detector", "model_path", "threshold")
+        keys = ("detector", "model_path", "threshold", "shape_classifier")
         if any(k in values for k in keys):
             new = {k: values.get(k, self.param(k)) for k in keys}
             # Loading first: a bad model path is refused and the running detector stays.
@@ -137,6 +151,7 @@ class MarkerSegmentationNode(PipelineNode):
                 new["model_path"],
                 new["threshold"],
                 values.get("resample", self.param("resample")),
+                shape_classifier=new["shape_classifier"],
             )
             self._fallback = False
         elif "resample" in values:

@@ -17,7 +17,7 @@ Owns, in the order a simulated frame is made:
 - :mod:`.simulator`: frames with ground truth, files, previews; :mod:`.stream`: moving
   fluoroscopy streams; :mod:`.detections`: synthetic detections for the classifier and
   the evaluation; :mod:`.shape_evidence`: their synthetic shape probabilities (what the
-  shapes network says about a detection of a shape-coded design); :mod:`.figures`: the
+  shape-coded detector says about a detection of a shape-coded design); :mod:`.figures`: the
   documentation figures.
 
 May import: ``geometry``, ``shape.graft_gap``, ``io.resources``, ``errors``,

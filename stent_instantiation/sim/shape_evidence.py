@@ -1,10 +1,10 @@
-"""Synthetic shape evidence: what the shapes network would say about each detection.
+"""Synthetic shape evidence: what the shape-coded detector would say about each detection.
 
 The no-render evaluation mode (:mod:`stent_instantiation.sim.detections`) builds
 detections from the ground truth without an image; for shape-coded designs the classifier
 also wants each detection's shape probabilities, the ``(N, K)`` ``shape_probs`` of
-:class:`~stent_instantiation.detect.Detections` from the shapes network. This module draws
-them with the statistics of the trained network:
+:class:`~stent_instantiation.detect.Detections` from the shape classifier. This module
+draws them with the statistics of the shipped detector:
 
 1. each detection of true shape ``s`` is *read as* shape ``c`` with probability
    ``confusion[s, c]`` (rows of the network's detection-level confusion matrix,
@@ -18,7 +18,8 @@ them with the statistics of the trained network:
    distractor) gets a symmetric Dirichlet(:data:`FALSE_CONCENTRATION`) vector: no shape
    favoured on average, as confident as the network is on its false positives.
 
-The constants were fitted to the shipped shapes network's held-out evaluation::
+The constants were fitted to the shipped shape-coded detector's held-out evaluation
+(the plain network and the shape classifier)::
 
     .venv/bin/python -m stent_instantiation.evaluation.detection --coded \
         --detectors shapes --out runs/eval_coded --seed 0
@@ -26,7 +27,7 @@ The constants were fitted to the shipped shapes network's held-out evaluation::
         runs/eval_coded/detection_shapes.json
 
 (:func:`fit_from_report`; the same numbers come from the ``eval_coded`` folder the
-shipping step writes, ``python -m stent_instantiation.train.ship --shapes``).
+shipping step writes, ``python -m stent_instantiation.train.shape_classifier --ship``).
 
 Shape class ids are the indices of
 :data:`~stent_instantiation.geometry.marker_shapes.MARKER_SHAPES`.
@@ -38,27 +39,29 @@ import numpy as np
 
 from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
 
-#: Detection-level confusion of the shipped shapes network on the held-out frames of the
-#: three shape-coded grafts (rows: true shape, columns: the shape with the highest mean
-#: probability; rows normalised; order ``MARKER_SHAPES``; 2,546 matched markers): the
-#: ``shape_confusion`` of ``detection_shapes.json`` (module docstring). The bar is mostly
-#: read as an L or a ring; the other shapes are read right 71-88 % of the time.
+#: Detection-level confusion of the shipped shape-coded detector (the plain network and
+#: the shape classifier, ``models/marker_shape_classifier.onnx``) on the held-out frames
+#: of the three shape-coded grafts (rows: true shape, columns: the shape with the highest
+#: probability; rows normalised; order ``MARKER_SHAPES``; 2,529 matched markers): the
+#: ``shape_confusion`` of ``detection_shapes.json`` (module docstring). Every shape is
+#: read right 91-98 % of the time. (The earlier shapes network with its own shape head
+#: read bars right 19 %, the others 71-88 %.)
 DEFAULT_SHAPE_CONFUSION = np.array(
     [
-        [0.189, 0.090, 0.224, 0.450, 0.047],
-        [0.004, 0.876, 0.018, 0.074, 0.028],
-        [0.068, 0.000, 0.760, 0.166, 0.006],
-        [0.053, 0.014, 0.124, 0.757, 0.053],
-        [0.025, 0.094, 0.055, 0.113, 0.713],
+        [0.927, 0.010, 0.030, 0.024, 0.010],
+        [0.006, 0.978, 0.000, 0.010, 0.006],
+        [0.049, 0.002, 0.917, 0.014, 0.018],
+        [0.031, 0.010, 0.031, 0.906, 0.022],
+        [0.014, 0.002, 0.018, 0.010, 0.957],
     ]
 )
 #: Dirichlet concentration on every shape (the spread of a probability vector).
 BASE_CONCENTRATION = 0.5
 #: Extra concentration on the shape a detection is read as (fitted: mean top probability
-#: 0.588 of the network's matched markers).
-PEAK_CONCENTRATION = 1.5
-#: Dirichlet concentration of a non-marker's vector (fitted: mean top probability 0.670 of
-#: the network's false positives).
+#: 0.919 of the detector's matched markers).
+PEAK_CONCENTRATION = 22.0
+#: Dirichlet concentration of a non-marker's vector (fitted: mean top probability 0.828 of
+#: the detector's false positives; 0.2 is the fit's lowest value).
 FALSE_CONCENTRATION = 0.2
 
 

@@ -271,7 +271,7 @@ def ship_shapes(
     frames = list(heldout_frames(eval_seed, grafts=CODED_TEST_GRAFTS))
     evals = {
         "shapes": evaluate_detector(
-            "shapes",
+            "shapes_unet",
             out / "eval_coded",
             eval_seed,
             model_path=dest / SHAPES_MODEL_NAME,

@@ -61,4 +61,7 @@ def test_the_demo_design_is_the_plain_graft_and_the_coded_one_builds() -> None:
     assert demo_job.demo_design() == demo_job.DEMO_DESIGN == "fenestrated"
     coded = load_design(resolve_design(demo_job.CODED_DEMO_DESIGN))
     assert coded.shape_coded
+    # The coded stream's segmentation node gets the shipped shape classifier; plain: nothing.
+    assert demo_job._shapes_model(coded) == ("-p", "shape_classifier:=default")
+    assert demo_job._shapes_model(load_design(resolve_design("fenestrated"))) == ()
     ShapeBuilder(coded, build_mesh(coded, 4.0, 6.0, 4))  # the --design option works

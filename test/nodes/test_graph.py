@@ -249,6 +249,15 @@ def test_parameters_are_declared_and_changes_validated() -> None:
         assert pose.param("design_file") == "fenestrated"
         r = seg.set_parameters([Parameter("model_path", value="/missing/model.onnx")])[0]
         assert not r.successful and "model" in r.reason
+        # The shape classifier of shape-coded designs: on, a missing file refused, off.
+        assert not seg._detector.has_shapes
+        assert seg.set_parameters([Parameter("shape_classifier", value="default")])[0].successful
+        assert seg._detector.shape_classifier is not None and seg._detector.has_shapes
+        r = seg.set_parameters([Parameter("shape_classifier", value="/missing/c.onnx")])[0]
+        assert not r.successful and "shape classifier" in r.reason
+        assert seg._detector.shape_classifier is not None  # the running detector stays
+        assert seg.set_parameters([Parameter("shape_classifier", value="")])[0].successful
+        assert seg._detector.shape_classifier is None
         r = ingest.set_parameters([Parameter("image_qos", value="reliable")])[0]
         assert not r.successful and "read-only" in r.reason
         assert mesh.set_parameters([Parameter("design_file", value="thoracic")])[0].successful

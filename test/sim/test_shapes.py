@@ -161,8 +161,8 @@ def test_default_shape_evidence_reproduces_the_measured_confusion() -> None:
     conf = np.array([np.bincount(read[truth == s], minlength=5) / 4000 for s in range(5)])
     rows = DEFAULT_SHAPE_CONFUSION / DEFAULT_SHAPE_CONFUSION.sum(axis=1, keepdims=True)
     np.testing.assert_allclose(conf, rows, atol=0.025)
-    # The network's mean probability of its top shape (0.588 on held-out frames).
-    assert p.max(axis=1).mean() == pytest.approx(0.588, abs=0.03)
+    # The detector's mean probability of its top shape (0.919 on held-out frames).
+    assert p.max(axis=1).mean() == pytest.approx(0.919, abs=0.03)
 
 
 def test_synthetic_shape_probs_custom_confusion_and_errors() -> None:

@@ -91,8 +91,8 @@ def run_demo_job(
     """Run the job (module docstring); returns the report document.
 
     ``design``: the simulated stream's design (default :func:`demo_design`, the plain
-    fenestrated graft; ``"fenestrated_coded"`` for shape-coded markers, with the shapes
-    network). Not used with ``bag``.
+    fenestrated graft; ``"fenestrated_coded"`` for shape-coded markers, with the shape
+    classifier). Not used with ``bag``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -172,11 +172,12 @@ AMBIGUOUS_NOTE = (
     "keeps the node's safe default (`false`): only `ok` segments -- re-verified in every "
     "frame by the stream tracker (docs/tracking.md, issue #15) -- reach the planner."
 )
-#: The demo stream's design. The plain fenestrated graft: with the shipped shapes network
-#: (shape accuracy 66 %, bars read right 19 %, docs/detection.md "Shape-coded markers")
-#: the shape-coded stream gave fewer `ok` statuses than the plain one (9 % against 80 %
-#: after 0.5 s, seed 0), so shape coding is opt-in until that network is better:
-#: ``stent-instantiation demo --design fenestrated_coded``.
+#: The demo stream's design. The plain fenestrated graft: with the shipped shape
+#: classifier (shape accuracy 93.7 %, docs/detection.md "Shape-coded markers") the
+#: shape-coded stream gives as many `ok` statuses as the plain one (88 of 110 after 0.5 s,
+#: none wrong, seed 0: one segment whose ring and cross overlap in this view stays
+#: `ambiguous` in both) with a larger mesh distance (1.86 against 1.59 mm), so shape
+#: coding stays opt-in: ``stent-instantiation demo --design fenestrated_coded``.
 DEMO_DESIGN = "fenestrated"
 #: The shape-coded variant of the demo's graft.
 CODED_DEMO_DESIGN = "fenestrated_coded"
@@ -194,13 +195,21 @@ def demo_design() -> str:
 
 
 def _shapes_model(design: Design) -> tuple[str, ...]:
-    """``-p model_path:=...`` of the shipped shapes network for a shape-coded design."""
+    """The segmentation node's parameters that give a shape-coded design's detections shapes.
+
+    ``shape_classifier:=default`` (the plain network and the shipped patch classifier)
+    where that file ships, else ``model_path:=`` the shapes network; nothing for a plain
+    design.
+    """
     if not getattr(design, "shape_coded", False):
         return ()
     try:
         from stent_instantiation.detect.onnx_backend import SHAPES_MODEL_PATH
+        from stent_instantiation.detect.shape_classifier import SHAPE_CLASSIFIER_PATH
     except ImportError:
         return ()
+    if SHAPE_CLASSIFIER_PATH.is_file():
+        return ("-p", "shape_classifier:=default")
     return ("-p", f"model_path:={SHAPES_MODEL_PATH}") if SHAPES_MODEL_PATH.is_file() else ()
 
 
