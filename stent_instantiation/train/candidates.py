@@ -39,10 +39,9 @@ from stent_instantiation.detect.candidates import (
 )
 from stent_instantiation.evaluation.detection_metrics import match_markers
 from stent_instantiation.io.file_hash import sha256_of
-from stent_instantiation.io.onnx_model import model_metadata
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
 from stent_instantiation.progress import progress
-from stent_instantiation.train.data import FrameConditions, FrameSource, conditions_from_metadata
+from stent_instantiation.train.data import FrameConditions, FrameSource, network_conditions
 
 __all__ = [
     "CandidateSet",
@@ -81,9 +80,7 @@ class CandidateSet:
 
 def candidate_conditions(network_path: Path = DEFAULT_MODEL_PATH) -> FrameConditions:
     """The network's training conditions plus the hard-negative families."""
-    meta = model_metadata(network_path)
-    base = conditions_from_metadata(meta["conditions"]) if "conditions" in meta else None
-    base = base or FrameConditions()
+    base = network_conditions(network_path)
     return replace(
         base,
         p_texture=max(base.p_texture, 0.5),

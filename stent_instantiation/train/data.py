@@ -52,7 +52,13 @@ import numpy as np
 from stent_instantiation.detect import network_input, normalize_image
 from stent_instantiation.geometry.carm import CArm, load_carm
 from stent_instantiation.geometry.design import Design, load_design
-from stent_instantiation.io.resources import DEFAULT_CARM, resolve_carm, resolve_design
+from stent_instantiation.io.onnx_model import model_metadata
+from stent_instantiation.io.resources import (
+    DEFAULT_CARM,
+    DEFAULT_MODEL_PATH,
+    resolve_carm,
+    resolve_design,
+)
 from stent_instantiation.progress import progress
 from stent_instantiation.sim.anatomy_texture import TextureOptions
 from stent_instantiation.sim.background import BackgroundBank, load_bank
@@ -175,6 +181,18 @@ def conditions_from_metadata(fields: dict[str, Any]) -> FrameConditions:
         values["presets"] = tuple("harsh_drift" if p == "paper" else p for p in presets)
     values["drift_calibrated"] = True
     return FrameConditions(**values)
+
+
+def network_conditions(network_path: Any = DEFAULT_MODEL_PATH) -> FrameConditions:
+    """The conditions a network was trained under (its ``conditions`` metadata).
+
+    :class:`FrameConditions`' defaults for a model without that metadata. The second-stage
+    models trained on a network's detections start from these.
+    """
+    meta = model_metadata(network_path)
+    return (
+        conditions_from_metadata(meta["conditions"]) if "conditions" in meta else FrameConditions()
+    )
 
 
 @dataclass

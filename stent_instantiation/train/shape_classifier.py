@@ -47,14 +47,13 @@ from stent_instantiation.detect.shape_classifier import (
 from stent_instantiation.evaluation.detection_metrics import match_markers
 from stent_instantiation.geometry.marker_shapes import MARKER_SHAPES
 from stent_instantiation.io.file_hash import sha256_of
-from stent_instantiation.io.onnx_model import model_metadata
 from stent_instantiation.io.resources import DEFAULT_MODEL_PATH
 from stent_instantiation.progress import progress
 from stent_instantiation.train.data import (
     CODED_GRAFTS,
     FrameConditions,
     FrameSource,
-    conditions_from_metadata,
+    network_conditions,
 )
 
 __all__ = [
@@ -87,9 +86,7 @@ PAIR_NAME = "pair"
 
 def shape_conditions(network_path: Path = DEFAULT_MODEL_PATH) -> FrameConditions:
     """The network's training conditions on the shape-coded grafts (50-800 quanta, 30 % motion)."""
-    meta = model_metadata(network_path)
-    base = conditions_from_metadata(meta["conditions"]) if "conditions" in meta else None
-    base = base or FrameConditions()
+    base = network_conditions(network_path)
     return replace(
         base,
         grafts=CODED_GRAFTS,
