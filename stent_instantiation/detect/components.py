@@ -558,7 +558,9 @@ def extract_marker_pixels(
         new = np.asarray(counts_hook(uv0, counts.copy()), dtype=np.int64).reshape(-1)
         if new.shape != (m,) or (new < 1).any():
             raise ValueError(f"counts_hook must return {m} counts >= 1, got {new!r}")
-        counts = np.minimum(new, opts.max_markers_per_component)
+        # As for the rules: a component too large to be markers is never split.
+        counts = np.where(area <= opts.max_split_area_px, new, 1)
+        counts = np.minimum(counts, opts.max_markers_per_component)
         peaks = {c: p for c, p in peaks.items() if counts[c - 1] == len(p)}
     if (counts > 1).any():
         m = _split_merged(flat, idx, lab, counts, peaks, weights, width, opts, origin)

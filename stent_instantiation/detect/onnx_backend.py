@@ -434,10 +434,6 @@ class MarkerDetector:
             path = SHAPES_MODEL_PATH
         else:
             path = DEFAULT_MODEL_PATH
-        if isinstance(shape_classifier, (str, Path)):
-            shape_classifier = ShapeClassifier.load(
-                None if str(shape_classifier) == "default" else shape_classifier
-            )
         problem: Exception | None = None
         if not path.is_file():
             problem = FileNotFoundError(f"marker model not found: {path}")
@@ -457,6 +453,10 @@ class MarkerDetector:
             )
             return ClassicalDetector()
         session = make_session(path, intra_op_threads, allow_spinning)
+        if isinstance(shape_classifier, (str, Path)):
+            shape_classifier = ShapeClassifier.load(
+                None if str(shape_classifier) == "default" else shape_classifier
+            )
         return cls(
             session,
             threshold=threshold,

@@ -4,7 +4,7 @@ Shape-coded designs (``docs/design-format.md``, "Marker shapes") give each marke
 own shape, so a detection's shape names its type (issue #15, item 5). The markers are
 1-3 mm, 2-6 px at the network's pixel size: the shape is a question about the few pixels
 around each detection, asked once per detection instead of once per pixel. So the plain
-marker network finds the markers (its IoU and recall are the shipped ones) and
+marker network finds the markers (its mask is the shipped one's) and
 :class:`ShapeClassifier`, a second ONNX network of a few thousand parameters, reads a
 ``P x P`` patch around each detection and gives ``(K,)`` shape probabilities. Its logits
 are divided by a temperature fitted on validation frames (the probabilities are evidence
@@ -178,9 +178,10 @@ class ShapeClassifier:
             not isinstance(names, list)
             or len(names) < 2
             or not all(isinstance(n, str) for n in names)
+            or len(set(names)) != len(names)
         ):
             raise DetectionError(
-                f"{where}: metadata shape_names must be a JSON list of >= 2 names, "
+                f"{where}: metadata shape_names must be a JSON list of >= 2 distinct names, "
                 f"got {meta.get('shape_names')!r}"
             )
         try:
@@ -193,8 +194,12 @@ class ShapeClassifier:
                 f"{where}: metadata patch_px must be >= 3 and temperature > 0, "
                 f"got {patch_px} and {temperature}"
             )
-        channels = json.loads(meta.get("patch_channels", json.dumps(list(PATCH_CHANNELS))))
-        if tuple(channels) != PATCH_CHANNELS:
+        raw_channels = meta.get("patch_channels", json.dumps(list(PATCH_CHANNELS)))
+        try:
+            channels = json.loads(raw_channels)
+        except ValueError:
+            channels = raw_channels
+        if not isinstance(channels, list) or tuple(channels) != PATCH_CHANNELS:
             raise DetectionError(
                 f"{where}: metadata patch_channels {channels!r}, this detector cuts "
                 f"{list(PATCH_CHANNELS)!r}"
@@ -218,7 +223,7 @@ class ShapeClassifier:
                     f"{where}: metadata {key} must be in [0, 1], got {meta[key]!r}"
                 )
             thresholds.append(value)
-        return cls(
+        out = cls(
             session,
             tuple(names),
             patch_px,
@@ -228,6 +233,30 @@ class ShapeClassifier:
             pair == "true",
             *thresholds,
         )
+        out._check_io(where)
+        return out
+
+    def _check_io(self, where: str) -> None:
+        """Refuse a session without input ``patches`` (n, 3, P, P) and output ``logits``.
+
+        Raises:
+            DetectionError: the names or the fixed sizes differ from the metadata's.
+        """
+        inputs = {i.name: i.shape for i in self.session.get_inputs()}
+        outputs = {o.name: o.shape for o in self.session.get_outputs()}
+        want = [len(PATCH_CHANNELS), self.patch_px, self.patch_px]
+        shape = inputs.get("patches")
+        if shape is None or len(shape) != 4 or list(shape[1:]) != want:
+            raise DetectionError(
+                f"{where}: the model's input must be 'patches' of shape (n, {want[0]}, "
+                f"{want[1]}, {want[2]}), it has {inputs}"
+            )
+        out = outputs.get("logits")
+        if out is None or len(out) != 2 or out[1] != self.n_outputs:
+            raise DetectionError(
+                f"{where}: the model's output must be 'logits' of shape (n, {self.n_outputs}), "
+                f"it has {outputs}"
+            )
 
     @classmethod
     def load(cls, path: str | Path | None = None, intra_op_threads: int = 1) -> ShapeClassifier:

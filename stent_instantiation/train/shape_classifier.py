@@ -116,8 +116,12 @@ class PatchRecorder:
         self.patch_px = int(patch_px)
         self.shape_names = tuple(shape_names)
         self.network_sha256 = ""
-        self.truth_uv = np.zeros((0, 2))
         self.gate_px = 4.0
+        self.reset(np.zeros((0, 2)))
+
+    def reset(self, truth_uv: np.ndarray) -> None:
+        """Forget the last frame's patches; ``truth_uv (n, 2)``: the next frame's markers."""
+        self.truth_uv = np.asarray(truth_uv, dtype=np.float64).reshape(-1, 2)
         empty = np.zeros((0, len(PATCH_CHANNELS), self.patch_px, self.patch_px), np.float32)
         self.last = empty
         self.components = empty
@@ -207,11 +211,18 @@ def collect_patches(
         )
     pair = len(recorder.shape_names)
     recorder.gate_px = ASSIGN_MM / detector.mm_per_px
+    # The recorder's patches are at the network's pixel size, the truth at the frame's.
+    size = detector.detection_size(tuple(source.carm.image_size_px[::-1]), source.carm)
+    if size != tuple(source.carm.image_size_px[::-1]):
+        raise ValueError(
+            f"collect_patches needs frames at the network's pixel size: the C-arm's "
+            f"{source.carm.image_size_px} would be detected at {size[::-1]}"
+        )
     patches, labels, idx, pieces = [], [], [], []
     n_markers = 0
     for k in progress(range(n_frames), desc=label, file=log, unit="frame"):
         frame, graft = source.draw_frame(rng)
-        recorder.truth_uv = frame.marker_uv
+        recorder.reset(frame.marker_uv)
         d = detector.detect(frame.image, frame.carm)
         design = source.designs[graft]
         shape_ids = np.asarray(design.marker_shape_ids, dtype=np.int64)

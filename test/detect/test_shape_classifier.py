@@ -78,6 +78,26 @@ class _FakeSession:
         n = feeds["patches"].shape[0]
         return [np.tile(self._logits, (n, 1)).astype(np.float32)]
 
+    def get_inputs(self):
+        p = (
+            int(self._meta.get("patch_px", "16"))
+            if self._meta.get("patch_px", "").isdigit()
+            else 16
+        )
+        return [_IO("patches", ["n", 3, p, p])]
+
+    def get_outputs(self):
+        if self._logits is not None:
+            width = len(self._logits)
+        else:
+            width = len(MARKER_SHAPES) + (self._meta.get("pair_class") == "true")
+        return [_IO("logits", ["n", width])]
+
+
+class _IO:
+    def __init__(self, name, shape):
+        self.name, self.shape = name, shape
+
 
 def _meta(**over: str) -> dict[str, str]:
     meta = {
@@ -126,10 +146,9 @@ def test_pair_class_counts_components_and_is_left_out_of_the_shapes() -> None:
     np.testing.assert_array_equal(c3.component_counts(*maps, uv, np.array([2, 1])), [2, 1])
     with pytest.raises(DetectionError, match="pair_class"):
         ShapeClassifier.from_session(_FakeSession(_meta(pair_class="yes")))
-    # A model whose output does not have the metadata's width is refused.
-    with pytest.raises(DetectionError, match="expected"):
-        c3b = ShapeClassifier.from_session(_FakeSession(_meta(pair_class="true"), single[:5]))
-        c3b.probabilities(np.zeros((1, 3, 16, 16), np.float32))
+    # A model whose output does not have the metadata's width is refused when loaded.
+    with pytest.raises(DetectionError, match="'logits' of shape"):
+        ShapeClassifier.from_session(_FakeSession(_meta(pair_class="true"), single[:5]))
 
 
 @pytest.mark.parametrize(
@@ -139,6 +158,10 @@ def test_pair_class_counts_components_and_is_left_out_of_the_shapes() -> None:
         ({"patch_px": "x"}, "patch_px"),
         ({"temperature": "0"}, "temperature"),
         ({"patch_channels": json.dumps(["image"])}, "patch_channels"),
+        ({"patch_channels": "not json"}, "patch_channels"),
+        ({"patch_channels": "5"}, "patch_channels"),
+        ({"shape_names": json.dumps(["a", "a"])}, "distinct"),
+        ({"pair_threshold_rule": "1.5"}, "pair_threshold_rule"),
     ],
 )
 def test_classifier_refuses_bad_metadata(over: dict[str, str], match: str) -> None:
@@ -233,7 +256,45 @@ def test_counts_hook_decides_how_many_markers_a_component_holds() -> None:
     np.testing.assert_allclose(seen["uv"], [[9.5, 6.5], [23.0, 15.0]])
     np.testing.assert_array_equal(seen["counts"], [1, 1])
     assert len(uv) == 3  # the first component split in two along its long axis
-    left, right = sorted(uv[:2, 0]) if uv[0, 1] < 10 else sorted(uv[[0, 2], 0])
-    assert left < 9.5 < right
+    # Labels: the first piece keeps the component's label, the second comes last.
+    left, right = sorted(uv[[0, 2], 0])
+    assert uv[1, 0] == pytest.approx(23.0) and left < 9.5 < right
     with pytest.raises(ValueError, match="counts_hook"):
         extract_marker_pixels(mask, weights, None, None, opts, (0, 0), lambda u, c: c[:1])
+
+
+def test_a_model_with_other_inputs_is_refused() -> None:
+    class _Other(_FakeSession):
+        def get_inputs(self):
+            return [_IO("x", ["n", 3, 8, 8])]
+
+    with pytest.raises(DetectionError, match="'patches'"):
+        ShapeClassifier.from_session(_Other(_meta()))
+
+
+@pytest.mark.skipif(not SHAPE_CLASSIFIER_PATH.is_file(), reason="no shipped shape classifier")
+def test_reused_component_logits_give_what_a_fresh_read_gives(coded_frame) -> None:
+    # The components that stay whole reuse their first-pass logits: the result must be
+    # the same as reading every detection again (rows in step with the detections).
+    design, carm, frame = coded_frame
+    det = MarkerDetector.for_design(design, fallback=False)
+    cached = det.detect(frame.image, carm)
+    clf = det.shape_classifier
+    fresh = ShapeClassifier.from_session(clf.session, clf.path)
+    fresh.pair_threshold_rule = clf.pair_threshold_rule
+
+    class _NoCache:
+        shape_names = clf.shape_names
+        pair_class = True
+        network_sha256 = clf.network_sha256
+
+        def component_counts(self, *args):
+            return fresh.component_counts(*args[:6])  # no cache
+
+        def classify(self, *args, cache=None):
+            return fresh.classify(*args)
+
+    other = MarkerDetector(det.session, model_path=det.model_path, shape_classifier=_NoCache())
+    again = other.detect(frame.image, carm)
+    np.testing.assert_array_equal(cached.uv, again.uv)
+    np.testing.assert_allclose(cached.shape_probs, again.shape_probs, rtol=0, atol=1e-7)
