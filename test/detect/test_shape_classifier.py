@@ -298,3 +298,20 @@ def test_reused_component_logits_give_what_a_fresh_read_gives(coded_frame) -> No
     again = other.detect(frame.image, carm)
     np.testing.assert_array_equal(cached.uv, again.uv)
     np.testing.assert_allclose(cached.shape_probs, again.shape_probs, rtol=0, atol=1e-7)
+
+
+@pytest.mark.skipif(not SHAPE_CLASSIFIER_PATH.is_file(), reason="no shipped shape classifier")
+def test_shape_reads_stay_with_their_detections_on_a_resampled_frame() -> None:
+    # A 1024 x 1024 frame is detected at the network's 512 x 512 and mapped back: the
+    # shape rows must follow the centres.
+    carm = load_carm(resolve_carm("flat_panel_1024"))
+    design = load_design(resolve_design("thoracic_coded"))
+    sim = Simulator(design, carm, SceneOptions("paper"), RenderOptions(quanta_behind_patient=100))
+    rng = np.random.default_rng(2)
+    frame = sim.render(sim.scene(rng), carm.with_angles(10.0, 0.0), rng)
+    d = MarkerDetector.for_design(design, fallback=False).detect(frame.image, carm)
+    assert "resample" in d.timings_ms
+    pi, ti, _ = match_markers(d.uv, frame.marker_uv, 2 * 1.968)
+    truth = np.asarray(design.marker_shape_ids)[frame.marker_type[ti]]
+    assert len(pi) >= 0.9 * len(frame.marker_uv)
+    assert np.mean(d.shape_probs[pi].argmax(axis=1) == truth) >= 0.8
