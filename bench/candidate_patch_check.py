@@ -15,7 +15,7 @@ contrast channel and marker probability, the square's 8 symmetries) is trained o
 Its threshold is the highest that keeps >= 99.8 % of the validation markers. It is then
 applied to the held-out CT-bank protocol and to the held-out real-radiograph set (never
 used here: the frames are drawn from the CT bank and the procedural backgrounds only),
-and both are printed with and without the check. Seeds are fixed; about 23 minutes on
+and both are printed with and without the check. Seeds are fixed; 13-23 minutes on
 this project's 2-core machine (PyTorch needed). Not a timing benchmark.
 """
 
