@@ -442,6 +442,7 @@ def _export(model: Any, cfg: ShapeTrainConfig, path: Path, meta: dict[str, str])
     import onnx
     import torch
 
+    from stent_instantiation.train.export import OPSET
     from stent_instantiation.train.onnx_metadata import set_metadata
 
     model.eval()
@@ -456,7 +457,7 @@ def _export(model: Any, cfg: ShapeTrainConfig, path: Path, meta: dict[str, str])
             input_names=["patches"],
             output_names=["logits"],
             dynamic_axes={"patches": {0: "n"}, "logits": {0: "n"}},
-            opset_version=17,
+            opset_version=OPSET,
             dynamo=False,
             do_constant_folding=True,
         )
